@@ -1,0 +1,27 @@
+"""``cacc_platoon_v0``: the PettingZoo-style versioned module of the platoon env.
+
+``env(**kwargs)`` gives the AEC env (``parallel_to_aec``), ``parallel_env(**kwargs)`` the
+parallel one; both take the keywords of :func:`sb3_cacc.envs.parallel_env`.
+
+Version history:
+
+- v0: initial release (Chu et al.'s dynamics, catchup/slowdown, liu2024/chu2020 presets,
+  MADA-MDP delays and the OVM filter as wrappers).
+"""
+
+from pettingzoo.utils.conversions import parallel_to_aec
+
+from . import parallel_env as _make_parallel
+
+
+def parallel_env(**kwargs):
+    """The parallel env (see :func:`sb3_cacc.envs.parallel_env`)."""
+    return _make_parallel(**kwargs)
+
+
+def env(**kwargs):
+    """The AEC env: ``parallel_to_aec(parallel_env(**kwargs))``."""
+    return parallel_to_aec(_make_parallel(**kwargs))
+
+
+raw_env = parallel_env

@@ -1,0 +1,180 @@
+"""Pure array functions of the platoon: the one implementation of the physics (habit 8).
+
+Every function works on arrays batched over ``(platoons, vehicles)`` (any leading shape
+broadcasts) in float64, and knows nothing of gymnasium, PettingZoo, SB3 or torch. The
+PettingZoo env, the batched VecEnv, the wrappers, the OVM filter and the classical
+controllers all call these.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .config import Preset
+
+N_FEATURES = 5
+"""v_state, vdiff, vhdiff, h_state, u_state (SPEC §6)."""
+FEATURE_NAMES = ("v_state", "vdiff", "vhdiff", "h_state", "u_state")
+PRESENCE_INDEX = N_FEATURES
+"""Column of the presence flag in every token, right after the five features."""
+
+
+def ovm_velocity(h: np.ndarray, p: Preset) -> np.ndarray:
+    """Optimal velocity ``v°(h)`` (SPEC §3): 0 below h_s, cosine ramp, v_max above h_g."""
+    ramp = 0.5 * p.v_max * (1.0 - np.cos(np.pi * (h - p.h_s) / (p.h_g - p.h_s)))
+    return np.where(h <= p.h_s, 0.0, np.where(h >= p.h_g, p.v_max, ramp))
+
+
+def ovm_acceleration(h, v, v_lead, alpha, beta, p: Preset) -> np.ndarray:
+    """OVM command ``u'(α, β) = α (v°(h) - v) + β (v_lead - v)`` (SPEC §3, paper eq. 12)."""
+    return alpha * (ovm_velocity(h, p) - v) + beta * (v_lead - v)
+
+
+def speed_update(v, command, p: Preset):
+    """``v[t+1] = clip(v + clip(c, u_min, u_max) dt, 0, v_max)`` and the applied ``u = Δv / dt`` (SPEC §2)."""
+    v_next = np.clip(v + np.clip(command, p.u_min, p.u_max) * p.dt, 0.0, p.v_max)
+    return v_next, (v_next - v) / p.dt
+
+
+def gap_update(h, v, v_next, v_lead, v_lead_next, p: Preset):
+    """``h[t+1] = h + dt/2 (vl[t] + vl[t+1] - v[t] - v[t+1])`` (SPEC §2, trapezoidal rule)."""
+    return h + 0.5 * p.dt * (v_lead + v_lead_next - v - v_next)
+
+
+def step_dynamics(h, v, v_lead, v_lead_next, command, p: Preset):
+    """One step of a vehicle whose predecessor's speeds are given: ``(h_next, v_next, u_applied)``."""
+    v_next, u = speed_update(v, command, p)
+    return gap_update(h, v, v_next, v_lead, v_lead_next, p), v_next, u
+
+
+def platoon_step(h, v, v0, v0_next, command, p: Preset):
+    """One synchronous step of whole platoons ``(..., N)`` behind leaders at ``v0 → v0_next``.
+
+    Every vehicle updates from the same state (SPEC §2). Commands outside ``[u_min, u_max]``
+    are clipped and speeds to ``[0, v_max]``, so the applied acceleration can differ from the
+    command. Returns ``(h_next, v_next, u_applied, v_pred_next)``.
+    """
+    v_next, u = speed_update(v, command, p)
+    v_pred_next = predecessor_speeds(v_next, v0_next)
+    h_next = gap_update(h, v, v_next, predecessor_speeds(v, v0), v_pred_next, p)
+    return h_next, v_next, u, v_pred_next
+
+
+def tracking_reward(h, v, u, p: Preset) -> np.ndarray:
+    """Per-agent reward ``(w1 (h - h*)² + w2 (v - v*)² + w3 u²) / C`` (SPEC §5, paper eq. 8)."""
+    r = p.w1 * (h - p.h_star) ** 2 + p.w2 * (v - p.v_star) ** 2 + p.w3 * u**2
+    return r / p.reward_scale
+
+
+def safety_shaping(h, p: Preset) -> np.ndarray:
+    """Training-only shaping ``-weight * min(h - h_shaping, 0)²`` (SPEC §4, Chu et al.)."""
+    return -p.shaping_weight * np.minimum(h - p.shaping_headway, 0.0) ** 2
+
+
+def platoon_rewards(h, v, u, p: Preset, shaping: bool):
+    """Rewards after a step and the collision flag per platoon (SPEC §5).
+
+    ``h, v, u`` have shape ``(..., N)``. A collision (any gap below ``h_min``) gives every agent
+    of that platoon ``-G / C`` and no shaping.
+    """
+    collision = np.any(h < p.h_min, axis=-1)
+    r = tracking_reward(h, v, u, p)
+    if shaping:
+        r = r + safety_shaping(h, p)
+    r = np.where(collision[..., None], p.collision_penalty, r)
+    return r, collision
+
+
+def predecessor_speeds(v, v_lead):
+    """Speed of each vehicle's predecessor: the leader for vehicle 1, else vehicle i-1."""
+    return np.concatenate([np.asarray(v_lead)[..., None], v[..., :-1]], axis=-1)
+
+
+def vehicle_features(h, v, u, v_pred, p: Preset) -> np.ndarray:
+    """The five features of every vehicle, shape ``(..., N, 5)`` (SPEC §6)."""
+    dv = v_pred - v
+    return np.stack(
+        [
+            (v - p.v_star) / p.v_star,
+            np.clip(dv / 5.0, -2.0, 2.0),
+            np.clip((ovm_velocity(h, p) - v) / 5.0, -2.0, 2.0),
+            (h + dv * p.dt - p.h_star) / p.h_star,
+            u / p.u_max,
+        ],
+        axis=-1,
+    )
+
+
+def neighbour_offsets(comm_range: int) -> np.ndarray:
+    """Token order: own (0), predecessors nearest first (-1, -2, ...), then followers (+1, +2, ...)."""
+    return np.array([0] + [-k for k in range(1, comm_range + 1)] + list(range(1, comm_range + 1)), dtype=np.intp)
+
+
+def assemble_tokens(own_rows: np.ndarray, published_rows: np.ndarray, comm_range: int) -> np.ndarray:
+    """Build every agent's token set, shape ``(..., N, 1 + 2 * comm_range, W + 1)``.
+
+    ``own_rows[..., i, :]`` is what vehicle i knows of itself, ``published_rows[..., j, :]`` what
+    vehicle j's neighbours receive from it; both start with the five features. Each token is
+    ``[5 features, presence flag, extra columns]``; neighbours beyond either end of the platoon
+    are zero tokens with flag 0.
+    """
+    n = own_rows.shape[-2]
+    offsets = neighbour_offsets(comm_range)
+    idx = np.arange(n)[:, None] + offsets[None, :]  # (N, tokens)
+    present = (idx >= 0) & (idx < n)
+    gathered = published_rows[..., np.clip(idx, 0, n - 1), :]  # (..., N, tokens, W)
+    gathered[..., 0, :] = own_rows
+    gathered = np.where(present[..., None], gathered, 0.0)
+    flag = np.broadcast_to(present[..., None].astype(gathered.dtype), gathered.shape[:-1] + (1,))
+    return np.concatenate([gathered[..., :N_FEATURES], flag, gathered[..., N_FEATURES:]], axis=-1)
+
+
+def push_pop_queue(queue: np.ndarray, steps: np.ndarray, command: np.ndarray):
+    """Advance per-vehicle FIFO action queues by one step (SPEC §7).
+
+    ``queue`` has shape ``(..., N, K, A)`` with ``K = max(steps)``; vehicle i uses the first
+    ``steps[i]`` slots (oldest first), the rest stay zero. The new ``command`` ``(..., N, A)``
+    enters at the back, the oldest is executed. With ``steps[i] == 0`` the command runs at once.
+    Returns ``(executed, new_queue)``.
+    """
+    pad = np.zeros(queue.shape[:-2] + (1, queue.shape[-1]), dtype=queue.dtype)
+    buf = np.concatenate([queue, pad], axis=-2)
+    n = queue.shape[-3]
+    buf[..., np.arange(n), steps, :] = command
+    return buf[..., 0, :], buf[..., 1:, :]
+
+
+def one_step_reward(h, v, v_lead, command, p: Preset) -> np.ndarray:
+    """Own reward of executing ``command`` now, the predecessor's speed held constant (SPEC §8)."""
+    h_next, v_next, u = step_dynamics(h, v, v_lead, v_lead, command, p)
+    return tracking_reward(h_next, v_next, u, p)
+
+
+def ovm_filter(h, v, v_lead, alpha, beta, u_hat, p: Preset):
+    """The OVM action filter (SPEC §8, paper eq. 14).
+
+    Returns ``(u_star, use_ovm)``: ``u* = u'(α, β)`` where ``R(u') >= R(û)``, else ``û``.
+    """
+    u_ovm = ovm_acceleration(h, v, v_lead, alpha, beta, p)
+    use_ovm = one_step_reward(h, v, v_lead, u_ovm, p) >= one_step_reward(h, v, v_lead, u_hat, p)
+    return np.where(use_ovm, u_ovm, u_hat), use_ovm
+
+
+def leader_profile(scenario: str, v_init: float, p: Preset) -> np.ndarray:
+    """Leader speed ``v0[0..T]`` (SPEC §4): constant v* (catchup) or a linear slow-down to v*."""
+    v0 = np.full(p.horizon + 1, p.v_star)
+    if scenario == "slowdown":
+        n = min(p.slowdown_steps, p.horizon + 1)
+        v0[:n] = np.linspace(v_init, p.v_star, p.slowdown_steps)[:n]
+    return v0
+
+
+def sample_initial_state(scenario: str, n: int, rng: np.random.Generator, p: Preset):
+    """Draw ``(headways (N,), velocities (N,), leader (T+1,))`` for a scenario (SPEC §4)."""
+    h = np.full(n, p.h_star)
+    if scenario == "catchup":
+        h[0] = rng.uniform(*p.catchup_gap_factor) * p.h_star
+        v = np.full(n, p.v_star)
+        return h, v, leader_profile(scenario, p.v_star, p)
+    v_init = rng.uniform(*p.slowdown_speed_factor) * p.v_star
+    return h, np.full(n, v_init), leader_profile(scenario, v_init, p)

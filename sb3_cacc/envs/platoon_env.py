@@ -1,0 +1,151 @@
+"""The PettingZoo parallel view of one platoon (SPEC §1-6).
+
+:class:`CACCParallelEnv` is the undelayed environment; delays and the OVM filter are added by
+the wrappers in :mod:`sb3_cacc.wrappers`, which put a stage on the same batched stack
+(:mod:`sb3_cacc.envs.pipeline`) with one platoon. Both go through :class:`PipelineParallelMixin`,
+the one place that translates the stack's arrays into PettingZoo's per-agent dicts.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from . import core
+from .config import PlatoonConfig
+from .pipeline import Pipeline, build_stack
+from .spaces import TokenBox, action_box
+
+
+def agent_names(n_vehicles: int) -> list[str]:
+    """``cav_0 … cav_{N-1}`` in platoon order; ``cav_0`` follows the leader."""
+    return [f"cav_{i}" for i in range(n_vehicles)]
+
+
+class PipelineParallelMixin:
+    """PettingZoo ``reset``/``step``/spaces for any env that holds a one-platoon :class:`Pipeline`.
+
+    The subclass sets ``pipeline`` and ``config``; agents live on the unwrapped env.
+    """
+
+    pipeline: Pipeline
+    config: PlatoonConfig
+
+    def _init_spaces(self) -> None:
+        pipe = self.pipeline
+        self._observation_space = TokenBox(pipe.n_tokens, pipe.token_dim, pipe.token_columns)
+        self._action_space = action_box(pipe.top.action_low, pipe.top.action_high)
+        self._state_space = spaces.Box(-np.inf, np.inf, (pipe.n_vehicles * (pipe.token_dim - 1),), np.float32)
+
+    def observation_space(self, agent: str) -> spaces.Space:
+        return self._observation_space
+
+    def action_space(self, agent: str) -> spaces.Space:
+        return self._action_space
+
+    @property
+    def state_space(self) -> spaces.Space:
+        return self._state_space
+
+    def state(self) -> np.ndarray:
+        """Global state for centralized training: every vehicle's own row, platoon order."""
+        return self.pipeline.global_state()[0]
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
+        env = self.unwrapped
+        if seed is not None:
+            self.pipeline.base.seed([seed])
+        self.pipeline.reset(options=options)
+        env.agents = list(env.possible_agents)
+        obs = self.pipeline.observations()[0]
+        return dict(zip(env.agents, obs)), {a: {} for a in env.agents}
+
+    def step(self, actions: dict[str, Any]):
+        env = self.unwrapped
+        agents = env.agents
+        if not agents:
+            raise ValueError("step() called on a finished episode; call reset() first")
+        missing = [a for a in agents if a not in actions]
+        if missing:
+            raise ValueError(f"actions are missing for agents {missing}; expected one for each of {agents}")
+        dim = self.pipeline.action_dim
+        try:
+            batch = np.array([np.asarray(actions[a], dtype=np.float64).reshape(dim) for a in agents])
+        except ValueError:
+            shapes = {a: np.shape(actions[a]) for a in agents}
+            raise ValueError(f"each action must have shape ({dim},), got {shapes}") from None
+        result = self.pipeline.step(batch[None])
+        obs = self.pipeline.observations()[0]
+        terminated, truncated = bool(result.terminated[0]), bool(result.truncated[0])
+        rewards = result.rewards[0].tolist()
+        info = result.info
+        headway, velocity = info["headway"][0].tolist(), info["velocity"][0].tolist()
+        accel, command = info["acceleration"][0].tolist(), info["command"][0].tolist()
+        branch = info.get("filter_ovm")
+        infos = {}
+        for i, a in enumerate(agents):
+            infos[a] = {"headway": headway[i], "velocity": velocity[i], "acceleration": accel[i],
+                        "command": command[i], "collision": terminated}
+            if branch is not None:
+                infos[a]["filter_branch"] = "ovm" if branch[0, i] else "policy"
+        out = (
+            dict(zip(agents, obs)),
+            dict(zip(agents, rewards)),
+            dict.fromkeys(agents, terminated),
+            dict.fromkeys(agents, truncated),
+            infos,
+        )
+        if terminated or truncated:
+            env.agents = []
+        return out
+
+    def render(self) -> str | None:
+        if getattr(self.unwrapped, "render_mode", None) != "ansi":
+            return None
+        base = self.pipeline.base
+        gaps = " ".join(f"{h:6.2f}" for h in base.h[0])
+        speeds = " ".join(f"{v:6.2f}" for v in base.v[0])
+        return f"t={int(base.t[0]):3d} gaps[m]: {gaps} | speeds[m/s]: {speeds}"
+
+
+class CACCParallelEnv(PipelineParallelMixin, ParallelEnv):
+    """A CACC platoon of ``N`` CAVs behind a virtual leader, as a PettingZoo parallel env.
+
+    Dynamics SPEC §2, reward §5 (paper eq. 8), observation tokens §6. Action per agent: the
+    acceleration command (m/s², ``Box(u_min, u_max, (1,))``, clipped as in §2). Observation per
+    agent: a flat vector of ``1 + 2 * comm_range`` equal-width tokens — own, predecessors
+    (nearest first), followers — each ``[v_state, vdiff, vhdiff, h_state, u_state, present,
+    extra...]``; the layout is on the observation space (:class:`~sb3_cacc.envs.spaces.TokenBox`).
+
+    The config's delay and filter settings are ignored here: build through
+    :func:`sb3_cacc.envs.parallel_env`, or wrap with :mod:`sb3_cacc.wrappers`.
+    """
+
+    metadata = {"name": "cacc_platoon_v0", "render_modes": ["ansi"], "is_parallelizable": True}
+
+    def __init__(self, config: PlatoonConfig, render_mode: str | None = None) -> None:
+        if render_mode not in (None, "ansi"):
+            raise ValueError(f"render_mode={render_mode!r} is not supported; allowed: None, 'ansi'")
+        import dataclasses
+
+        from .config import DelayConfig
+
+        zero = (0,) * config.n_vehicles
+        self.config = dataclasses.replace(config, delays=DelayConfig(zero, zero, zero), ovm_filter=False)
+        self.render_mode = render_mode
+        self.possible_agents = agent_names(config.n_vehicles)
+        self.agents: list[str] = []
+        self.pipeline = build_stack(self.config, n_platoons=1)
+        self._init_spaces()
+        self.pipeline.base.seed([None])
+        self.pipeline.reset()
+
+    @property
+    def unwrapped(self) -> "CACCParallelEnv":
+        return self
+
+
+__all__ = ["CACCParallelEnv", "PipelineParallelMixin", "agent_names", "core"]

@@ -1,0 +1,134 @@
+"""The batched SB3 view: ``P`` platoons of ``N`` agents as one ``VecEnv`` of ``P * N`` slots.
+
+Slot ``p * N + i`` is agent ``cav_i`` of platoon ``p`` (platoon-major). All platoons step in one
+call of the shared stack (:mod:`sb3_cacc.envs.pipeline`), numpy throughout. It does what SB3's
+``DummyVecEnv`` does and SuperSuit's wrapper does not: ``seed()`` works,
+``infos[k]["TimeLimit.truncated"]`` is set at the horizon, ``infos[k]["terminal_observation"]``
+on every episode end, each platoon resets on its own, and ``infos[k]["episode"]`` carries the
+agent's return and length as ``VecMonitor`` would.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
+
+from .config import PlatoonConfig
+from .pipeline import build_stack
+from .spaces import TokenBox, action_box
+
+
+class CACCVecEnv(VecEnv):
+    """``n_platoons`` CACC platoons with the delays and filter of ``config`` (SPEC §2-8).
+
+    Besides the SB3 interface it exposes ``n_agents`` (vehicles per platoon), ``n_platoons``,
+    ``config`` and ``last_info``: the arrays of the last step, shape ``(P, N)`` (``headway``,
+    ``velocity``, ``acceleration``, ``command`` and, with the filter, ``filter_ovm``) and ``(P,)``
+    (``collision``). Per-step ``infos`` dicts stay empty except at episode ends, so the hot
+    path builds no per-vehicle Python objects.
+    """
+
+    def __init__(self, config: PlatoonConfig, n_platoons: int = 16) -> None:
+        if isinstance(n_platoons, bool) or not isinstance(n_platoons, (int, np.integer)) or n_platoons < 1:
+            raise ValueError(f"n_platoons must be an integer >= 1, got {n_platoons!r}")
+        self.config = config
+        self.n_platoons, self.n_agents = int(n_platoons), config.n_vehicles
+        self.pipeline = build_stack(config, self.n_platoons)
+        pipe = self.pipeline
+        self.render_mode = None
+        observation_space = TokenBox(pipe.n_tokens, pipe.token_dim, pipe.token_columns)
+        super().__init__(self.n_platoons * self.n_agents, observation_space, action_box(pipe.top.action_low,
+                                                                                        pipe.top.action_high))
+        self._platoon_seeds: list[int | None] | None = None
+        self._actions: np.ndarray | None = None
+        self._returns = np.zeros(self.num_envs)
+        self._lengths = np.zeros(self.n_platoons, dtype=np.int64)
+        self.last_info: dict[str, np.ndarray] = {}
+
+    # -- seeding and reset --------------------------------------------------------------
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Platoon ``p`` draws its episodes from ``default_rng(seed + p)`` from the next ``reset()``.
+
+        This is the generator ``parallel_env().reset(seed=seed + p)`` uses, so platoon ``p`` replays
+        that env's episodes. Returns the seed of every slot (its platoon's).
+        """
+        if seed is None:
+            seed = int(np.random.SeedSequence().generate_state(1)[0])
+        self._platoon_seeds = [int(seed) + p for p in range(self.n_platoons)]
+        return [s for s in self._platoon_seeds for _ in range(self.n_agents)]
+
+    def reset(self) -> np.ndarray:
+        if self._platoon_seeds is not None:
+            self.pipeline.base.seed(self._platoon_seeds)
+            self._platoon_seeds = None
+        options = self._options[0] or None
+        self.pipeline.reset(options=options)
+        self._reset_options()
+        self._reset_seeds()
+        self._returns[:] = 0.0
+        self._lengths[:] = 0
+        return self.pipeline.observations().reshape(self.num_envs, -1)
+
+    # -- stepping -----------------------------------------------------------------------
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = actions
+
+    def step_wait(self) -> VecEnvStepReturn:
+        pipe, n = self.pipeline, self.n_agents
+        actions = np.asarray(self._actions)
+        if actions.size != self.num_envs * pipe.action_dim:
+            raise ValueError(f"actions have shape {actions.shape}, expected ({self.num_envs}, {pipe.action_dim})")
+        result = pipe.step(actions.reshape(self.n_platoons, n, pipe.action_dim))
+        self.last_info = result.info
+        rewards = result.rewards.reshape(-1)
+        self._returns += rewards
+        self._lengths += 1
+        done = result.terminated | result.truncated
+        obs = pipe.observations().reshape(self.num_envs, -1)
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        if done.any():
+            self._finish_episodes(done, result.truncated, obs, infos)
+            pipe.reset(done)
+            obs = pipe.observations().reshape(self.num_envs, -1)
+        return obs, rewards.astype(np.float32), np.repeat(done, n), infos
+
+    def _finish_episodes(self, done, truncated, obs, infos) -> None:
+        n = self.n_agents
+        for p in np.flatnonzero(done):
+            length, trunc = int(self._lengths[p]), bool(truncated[p])
+            for slot in range(p * n, (p + 1) * n):
+                infos[slot] = {
+                    "terminal_observation": obs[slot].copy(),
+                    "TimeLimit.truncated": trunc,
+                    "episode": {"r": float(self._returns[slot]), "l": length},
+                }
+            self._returns[p * n : (p + 1) * n] = 0.0
+            self._lengths[p] = 0
+
+    # -- the rest of the VecEnv interface -------------------------------------------------
+    def close(self) -> None:
+        pass
+
+    def _indices(self, indices: VecEnvIndices) -> Iterable[int]:
+        if indices is None:
+            return range(self.num_envs)
+        if isinstance(indices, int):
+            return [indices]
+        return indices
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        return [getattr(self, attr_name) for _ in self._indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
+        return [getattr(self, method_name)(*method_args, **method_kwargs) for _ in self._indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._indices(indices)]
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [None for _ in range(self.num_envs)]

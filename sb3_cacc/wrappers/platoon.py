@@ -1,0 +1,103 @@
+"""PettingZoo parallel wrappers for the MADA-MDP delays and the OVM filter (SPEC §7-8).
+
+Each wrapper puts one stage of :mod:`sb3_cacc.envs.pipeline` on top of the wrapped env's
+stack; the batched VecEnv builds the very same stack, so both views share one implementation.
+The canonical order (what the factories build) is
+``OVMFilter(ObservationDelay(ActionDelay(env)))``: the filtered command enters the queue.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Sequence
+
+import numpy as np
+from pettingzoo import ParallelEnv
+from pettingzoo.utils.wrappers import BaseParallelWrapper
+
+from ..envs.config import DelayConfig, DelaySpec, _check_range, delay_steps
+from ..envs.platoon_env import PipelineParallelMixin
+from ..envs.pipeline import (
+    ActionDelayStage,
+    ObservationDelayStage,
+    OVMFilterStage,
+    Pipeline,
+    Stage,
+)
+
+
+class _StageWrapper(PipelineParallelMixin, BaseParallelWrapper):
+    """Base of the wrappers: a new stage over the wrapped env's stack."""
+
+    def __init__(self, env: ParallelEnv, stage: Stage, **config_changes) -> None:
+        BaseParallelWrapper.__init__(self, env)
+        self.pipeline = Pipeline(stage, env.pipeline.comm_range)
+        self.config = dataclasses.replace(env.config, **config_changes)
+        self._init_spaces()
+        self.pipeline.reset(np.zeros(1, dtype=bool))  # initialise this stage's state, draw nothing
+
+    @staticmethod
+    def _inner_pipeline(env: ParallelEnv, what: str) -> Pipeline:
+        pipe = getattr(env, "pipeline", None)
+        if not isinstance(pipe, Pipeline):
+            raise ValueError(
+                f"{what} wraps sb3_cacc platoon envs (sb3_cacc.envs.parallel_env or its wrappers), got {env!r}"
+            )
+        return pipe
+
+
+class ActionDelay(_StageWrapper):
+    """Per-vehicle action delay ``k_i = floor(τ_i / dt)`` with a FIFO queue (SPEC §7, paper eq. 2).
+
+    :param env: an sb3_cacc platoon env
+    :param delay: seconds, one number or one per vehicle
+    :param delay_aware: append the pending commands (oldest first, ``/ u_max``) to each token;
+        ``False`` gives the delay-unaware baseline on the same delayed dynamics
+    """
+
+    def __init__(self, env: ParallelEnv, delay: DelaySpec = 0.5, delay_aware: bool = True,
+                 *, steps: Sequence[int] | None = None) -> None:
+        inner = self._inner_pipeline(env, "ActionDelay")
+        cfg = env.config
+        if steps is None:
+            steps = delay_steps("delay", delay, cfg.n_vehicles, cfg.preset)
+        stage = ActionDelayStage(inner.top, steps, delay_aware)
+        delays = dataclasses.replace(cfg.delays, action=tuple(int(s) for s in steps))
+        super().__init__(env, stage, delays=delays, delay_aware=bool(delay_aware))
+
+
+class ObservationDelay(_StageWrapper):
+    """Sensor delay (own features from ``t - d_i``) and V2V delay (a vehicle's broadcast reaches
+    its neighbours ``c_i`` steps late), SPEC §7.
+
+    :param sensor_delay: seconds, one number or one per vehicle
+    :param comm_delay: seconds, one number or one per (sending) vehicle
+    """
+
+    def __init__(self, env: ParallelEnv, sensor_delay: DelaySpec = 0.0, comm_delay: DelaySpec = 0.0,
+                 *, steps: tuple[Sequence[int], Sequence[int]] | None = None) -> None:
+        inner = self._inner_pipeline(env, "ObservationDelay")
+        cfg = env.config
+        if steps is None:
+            steps = (delay_steps("sensor_delay", sensor_delay, cfg.n_vehicles, cfg.preset),
+                     delay_steps("comm_delay", comm_delay, cfg.n_vehicles, cfg.preset))
+        sensor, comm = (tuple(int(s) for s in x) for x in steps)
+        stage = ObservationDelayStage(inner.top, sensor, comm)
+        delays = DelayConfig(cfg.delays.action, sensor, comm)
+        super().__init__(env, stage, delays=delays)
+
+
+class OVMFilter(_StageWrapper):
+    """The OVM action filter (SPEC §8, paper eq. 14): each agent's action becomes ``(α, β, û)``.
+
+    ``u* = u'(α, β)`` when its one-step reward is at least that of ``û``, else ``û``; ``u*`` is
+    what enters the delay queue. ``infos[agent]["command"]`` is ``u*`` and
+    ``infos[agent]["filter_branch"]`` is ``"ovm"`` or ``"policy"``.
+    """
+
+    def __init__(self, env: ParallelEnv, alpha_range: Sequence[float] = (0.0, 1.0),
+                 beta_range: Sequence[float] = (0.0, 1.0)) -> None:
+        inner = self._inner_pipeline(env, "OVMFilter")
+        alpha_range, beta_range = _check_range("alpha_range", alpha_range), _check_range("beta_range", beta_range)
+        stage = OVMFilterStage(inner.top, alpha_range, beta_range)
+        super().__init__(env, stage, ovm_filter=True, alpha_range=alpha_range, beta_range=beta_range)
