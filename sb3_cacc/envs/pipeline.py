@@ -120,6 +120,8 @@ class PlatoonBatch(Stage):
 
     def reset(self, mask: np.ndarray, options: dict[str, Any] | None = None) -> None:
         p = self.preset
+        # New arrays: the last step's info arrays must keep the terminal state.
+        self.h, self.v, self.u, self.leader = self.h.copy(), self.v.copy(), self.u.copy(), self.leader.copy()
         for k in np.flatnonzero(mask):
             h, v, leader = core.sample_initial_state(self.scenario, self.n_vehicles, self.rngs[k], p)
             if options:
