@@ -1,0 +1,18 @@
+# One front door for checks; CI (.ci/run) runs the same test command.
+PY ?= .venv/bin/python
+
+.PHONY: install test bench lint
+install:
+	python3 -m venv .venv
+	$(PY) -m pip install torch==2.13.0
+	$(PY) -m pip install -e ".[test]"
+
+test:
+	$(PY) -m pytest
+
+bench:
+	$(PY) scripts/bench_env.py
+	$(PY) scripts/bench_train.py
+
+lint:
+	$(PY) -m pyflakes sb3_cacc tests scripts tuning
