@@ -40,8 +40,9 @@ def _run_batch(policy, env, deterministic: bool, record: bool = False) -> dict[s
         if record:
             trace["leader"].append(env.pipeline.base.leader_speed().copy())
         actions, _ = policy.predict(obs, deterministic=deterministic)
-        obs, rewards, dones, _ = env.step(actions)
+        obs, _, dones, _ = env.step(actions)
         info = env.last_info
+        rewards = info["reward"]
         h, v, u = info["headway"], info["velocity"], info["acceleration"]
         if record:
             for key in ("headway", "velocity", "acceleration", "command"):

@@ -25,7 +25,8 @@ class CACCVecEnv(VecEnv):
 
     Besides the SB3 interface it exposes ``n_agents`` (vehicles per platoon), ``n_platoons``,
     ``config`` and ``last_info``: the arrays of the last step, shape ``(P, N)`` (``headway``,
-    ``velocity``, ``acceleration``, ``command`` and, with the filter, ``filter_ovm``) and ``(P,)``
+    ``velocity``, ``acceleration``, ``command``, ``reward`` (float64) and, with the filter,
+    ``filter_ovm``) and ``(P,)``
     (``collision``). Per-step ``infos`` dicts stay empty except at episode ends, so the hot
     path builds no per-vehicle Python objects.
     """
@@ -63,8 +64,13 @@ class CACCVecEnv(VecEnv):
         if self._platoon_seeds is not None:
             self.pipeline.base.seed(self._platoon_seeds)
             self._platoon_seeds = None
-        options = self._options[0] or None
-        self.pipeline.reset(options=options)
+        # SB3 keeps one options dict per slot; platoon p takes the one of its first slot p * N.
+        options = [self._options[p * self.n_agents] or None for p in range(self.n_platoons)]
+        if all(o is options[0] for o in options):
+            self.pipeline.reset(options=options[0])
+        else:
+            for p, o in enumerate(options):
+                self.pipeline.reset(np.arange(self.n_platoons) == p, options=o)
         self._reset_options()
         self._reset_seeds()
         self._returns[:] = 0.0
@@ -81,7 +87,7 @@ class CACCVecEnv(VecEnv):
         if actions.size != self.num_envs * pipe.action_dim:
             raise ValueError(f"actions have shape {actions.shape}, expected ({self.num_envs}, {pipe.action_dim})")
         result = pipe.step(actions.reshape(self.n_platoons, n, pipe.action_dim))
-        self.last_info = result.info
+        self.last_info = dict(result.info, reward=result.rewards)  # float64 rewards for exact metrics
         rewards = result.rewards.reshape(-1)
         self._returns += rewards
         self._lengths += 1
