@@ -32,7 +32,8 @@ def ovm_acceleration(h, v, v_lead, alpha, beta, p: Preset) -> np.ndarray:
 
 def speed_update(v, command, p: Preset):
     """``v[t+1] = clip(v + clip(c, u_min, u_max) dt, 0, v_max)`` and the applied ``u = Δv / dt`` (SPEC §2)."""
-    v_next = np.clip(v + np.clip(command, p.u_min, p.u_max) * p.dt, 0.0, p.v_max)
+    # min/max rather than np.clip: the same numbers with far less call overhead on small arrays.
+    v_next = np.minimum(np.maximum(v + np.minimum(np.maximum(command, p.u_min), p.u_max) * p.dt, 0.0), p.v_max)
     return v_next, (v_next - v) / p.dt
 
 
@@ -93,16 +94,13 @@ def predecessor_speeds(v, v_lead):
 def vehicle_features(h, v, u, v_pred, p: Preset) -> np.ndarray:
     """The five features of every vehicle, shape ``(..., N, 5)`` (SPEC §6)."""
     dv = v_pred - v
-    return np.stack(
-        [
-            (v - p.v_star) / p.v_star,
-            np.clip(dv / 5.0, -2.0, 2.0),
-            np.clip((ovm_velocity(h, p) - v) / 5.0, -2.0, 2.0),
-            (h + dv * p.dt - p.h_star) / p.h_star,
-            u / p.u_max,
-        ],
-        axis=-1,
-    )
+    out = np.empty(np.shape(v) + (N_FEATURES,))
+    np.divide(v - p.v_star, p.v_star, out=out[..., 0])
+    np.minimum(np.maximum(dv / 5.0, -2.0), 2.0, out=out[..., 1])
+    np.minimum(np.maximum((ovm_velocity(h, p) - v) / 5.0, -2.0), 2.0, out=out[..., 2])
+    np.divide(h + dv * p.dt - p.h_star, p.h_star, out=out[..., 3])
+    np.divide(u, p.u_max, out=out[..., 4])
+    return out
 
 
 def neighbour_offsets(comm_range: int) -> np.ndarray:
@@ -110,23 +108,28 @@ def neighbour_offsets(comm_range: int) -> np.ndarray:
     return np.array([0] + [-k for k in range(1, comm_range + 1)] + list(range(1, comm_range + 1)), dtype=np.intp)
 
 
-def assemble_tokens(own_rows: np.ndarray, published_rows: np.ndarray, comm_range: int) -> np.ndarray:
+def assemble_tokens(own_rows: np.ndarray, published_rows: np.ndarray, comm_range: int, dtype=None) -> np.ndarray:
     """Build every agent's token set, shape ``(..., N, 1 + 2 * comm_range, W + 1)``.
 
     ``own_rows[..., i, :]`` is what vehicle i knows of itself, ``published_rows[..., j, :]`` what
     vehicle j's neighbours receive from it; both start with the five features. Each token is
     ``[5 features, presence flag, extra columns]``; neighbours beyond either end of the platoon
-    are zero tokens with flag 0.
+    are zero tokens with flag 0. ``dtype`` (default: that of the rows) is the output's.
     """
-    n = own_rows.shape[-2]
-    offsets = neighbour_offsets(comm_range)
-    idx = np.arange(n)[:, None] + offsets[None, :]  # (N, tokens)
-    present = (idx >= 0) & (idx < n)
-    gathered = published_rows[..., np.clip(idx, 0, n - 1), :]  # (..., N, tokens, W)
-    gathered[..., 0, :] = own_rows
-    gathered = np.where(present[..., None], gathered, 0.0)
-    flag = np.broadcast_to(present[..., None].astype(gathered.dtype), gathered.shape[:-1] + (1,))
-    return np.concatenate([gathered[..., :N_FEATURES], flag, gathered[..., N_FEATURES:]], axis=-1)
+    n, width = own_rows.shape[-2], own_rows.shape[-1]
+    offsets = [0] + [-k for k in range(1, comm_range + 1)] + list(range(1, comm_range + 1))  # neighbour_offsets
+    out = np.zeros(own_rows.shape[:-1] + (len(offsets), width + 1), dtype=dtype or own_rows.dtype)
+    # One slice copy per token position (not per vehicle): token j of vehicle i is vehicle i + offset_j.
+    for j, k in enumerate(offsets):
+        if abs(k) >= n:  # beyond both ends for every vehicle: stays a zero token
+            continue
+        dst = slice(max(-k, 0), n - max(k, 0))  # the vehicles i with 0 <= i + k < n ...
+        src = slice(max(k, 0), n + min(k, 0))  # ... and their neighbours i + k
+        rows = own_rows if k == 0 else published_rows
+        out[..., dst, j, :N_FEATURES] = rows[..., src, :N_FEATURES]
+        out[..., dst, j, N_FEATURES] = 1.0
+        out[..., dst, j, N_FEATURES + 1 :] = rows[..., src, N_FEATURES:]
+    return out
 
 
 def push_pop_queue(queue: np.ndarray, steps: np.ndarray, command: np.ndarray):

@@ -14,6 +14,7 @@ an action queue, an observation history) and calls :mod:`sb3_cacc.envs.core` for
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -134,8 +135,8 @@ class PlatoonBatch(Stage):
     def _apply_options(self, options: dict[str, Any], h, v, leader):
         allowed = {"headways": self.n_vehicles, "velocities": self.n_vehicles, "leader_velocities": len(leader)}
         unknown = sorted(set(options) - set(allowed))
-        if unknown:
-            raise ValueError(f"unknown reset option(s) {unknown}; allowed: {sorted(allowed)}")
+        if unknown:  # a warning, not an error: PettingZoo's API tests reset with options={"options": 1}
+            warnings.warn(f"ignoring unknown reset option(s) {unknown}; known: {sorted(allowed)}", stacklevel=4)
         out = {"headways": h, "velocities": v, "leader_velocities": leader}
         for key, length in allowed.items():
             if options.get(key) is None:
@@ -198,6 +199,7 @@ class ActionDelayStage(Stage):
         self.k_max = int(self.steps.max(initial=0))
         self.queue = np.zeros((base.n_platoons, base.n_vehicles, self.k_max, 1))
         self._scale = 1.0 / base.preset.u_max
+        self._cache: tuple[np.ndarray, np.ndarray] | None = None  # (inner rows, rows with pending)
 
     @property
     def extra_columns(self) -> tuple[str, ...]:
@@ -207,9 +209,11 @@ class ActionDelayStage(Stage):
     def reset(self, mask: np.ndarray, options: dict[str, Any] | None = None) -> None:
         self.inner.reset(mask, options)
         self.queue[mask] = 0.0
+        self._cache = None
 
     def step(self, actions: np.ndarray) -> StepResult:
         executed, self.queue = core.push_pop_queue(self.queue, self.steps, actions)
+        self._cache = None
         result = self.inner.step(executed)
         result.info["command"] = actions[..., 0]  # the command that entered the queue
         return result
@@ -217,7 +221,11 @@ class ActionDelayStage(Stage):
     def _with_pending(self, rows: np.ndarray) -> np.ndarray:
         if not self.aware or self.k_max == 0:
             return rows
-        return np.concatenate([rows, self.queue[..., 0] * self._scale], axis=-1)
+        if self._cache is not None and self._cache[0] is rows:  # own and published rows are often one array
+            return self._cache[1]
+        out = np.concatenate([rows, self.queue[..., 0] * self._scale], axis=-1)
+        self._cache = (rows, out)
+        return out
 
     def own_rows(self) -> np.ndarray:
         return self._with_pending(self.inner.own_rows())
@@ -340,8 +348,8 @@ class Pipeline:
 
     def observations(self) -> np.ndarray:
         """``(P, N, obs_dim)`` float32 observations of every agent."""
-        tokens = core.assemble_tokens(self.top.own_rows(), self.top.published_rows(), self.comm_range)
-        return tokens.reshape(self.n_platoons, self.n_vehicles, self.obs_dim).astype(np.float32)
+        tokens = core.assemble_tokens(self.top.own_rows(), self.top.published_rows(), self.comm_range, np.float32)
+        return tokens.reshape(self.n_platoons, self.n_vehicles, self.obs_dim)
 
     def global_state(self) -> np.ndarray:
         """``(P, N * W)``: every vehicle's own row, for centralized critics."""

@@ -72,11 +72,16 @@ class PipelineParallelMixin:
         if missing:
             raise ValueError(f"actions are missing for agents {missing}; expected one for each of {agents}")
         dim = self.pipeline.action_dim
-        try:
-            batch = np.array([np.asarray(actions[a], dtype=np.float64).reshape(dim) for a in agents])
-        except ValueError:
-            shapes = {a: np.shape(actions[a]) for a in agents}
-            raise ValueError(f"each action must have shape ({dim},), got {shapes}") from None
+        try:  # fast path: every action already has shape (dim,)
+            batch = np.array([actions[a] for a in agents], dtype=np.float64)
+        except (ValueError, TypeError):
+            batch = None
+        if batch is None or batch.shape != (len(agents), dim):
+            try:
+                batch = np.array([np.asarray(actions[a], dtype=np.float64).reshape(dim) for a in agents])
+            except (ValueError, TypeError):
+                shapes = {a: np.shape(actions[a]) for a in agents}
+                raise ValueError(f"each action must have shape ({dim},), got {shapes}") from None
         result = self.pipeline.step(batch[None])
         obs = self.pipeline.observations()[0]
         terminated, truncated = bool(result.terminated[0]), bool(result.truncated[0])
@@ -85,12 +90,11 @@ class PipelineParallelMixin:
         headway, velocity = info["headway"][0].tolist(), info["velocity"][0].tolist()
         accel, command = info["acceleration"][0].tolist(), info["command"][0].tolist()
         branch = info.get("filter_ovm")
-        infos = {}
-        for i, a in enumerate(agents):
-            infos[a] = {"headway": headway[i], "velocity": velocity[i], "acceleration": accel[i],
-                        "command": command[i], "collision": terminated}
-            if branch is not None:
-                infos[a]["filter_branch"] = "ovm" if branch[0, i] else "policy"
+        infos = {a: {"headway": h, "velocity": v, "acceleration": u, "command": c, "collision": terminated}
+                 for a, h, v, u, c in zip(agents, headway, velocity, accel, command)}
+        if branch is not None:
+            for a, b in zip(agents, branch[0].tolist()):
+                infos[a]["filter_branch"] = "ovm" if b else "policy"
         out = (
             dict(zip(agents, obs)),
             dict(zip(agents, rewards)),

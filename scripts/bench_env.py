@@ -1,0 +1,107 @@
+"""Throughput of the platoon environments against the per-vehicle loop yardstick.
+
+Prints a markdown table of platoon-steps per second (one platoon-step = every vehicle of one
+platoon advancing by ``dt``) for the PettingZoo env and the batched VecEnv, each next to
+``loop_env.platoon_steps_per_second()`` of ``shared/bench/loop_env.py`` measured in the same
+run, as a ratio. Required (issue 2): PettingZoo env >= 1x, VecEnv at 256 platoons >= 50x,
+VecEnv at 256 platoons with delay 0.5 s and the OVM filter >= 30x.
+
+    python scripts/bench_env.py [--steps 2000] [--repeats 3]
+
+Fixed seeds; the best of ``--repeats`` timings is reported for every row (yardstick included).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+sys.path.insert(0, str(SHARED / "bench"))
+
+import loop_env  # noqa: E402
+
+from sb3_cacc.envs import make_vec_env, parallel_env  # noqa: E402
+
+N_VEHICLES = 8
+
+
+def yardstick(repeats: int) -> float:
+    return max(loop_env.platoon_steps_per_second(n=N_VEHICLES) for _ in range(repeats))
+
+
+def pz_steps_per_second(steps: int, repeats: int) -> float:
+    """One platoon, dict actions, a constant command (the yardstick's work: one env step per call)."""
+    env = parallel_env(scenario="catchup", n_vehicles=N_VEHICLES, preset="chu2020", delay=0.0)
+    actions = {a: np.array([0.5], dtype=np.float32) for a in env.possible_agents}
+    best = 0.0
+    for r in range(repeats):
+        env.reset(seed=r)
+        elapsed = 0.0
+        for _ in range(steps):
+            t0 = time.perf_counter()
+            _, _, term, trunc, _ = env.step(actions)
+            elapsed += time.perf_counter() - t0
+            if term["cav_0"] or trunc["cav_0"]:
+                env.reset()
+        best = max(best, steps / elapsed)
+    return best
+
+
+def vec_steps_per_second(n_platoons: int, steps: int, repeats: int, **kwargs) -> float:
+    """``n_platoons`` platoons in one VecEnv; each call advances every platoon by one step."""
+    env = make_vec_env(n_platoons=n_platoons, seed=0, n_vehicles=N_VEHICLES, **kwargs)
+    action = np.broadcast_to(np.asarray(env.action_space.high) * 0.2, (env.num_envs,) + env.action_space.shape)
+    action = np.ascontiguousarray(action, dtype=np.float32)
+    env.reset()
+    for _ in range(10):  # warm-up
+        env.step(action)
+    best = 0.0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            env.step(action)
+        best = max(best, steps * n_platoons / (time.perf_counter() - t0))
+    return best
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=2000, help="env steps per timing")
+    parser.add_argument("--repeats", type=int, default=3, help="timings per row (best is kept)")
+    args = parser.parse_args(argv)
+    base = yardstick(args.repeats)
+    plain = dict(preset="chu2020", scenario="catchup", delay=0.0)
+    rows: list[tuple[str, float, float | None]] = [
+        ("loop_env yardstick (1 platoon, N=8)", base, None),
+        ("parallel_env (1 platoon, dict actions)", pz_steps_per_second(args.steps, args.repeats), 1.0),
+    ]
+    for p in (1, 16, 64, 256):
+        steps = max(args.steps // max(p // 16, 1), 100)
+        rows.append((f"make_vec_env n_platoons={p}", vec_steps_per_second(p, steps, args.repeats, **plain),
+                     50.0 if p == 256 else None))
+    steps = max(args.steps // 16, 100)
+    rows.append(("make_vec_env n_platoons=256, delay=0.5, ovm_filter",
+                 vec_steps_per_second(256, steps, args.repeats, preset="liu2024", scenario="catchup", delay=0.5,
+                                      ovm_filter=True), 30.0))
+    print(f"N = {N_VEHICLES} vehicles per platoon; numpy {np.__version__}; best of {args.repeats}\n")
+    print("| setting | platoon-steps/s | × yardstick | required |")
+    print("|---|---:|---:|---:|")
+    failed = []
+    for name, rate, need in rows:
+        ratio = rate / base
+        mark = "" if need is None else (f"≥ {need:g}× ✓" if ratio >= need else f"≥ {need:g}× ✗")
+        if need is not None and ratio < need:
+            failed.append(name)
+        print(f"| {name} | {rate:,.0f} | {ratio:.1f}× | {mark} |")
+    if failed:
+        print(f"\nbelow requirement: {', '.join(failed)}")
+        sys.exit(1)
+
+
+if __name__ == "__main__":
+    main()
