@@ -1,0 +1,46 @@
+# MADDPG baseline (SPEC §9): centralized DDPG-style critic (policy_delay 1, no target
+# smoothing), MLP actor, on the same delayed environment without the action buffer in the
+# observation and without the OVM filter. Every step count is in platoon steps.
+algo: maddpg
+timesteps: 1000000        # platoon steps (paper: 1M)
+seed: 0
+n_platoons: 8             # platoons simulated side by side
+eval_freq: 50000          # platoon steps between evaluations (0 = off)
+eval_episodes: 10
+eval_seed: 1000000
+checkpoint_freq: 100000   # platoon steps between checkpoints (0 = only at the end)
+final_eval_episodes: 50
+env:
+  scenario: catchup
+  n_vehicles: 8
+  preset: liu2024
+  delay: null             # null = the preset's tau (0.5 s for liu2024)
+  sensor_delay: 0.0
+  comm_delay: 0.0
+  delay_aware: false
+  ovm_filter: false
+  alpha_range: [0.0, 1.0]
+  beta_range: [0.0, 1.0]
+  reward_shaping: null    # null = the preset's (off for liu2024)
+  comm_range: 1
+  overrides: {}           # Preset fields: w1, w2, w3, reward_scale, horizon, ...
+learner:
+  policy: MlpPolicy
+  learning_rate: 5.0e-4         # actor (paper)
+  critic_learning_rate: 2.5e-4  # critic (paper)
+  buffer_size: 1000000
+  learning_starts: 10000
+  batch_size: 256
+  gamma: 0.99
+  tau: 0.005
+  noise_type: normal
+  noise_std: 0.1
+  policy_delay: 1
+  target_policy_noise: 0.0
+  target_noise_clip: 0.5
+  train_freq: 1
+  gradient_steps: 1
+  net_arch: [64, 64]
+  share_parameters: true
+  policy_kwargs: {}
+  device: auto

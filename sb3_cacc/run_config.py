@@ -1,0 +1,509 @@
+"""Typed training configuration: YAML files load into these dataclasses (no ``eval()``).
+
+Every algorithm has a default file shipped with the package, ``sb3_cacc/configs/{algo}.yaml``,
+holding the *complete* configuration. :func:`load_train_config` starts from it, merges a user
+file (any subset of the same keys) over it, then applies dotted ``key=value`` overrides::
+
+    cfg = load_train_config("damarl", "my.yml", {"env.n_vehicles": "3", "learner.batch_size": "64"})
+
+Dotted-key convention (the same for ``--set`` on the command line and for the tuner):
+
+- ``timesteps``, ``seed``, ``n_platoons``, ... : top-level :class:`TrainConfig` fields;
+- ``env.<field>``: an :class:`EnvSettings` field (``env.scenario=slowdown``, ``env.delay=0.5,0.3``);
+- ``env.overrides.<preset field>``: a :class:`~sb3_cacc.envs.config.Preset` field
+  (``env.overrides.w3=-0.5``, ``env.overrides.horizon=100``). This is the canonical spelling;
+  ``env.<preset field>`` is accepted as a shorthand and stored under ``env.overrides``;
+- ``learner.<field>``: a :class:`LearnerConfig` field (``learner.net_arch=[64,64]``);
+  ``learner.policy_kwargs.<key>`` sets one entry of the free-form ``policy_kwargs`` mapping.
+
+Values given as strings are parsed as YAML (``"64"`` → 64, ``"[16]"`` → [16], ``"null"`` →
+None, ``"true"`` → True); other values are used as they are. An unknown key raises
+:class:`ValueError` naming the closest valid keys; a value of the wrong type raises
+:class:`ValueError` naming the key and the expected type.
+
+All step counts in :class:`TrainConfig` and :class:`LearnerConfig` (``timesteps``,
+``eval_freq``, ``checkpoint_freq``, ``learning_starts``, ``buffer_size``) are **platoon steps**:
+one step of one platoon, all its vehicles together (the paper's "1M steps"), however many agents
+and platoons there are. ``train_freq`` and ``gradient_steps`` keep SB3's meaning (calls of the
+VecEnv's ``step``, gradient steps per rollout).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import types
+import typing
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Union
+
+import yaml
+
+from .envs.config import PRESETS, SCENARIOS, Preset, resolve_config
+
+ALGOS: tuple[str, ...] = ("damarl", "maddpg", "td3")
+"""``damarl`` = MATD3 + attention policy + delay-aware observations + OVM filter;
+``maddpg`` = MADDPG (centralized DDPG critic, MLP actor) on the delayed env without the action
+buffer or the filter; ``td3`` = plain SB3 TD3 with one policy for every agent slot."""
+
+NOISE_TYPES: tuple[str, ...] = ("normal", "ornstein-uhlenbeck", "none")
+PRESET_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Preset) if f.name != "name")
+
+Delay = Union[float, list[float], None]
+
+
+@dataclass
+class EnvSettings:
+    """The environment a run trains on: the keywords of :func:`sb3_cacc.envs.make_vec_env`."""
+
+    scenario: str = "catchup"
+    """``catchup`` or ``slowdown`` (SPEC §4)."""
+    n_vehicles: int = 8
+    """Controlled vehicles (agents) per platoon."""
+    preset: str = "liu2024"
+    """``liu2024`` (the paper) or ``chu2020`` (Chu et al.'s code)."""
+    delay: Delay = None
+    """Action delay τ in seconds, one number or one per vehicle; ``None`` = the preset's (0.5 s / 0)."""
+    sensor_delay: Delay = 0.0
+    """Sensor delay in seconds (own features), scalar or per vehicle."""
+    comm_delay: Delay = 0.0
+    """V2V communication delay in seconds (neighbour tokens), scalar or per vehicle."""
+    delay_aware: bool = True
+    """Put each vehicle's pending commands into its observation token (SPEC §7)."""
+    ovm_filter: bool = False
+    """Actions are ``(α, β, û)`` through the OVM filter (SPEC §8)."""
+    alpha_range: tuple[float, float] = (0.0, 1.0)
+    """Range of the OVM gain α the filter's action maps to."""
+    beta_range: tuple[float, float] = (0.0, 1.0)
+    """Range of the OVM gain β the filter's action maps to."""
+    reward_shaping: Union[bool, None] = None
+    """Training-only safety shaping; ``None`` = the preset's (off for liu2024)."""
+    comm_range: int = 1
+    """Neighbours on each side whose tokens an agent receives."""
+    overrides: dict[str, Any] = field(default_factory=dict)
+    """Preset fields to override (``w1``, ``w2``, ``w3``, ``reward_scale``, ``horizon``, ...)."""
+
+    def env_kwargs(self) -> dict[str, Any]:
+        """Keywords for :func:`sb3_cacc.envs.make_vec_env` / :func:`sb3_cacc.evaluation.evaluate`."""
+        kwargs = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "overrides"}
+        for key in ("alpha_range", "beta_range"):
+            kwargs[key] = tuple(kwargs[key])
+        kwargs.update(self.overrides)
+        return kwargs
+
+    def validate(self) -> None:
+        """Raise ValueError (one line, naming the setting) if the environment cannot be built."""
+        resolve_config(**self.env_kwargs())
+
+    @classmethod
+    def from_platoon_config(cls, config: dict[str, Any]) -> "EnvSettings":
+        """Settings that rebuild the env described by ``PlatoonConfig.to_dict()`` (a model's metadata).
+
+        The preset is stored by name plus the fields that differ from the named preset; delays
+        come back in seconds, as one number when every vehicle has the same.
+        """
+        preset_dict = dict(config["preset"])
+        name = preset_dict.pop("name")
+        base = PRESETS.get(name, Preset(name=name))
+        overrides = {}
+        for key, value in preset_dict.items():
+            if key in PRESET_FIELDS and _plain(getattr(base, key)) != _plain(value):
+                overrides[key] = tuple(value) if isinstance(value, list) else value
+        dt = float(preset_dict.get("dt", base.dt))
+        delays = config.get("delays", {})
+
+        def seconds(steps: Any) -> Delay:
+            steps = list(steps or [0])
+            values = [round(s * dt, 10) for s in steps]
+            return values[0] if len(set(values)) == 1 else values
+
+        return cls(
+            scenario=config["scenario"], n_vehicles=int(config["n_vehicles"]), preset=name,
+            delay=seconds(delays.get("action")), sensor_delay=seconds(delays.get("sensor")),
+            comm_delay=seconds(delays.get("comm")), delay_aware=bool(config.get("delay_aware", True)),
+            ovm_filter=bool(config.get("ovm_filter", False)),
+            alpha_range=tuple(config.get("alpha_range", (0.0, 1.0))),
+            beta_range=tuple(config.get("beta_range", (0.0, 1.0))),
+            reward_shaping=config.get("reward_shaping"), comm_range=int(config.get("comm_range", 1)),
+            overrides=overrides,
+        )
+
+
+@dataclass
+class LearnerConfig:
+    """Hyperparameters of the learner (TD3-family). Step counts are platoon steps."""
+
+    policy: str = "MlpPolicy"
+    """Policy class name (``MlpPolicy`` for td3; the MATD3 policy for damarl/maddpg)."""
+    learning_rate: float = 5e-4
+    """Actor learning rate (paper: 5e-4). For ``td3`` the one rate of both networks."""
+    critic_learning_rate: Union[float, None] = 2.5e-4
+    """Critic learning rate (paper: 2.5e-4); ``None`` = ``learning_rate``. ``td3`` needs ``None``."""
+    buffer_size: int = 1_000_000
+    """Replay buffer capacity in platoon steps (each holds every agent's transition)."""
+    learning_starts: int = 10_000
+    """Platoon steps of uniform random actions before learning starts."""
+    batch_size: int = 256
+    """Minibatch size (transitions; for the multi-agent learners, platoon transitions)."""
+    gamma: float = 0.99
+    """Discount factor (paper: 0.99)."""
+    tau: float = 0.005
+    """Polyak coefficient of the target networks."""
+    noise_type: str = "normal"
+    """Exploration noise: ``normal``, ``ornstein-uhlenbeck`` or ``none``."""
+    noise_std: float = 0.1
+    """Exploration noise std as a fraction of each action's half-range."""
+    policy_delay: int = 2
+    """Critic updates per actor update (TD3; 1 for DDPG-style)."""
+    target_policy_noise: float = 0.2
+    """Std of the target policy smoothing noise (TD3; 0 disables it)."""
+    target_noise_clip: float = 0.5
+    """Clip of the target policy smoothing noise."""
+    train_freq: int = 1
+    """Update the model every ``train_freq`` calls of the VecEnv's ``step`` (SB3's meaning)."""
+    gradient_steps: int = 1
+    """Gradient steps per update (SB3's meaning; -1 = as many as steps collected)."""
+    net_arch: list[int] = field(default_factory=lambda: [400, 300])
+    """Hidden layers of the actor and critic MLPs (td3, maddpg) or of the decoder (damarl)."""
+    share_parameters: bool = True
+    """One actor for every agent (the shared policy); false = one set per agent (multi-agent only)."""
+    policy_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Extra keywords for the policy class (plain YAML values only)."""
+    device: str = "auto"
+    """Torch device: ``auto``, ``cpu``, ``cuda``."""
+
+
+@dataclass
+class TrainConfig:
+    """One training run, completely: what ``config.yml`` of a run folder holds."""
+
+    algo: str = "damarl"
+    """``damarl``, ``maddpg`` or ``td3`` (see :data:`ALGOS`)."""
+    env: EnvSettings = field(default_factory=EnvSettings)
+    """The training environment."""
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
+    """The learner's hyperparameters."""
+    timesteps: int = 1_000_000
+    """Training length in platoon steps (paper: 1M)."""
+    seed: int = 0
+    """Seed of the model, the exploration noise and the training platoons (platoon p: seed + p)."""
+    n_platoons: int = 8
+    """Platoons simulated side by side during training."""
+    eval_freq: int = 50_000
+    """Evaluate every this many platoon steps (0 = never during training)."""
+    eval_episodes: int = 10
+    """Episodes per periodic evaluation."""
+    eval_seed: int = 1_000_000
+    """Seed of the evaluation episodes (episode e uses eval_seed + e; disjoint from training)."""
+    checkpoint_freq: int = 100_000
+    """Save a checkpoint (model + replay buffer) every this many platoon steps (0 = only at the end)."""
+    final_eval_episodes: int = 50
+    """Episodes of the final evaluation written to ``final_eval.json`` (0 = skip)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain YAML/JSON-able dict (tuples become lists)."""
+        return _plain(dataclasses.asdict(self))
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
+        """Build and validate a config from a complete or partial dict (missing keys: dataclass defaults)."""
+        cfg = _build(cls, data, "")
+        cfg.validate()
+        return cfg
+
+    def validate(self) -> None:
+        """Raise ValueError with a one-line message for any invalid setting."""
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo={self.algo!r} is not known; allowed values: {', '.join(ALGOS)}")
+        self.env.validate()
+        for name in ("timesteps", "n_platoons"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("eval_freq", "eval_episodes", "checkpoint_freq", "final_eval_episodes"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.eval_freq and not self.eval_episodes:
+            raise ValueError("eval_episodes must be >= 1 when eval_freq > 0")
+        lr = self.learner
+        if lr.noise_type not in NOISE_TYPES:
+            raise ValueError(f"learner.noise_type={lr.noise_type!r} is not known; allowed: {', '.join(NOISE_TYPES)}")
+        for name in ("learning_rate", "batch_size", "buffer_size", "train_freq", "policy_delay"):
+            if getattr(lr, name) <= 0:
+                raise ValueError(f"learner.{name} must be > 0, got {getattr(lr, name)}")
+        if lr.critic_learning_rate is not None and lr.critic_learning_rate <= 0:
+            raise ValueError(f"learner.critic_learning_rate must be > 0, got {lr.critic_learning_rate}")
+        if not 0.0 <= lr.gamma <= 1.0 or not 0.0 < lr.tau <= 1.0:
+            raise ValueError(f"need 0 <= learner.gamma <= 1 and 0 < learner.tau <= 1, got {lr.gamma}, {lr.tau}")
+        if lr.learning_starts < 0 or lr.noise_std < 0 or lr.gradient_steps < -1 or lr.gradient_steps == 0:
+            raise ValueError("learner.learning_starts and noise_std must be >= 0, gradient_steps >= 1 or -1")
+        if self.algo == "td3":
+            if lr.critic_learning_rate not in (None, lr.learning_rate):
+                raise ValueError("td3 has one learning rate for actor and critic: set learner.critic_learning_rate=null")
+            if not lr.share_parameters:
+                raise ValueError("td3 always shares one policy across agents: learner.share_parameters must be true")
+
+
+_SHORTHAND = frozenset(PRESET_FIELDS) - {f.name for f in dataclasses.fields(EnvSettings)}
+"""Preset fields that ``env.<field>`` may name directly (``delay`` and ``reward_shaping`` are
+:class:`EnvSettings` fields themselves)."""
+
+
+# -- loading -----------------------------------------------------------------------------
+
+def default_config_path(algo: str) -> Path:
+    """The shipped default YAML of ``algo`` (``sb3_cacc/configs/{algo}.yaml``)."""
+    if algo not in ALGOS:
+        raise ValueError(f"algo={algo!r} is not known; allowed values: {', '.join(ALGOS)}")
+    return Path(str(resources.files("sb3_cacc").joinpath("configs", f"{algo}.yaml")))
+
+
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    """A YAML mapping from ``path`` (safe loader); ValueError/FileNotFoundError with one line otherwise."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"config file not found: {path}")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" (line {mark.line + 1})" if mark is not None else ""
+        raise ValueError(f"{path} is not valid YAML{where}: {getattr(exc, 'problem', exc)}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ValueError(f"{path} must hold a YAML mapping of config keys, got {type(data).__name__}")
+    return data
+
+
+def load_train_config(algo: str, config_file: str | Path | None = None,
+                      overrides: dict[str, Any] | None = None) -> TrainConfig:
+    """The resolved :class:`TrainConfig` of ``algo``: shipped default < ``config_file`` < ``overrides``.
+
+    :param algo: ``damarl``, ``maddpg`` or ``td3``; picks ``sb3_cacc/configs/{algo}.yaml``.
+    :param config_file: optional YAML with any subset of the keys (nested like ``config.yml``);
+        an ``algo`` key in it must agree with ``algo``.
+    :param overrides: dotted keys to values (see the module docstring), e.g.
+        ``{"env.n_vehicles": "3", "learner.batch_size": 64, "env.overrides.w3": "-0.5"}``;
+        string values are parsed as YAML.
+    :raises ValueError: unknown algo, unknown key (with close matches), wrong type, invalid value.
+    :raises FileNotFoundError: ``config_file`` does not exist.
+    """
+    data = read_yaml(default_config_path(algo))
+    if config_file is not None:
+        user = read_yaml(config_file)
+        if "algo" in user and user["algo"] != algo:
+            raise ValueError(f"{config_file} is a config for algo={user['algo']!r}, not {algo!r}")
+        _check_keys(user, "")
+        data = _merge(data, user)
+    data["algo"] = algo
+    for key, value in (overrides or {}).items():
+        set_dotted(data, key, parse_value(value))
+    return TrainConfig.from_dict(data)
+
+
+def parse_value(value: Any) -> Any:
+    """A ``--set`` value: strings are parsed as YAML (``"1e-3"`` too); anything else is kept."""
+    if not isinstance(value, str):
+        return value
+    try:
+        parsed = yaml.safe_load(value)
+    except yaml.YAMLError:
+        return value
+    if isinstance(parsed, str):
+        try:
+            return float(parsed) if any(c in parsed.lower() for c in ".e") and "," not in parsed else parsed
+        except ValueError:
+            return parsed
+    return parsed
+
+
+def parse_assignments(items: list[str] | None) -> dict[str, str]:
+    """``["a.b=1", "c=x"]`` → ``{"a.b": "1", "c": "x"}``; ValueError for an item without ``=``."""
+    out: dict[str, str] = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def valid_keys() -> list[str]:
+    """Every dotted key ``--set`` accepts (``learner.policy_kwargs.<key>`` takes any key)."""
+    keys = [f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("env", "learner")]
+    keys += [f"env.{f.name}" for f in dataclasses.fields(EnvSettings) if f.name != "overrides"]
+    keys += [f"env.overrides.{name}" for name in PRESET_FIELDS]
+    keys += [f"learner.{f.name}" for f in dataclasses.fields(LearnerConfig)]
+    return keys
+
+
+def set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
+    """Set ``key`` (dotted, see the module docstring) in a config dict, validating the key."""
+    parts = key.split(".")
+    if len(parts) == 2 and parts[0] == "env" and parts[1] in _SHORTHAND:
+        parts = ["env", "overrides", parts[1]]  # shorthand env.w3 -> env.overrides.w3
+    free = parts[:2] == ["learner", "policy_kwargs"] and len(parts) == 3
+    if ".".join(parts) not in valid_keys() and not free:
+        raise ValueError(_unknown_key_message(key))
+    node = data
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise ValueError(f"cannot set {key}: {part} is not a mapping")
+    node[parts[-1]] = value
+
+
+def _unknown_key_message(key: str) -> str:
+    close = difflib.get_close_matches(key, valid_keys(), n=3, cutoff=0.5)
+    last = key.split(".")[-1]
+    close += [k for k in valid_keys() if k.split(".")[-1] == last and k not in close]
+    hint = f"; did you mean {', '.join(close[:4])}?" if close else "; `sb3_cacc train --show-config` lists the keys"
+    return f"unknown config key {key!r}{hint}"
+
+
+def _check_keys(data: dict[str, Any], prefix: str) -> None:
+    for key, value in data.items():
+        dotted = f"{prefix}{key}"
+        if dotted in ("env.overrides", "learner.policy_kwargs") and isinstance(value, dict):
+            if dotted == "env.overrides":
+                for sub in value:
+                    if sub not in PRESET_FIELDS:
+                        raise ValueError(_unknown_key_message(f"env.overrides.{sub}"))
+            continue
+        if dotted in ("env", "learner") and isinstance(value, dict):
+            _check_keys(value, dotted + ".")
+            continue
+        if dotted not in valid_keys():
+            if prefix == "env." and key in _SHORTHAND:
+                continue
+            raise ValueError(_unknown_key_message(dotted))
+
+
+def _merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in update.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict) and key not in ("policy_kwargs",):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+# -- typed construction -------------------------------------------------------------------
+
+def _build(cls: type, data: Any, prefix: str) -> Any:
+    if isinstance(data, cls):
+        return data
+    if not isinstance(data, dict):
+        raise ValueError(f"{prefix.rstrip('.') or 'config'} must be a mapping, got {data!r}")
+    data = dict(data)
+    if cls is EnvSettings:  # shorthand: preset fields at env level go to overrides
+        overrides = dict(data.get("overrides") or {})
+        for key in [k for k in data if k in _SHORTHAND]:
+            overrides[key] = data.pop(key)
+        data["overrides"] = overrides
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in names:
+            raise ValueError(_unknown_key_message(prefix + key))
+    kwargs = {}
+    for key, value in data.items():
+        hint = hints[key]
+        if hint in (EnvSettings, LearnerConfig):
+            kwargs[key] = _build(hint, value, f"{prefix}{key}.")
+        else:
+            kwargs[key] = _coerce(value, hint, prefix + key)
+    if cls is EnvSettings:
+        for key, value in kwargs["overrides"].items():
+            if key not in PRESET_FIELDS:
+                raise ValueError(_unknown_key_message(f"env.overrides.{key}"))
+            kwargs["overrides"][key] = _coerce(value, typing.get_type_hints(Preset)[key], f"env.overrides.{key}")
+    return cls(**kwargs)
+
+
+def _coerce(value: Any, hint: Any, key: str) -> Any:
+    """Check/convert ``value`` to the annotated type; ValueError naming ``key`` otherwise."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in (a for a in args if a is not type(None)):
+            try:
+                return _coerce(value, arg, key)
+            except ValueError as exc:
+                errors.append(str(exc))
+        raise ValueError(f"{key}={value!r} has the wrong type; expected {_type_name(hint)}")
+    if hint is Any:
+        return value
+    if hint is bool:
+        if isinstance(value, bool):
+            return value
+    elif hint is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+    elif hint is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+        if isinstance(value, str):
+            try:
+                return float(value)
+            except ValueError:
+                pass
+    elif hint is str:
+        if isinstance(value, str):
+            return value
+    elif origin is list:
+        if isinstance(value, str) and "," in value:
+            value = [parse_value(v) for v in value.split(",")]
+        if isinstance(value, (list, tuple)):
+            return [_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value)]
+    elif origin is tuple:
+        if isinstance(value, str) and "," in value:
+            value = [parse_value(v) for v in value.split(",")]
+        if isinstance(value, (list, tuple)) and len(value) == len(args):
+            return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+    elif origin is dict:
+        if isinstance(value, dict):
+            return dict(value)
+    else:  # pragma: no cover - every annotation above is handled
+        return value
+    raise ValueError(f"{key}={value!r} has the wrong type; expected {_type_name(hint)}")
+
+
+def _type_name(hint: Any) -> str:
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in args)
+    if origin is list:
+        return f"a list of {_type_name(args[0])}"
+    if origin is tuple:
+        return f"a pair of {_type_name(args[0])}" if len(args) == 2 else "a tuple"
+    if origin is dict:
+        return "a mapping"
+    return {type(None): "null", bool: "true/false", int: "an integer", float: "a number",
+            str: "a string"}.get(hint, str(hint))
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
+def config_to_yaml(cfg: TrainConfig) -> str:
+    """``config.yml`` text of a run folder (the resolved config, loadable by :meth:`TrainConfig.from_dict`)."""
+    return yaml.safe_dump(cfg.to_dict(), sort_keys=False, default_flow_style=None)
+
+
+__all__ = [
+    "ALGOS", "EnvSettings", "LearnerConfig", "TrainConfig", "load_train_config", "default_config_path",
+    "parse_assignments", "parse_value", "valid_keys", "config_to_yaml", "read_yaml", "SCENARIOS", "PRESETS",
+]

@@ -1,0 +1,417 @@
+"""Training from a :class:`~sb3_cacc.run_config.TrainConfig`, with an optional run folder.
+
+:func:`train` is the one entry point the CLI (``sb3_cacc train``) and the tuner use. With an
+``out_dir`` it writes a run folder (the rl-baselines3-zoo's habits)::
+
+    RUN/
+      config.yml          resolved TrainConfig (load with TrainConfig.from_dict(yaml.safe_load(...)))
+      command.txt         the command line that started (or resumed) the run, one per line
+      metadata.json       status (running / interrupted / finished / failed), platoon steps,
+                          package, python, torch, SB3, numpy versions, start / end times
+      model.zip           the final model (or the model at the interruption), with sb3_cacc metadata
+      best_model.zip      the model of the best periodic evaluation
+      checkpoints/        model_<steps>_steps.zip (every checkpoint), replay_buffer_<steps>_steps.pkl (the latest) and
+                          latest.json (the checkpoint --resume continues from); all atomic writes
+      tb/                 TensorBoard logs (SB3's scalars and eval/*)
+      eval_log.csv        periodic evaluations: timesteps (platoon steps), mean_reward, collisions, ...
+      train_log.csv       every finished training episode: timesteps, platoon, reward, length, collision
+      final_eval.json     the final evaluation (sb3_cacc.evaluation.evaluate's metrics + settings)
+
+``timesteps`` everywhere are platoon steps (:mod:`sb3_cacc.run_config`). SB3's learn loop moves
+``n_platoons`` platoon steps at a time, so a run ends at the first multiple of ``n_platoons`` at
+or above ``cfg.timesteps``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import platform
+import shutil
+import signal
+import time
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .callbacks import (Checkpointer, EpisodeLog, FiniteGuard, PeriodicEval, ProgressBar, TrainingDivergedError,
+                        check_parameters, platoon_steps, truncate_csv)
+from .envs import CACCVecEnv, make_vec_env
+from .evaluation import evaluate
+from .run_config import TrainConfig, config_to_yaml, read_yaml
+from .utils import atomic_save_replay_buffer, atomic_write_json, atomic_write_text, atomic_write_with
+
+METADATA_MEMBER = "sb3_cacc.json"
+"""Name of the JSON metadata entry inside a model zip."""
+
+RUN_ENTRIES = ("config.yml", "command.txt", "metadata.json", "model.zip", "best_model.zip", "checkpoints", "tb",
+               "eval_log.csv", "train_log.csv", "final_eval.json", "curves.png")
+"""What a run folder may hold (``--force`` removes exactly these)."""
+
+
+class RunFolderError(ValueError):
+    """The output folder cannot take this run (holds another run, or no run to resume)."""
+
+
+# -- environment and model ----------------------------------------------------------------
+
+def make_train_env(cfg: TrainConfig, seed: int | None = None) -> CACCVecEnv:
+    """The training VecEnv: ``make_vec_env(n_platoons=cfg.n_platoons, seed=..., **cfg.env.env_kwargs())``."""
+    return make_vec_env(n_platoons=cfg.n_platoons, seed=cfg.seed if seed is None else seed, **cfg.env.env_kwargs())
+
+
+def algo_class(algo: str) -> type:
+    """The learner class of ``algo``: SB3's ``TD3`` or sb3_cacc's ``MATD3`` / ``MADDPG``."""
+    if algo == "td3":
+        from stable_baselines3 import TD3
+
+        return TD3
+    import sb3_cacc
+
+    try:
+        return {"damarl": sb3_cacc.MATD3, "maddpg": sb3_cacc.MADDPG}[algo]
+    except AttributeError:  # pragma: no cover - while the learner is not installed
+        raise ValueError(f"algo={algo!r} needs sb3_cacc.MATD3/MADDPG, which this installation lacks") from None
+
+
+def slot_factor(model_or_env: Any, n_platoons: int) -> int:
+    """SB3 ``num_timesteps`` per platoon step: the learner's VecEnv slots per platoon."""
+    return max(1, int(model_or_env.num_envs if hasattr(model_or_env, "num_envs") else model_or_env.n_envs)
+               // n_platoons)
+
+
+def _action_noise(cfg: TrainConfig, action_dim: int) -> Any:
+    from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+
+    lr = cfg.learner
+    if lr.noise_type == "none" or lr.noise_std == 0:
+        return None
+    mean, sigma = np.zeros(action_dim), np.full(action_dim, lr.noise_std)  # SB3 adds noise in [-1, 1] units
+    if lr.noise_type == "normal":
+        return NormalActionNoise(mean, sigma)
+    return OrnsteinUhlenbeckActionNoise(mean, sigma)
+
+
+def build_model(cfg: TrainConfig, env: CACCVecEnv, verbose: int = 0) -> Any:
+    """A fresh learner for ``cfg`` on ``env`` (step counts converted from platoon steps)."""
+    lr = cfg.learner
+    factor = env.num_envs // cfg.n_platoons if cfg.algo == "td3" else 1
+    cls = algo_class(cfg.algo)
+    policy_kwargs = dict(lr.policy_kwargs)
+    policy_kwargs.setdefault("net_arch", list(lr.net_arch))
+    kwargs: dict[str, Any] = dict(
+        learning_rate=lr.learning_rate, buffer_size=lr.buffer_size * factor,
+        learning_starts=lr.learning_starts * factor, batch_size=lr.batch_size, tau=lr.tau, gamma=lr.gamma,
+        train_freq=lr.train_freq, gradient_steps=lr.gradient_steps,
+        action_noise=_action_noise(cfg, env.action_space.shape[0]), policy_delay=lr.policy_delay,
+        target_policy_noise=lr.target_policy_noise, target_noise_clip=lr.target_noise_clip,
+        policy_kwargs=policy_kwargs, seed=cfg.seed, device=lr.device, verbose=verbose,
+    )
+    if cfg.algo != "td3":
+        kwargs.update(critic_learning_rate=lr.critic_learning_rate, share_parameters=lr.share_parameters)
+    model = cls(lr.policy, env, **kwargs)
+    model._sb3_cacc_slot_factor = slot_factor(model, cfg.n_platoons)
+    return model
+
+
+def model_metadata(model: Any, cfg: TrainConfig, env: CACCVecEnv) -> dict[str, Any]:
+    """The JSON stored beside the weights in a model zip (the learner's metadata format)."""
+    return {
+        "format": 1, "sb3_cacc_version": __version__, "algo": cfg.algo, "class": type(model).__name__,
+        "policy": cfg.learner.policy, "policy_kwargs": _jsonable(dict(cfg.learner.policy_kwargs,
+                                                                       net_arch=list(cfg.learner.net_arch))),
+        "env_config": env.config.to_dict(), "observation_shape": list(env.observation_space.shape),
+        "action_low": env.action_space.low.tolist(), "action_high": env.action_space.high.tolist(),
+        "num_timesteps": platoon_steps(model), "sb3_num_timesteps": int(model.num_timesteps),
+        "train_config": cfg.to_dict(),
+    }
+
+
+def save_model(model: Any, path: str | Path, cfg: TrainConfig, env: CACCVecEnv) -> None:
+    """``model.save`` plus the sb3_cacc JSON (``sb3_cacc.json`` in the zip), atomically."""
+    check_parameters(model)
+    meta = model_metadata(model, cfg, env)
+
+    def write(tmp: Path) -> None:
+        model.save(tmp)
+        with zipfile.ZipFile(tmp, "a") as zf:
+            if METADATA_MEMBER not in zf.namelist():
+                zf.writestr(METADATA_MEMBER, json.dumps(meta, indent=2))
+
+    atomic_write_with(path, write, suffix=".zip")
+
+
+def load_checkpoint(cfg: TrainConfig, run_dir: Path, env: CACCVecEnv, verbose: int = 0) -> Any:
+    """The model and replay buffer of ``run_dir/checkpoints/latest.json`` (our own files: full load)."""
+    latest = run_dir / "checkpoints" / "latest.json"
+    if not latest.is_file():
+        raise RunFolderError(f"{run_dir} has no checkpoint to resume from (checkpoints/latest.json is missing)")
+    info = json.loads(latest.read_text())
+    model = algo_class(cfg.algo).load(run_dir / "checkpoints" / info["model"], env=env, verbose=verbose,
+                                      device=cfg.learner.device)
+    buffer = run_dir / "checkpoints" / info["replay_buffer"]
+    if buffer.is_file():
+        model.load_replay_buffer(buffer)
+    model._sb3_cacc_slot_factor = slot_factor(model, cfg.n_platoons)
+    return model
+
+
+# -- run folder ---------------------------------------------------------------------------
+
+def versions() -> dict[str, str]:
+    """Versions of the package and of what it runs on (``metadata.json``)."""
+    import gymnasium
+    import stable_baselines3
+    import torch
+
+    return {"sb3_cacc": __version__, "python": platform.python_version(), "torch": torch.__version__,
+            "stable_baselines3": stable_baselines3.__version__, "gymnasium": gymnasium.__version__,
+            "numpy": np.__version__, "platform": platform.platform()}
+
+
+def read_run_config(run_dir: str | Path) -> TrainConfig:
+    """The :class:`TrainConfig` of a run folder (its ``config.yml``)."""
+    path = Path(run_dir) / "config.yml"
+    if not path.is_file():
+        raise RunFolderError(f"{run_dir} is not a run folder (no config.yml)")
+    return TrainConfig.from_dict(read_yaml(path))
+
+
+def prepare_run_dir(out_dir: Path, cfg: TrainConfig, force: bool = False) -> None:
+    """Refuse a folder that holds another run (or other files) unless ``force``; ``force`` removes
+    the run files (:data:`RUN_ENTRIES`) only."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise RunFolderError(f"{out_dir} exists and is not a folder")
+    if not out_dir.exists() or not any(out_dir.iterdir()):
+        return
+    if force:
+        for name in RUN_ENTRIES:
+            entry = out_dir / name
+            if entry.is_dir():
+                shutil.rmtree(entry)
+            elif entry.exists():
+                entry.unlink()
+        return
+    if (out_dir / "config.yml").is_file():
+        try:
+            old = read_run_config(out_dir)
+        except (ValueError, OSError):
+            old = None
+        if old is not None and old.to_dict() == cfg.to_dict():
+            raise RunFolderError(f"{out_dir} already holds this run; --resume {out_dir} continues it, "
+                                 "--force starts it over")
+        diff = _first_difference(old.to_dict(), cfg.to_dict()) if old is not None else "unreadable config.yml"
+        raise RunFolderError(f"{out_dir} already holds a different run ({diff}); choose another --out or --force")
+    raise RunFolderError(f"{out_dir} is not empty and holds no sb3_cacc run; choose another --out or --force")
+
+
+def _first_difference(a: dict, b: dict, prefix: str = "") -> str:
+    for key in list(a) + [k for k in b if k not in a]:
+        va, vb = a.get(key), b.get(key)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            found = _first_difference(va, vb, f"{prefix}{key}.")
+            if found:
+                return found
+        elif va != vb:
+            return f"{prefix}{key}: {va!r} there, {vb!r} now"
+    return ""
+
+
+class RunFolder:
+    """The files of one run; every write is atomic except the two append-only CSV logs."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.checkpoints = path / "checkpoints"
+        self.started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+
+    def start(self, cfg: TrainConfig, command: str | None, resume: bool) -> None:
+        self.path.mkdir(parents=True, exist_ok=True)
+        self.checkpoints.mkdir(exist_ok=True)
+        if not resume:
+            atomic_write_text(self.path / "config.yml", config_to_yaml(cfg))
+        if command:
+            old = (self.path / "command.txt").read_text() if resume and (self.path / "command.txt").exists() else ""
+            atomic_write_text(self.path / "command.txt", old + command + "\n")
+        self.write_metadata("running", None, cfg)
+
+    def write_metadata(self, status: str, model: Any, cfg: TrainConfig, error: str | None = None) -> None:
+        path = self.path / "metadata.json"
+        meta = json.loads(path.read_text()) if path.exists() else {"created": self.started}
+        meta.update(status=status, algo=cfg.algo, timesteps_requested=cfg.timesteps, versions=versions(),
+                    last_start=self.started, updated=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+        if model is not None:
+            meta["num_timesteps"] = platoon_steps(model)
+        if error is not None:
+            meta["error"] = error
+        else:
+            meta.pop("error", None)
+        atomic_write_json(path, meta)
+
+    def checkpoint(self, model: Any, cfg: TrainConfig, env: CACCVecEnv, logs: list[Any]) -> None:
+        """Model + replay buffer + ``latest.json`` (written last, so it names complete files only)."""
+        steps = platoon_steps(model)
+        name = f"model_{steps}_steps.zip"
+        save_model(model, self.checkpoints / name, cfg, env)
+        # the buffer of the previous checkpoint stays until latest.json names the new one
+        latest = {"model": name, "replay_buffer": f"replay_buffer_{steps}_steps.pkl", "num_timesteps": steps,
+                  "sb3_num_timesteps": int(model.num_timesteps), "time": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+        atomic_save_replay_buffer(model, self.checkpoints / latest["replay_buffer"])
+        for log in logs:
+            log.flush()
+        atomic_write_json(self.checkpoints / "latest.json", latest)
+        for old in self.checkpoints.glob("replay_buffer_*_steps.pkl"):
+            if old.name != latest["replay_buffer"]:
+                old.unlink()
+
+
+# -- training -----------------------------------------------------------------------------
+
+def evaluate_model(model: Any, cfg: TrainConfig, n_episodes: int, seed: int | None = None) -> dict[str, Any]:
+    """:func:`sb3_cacc.evaluation.evaluate` of ``model`` on the training env settings (no shaping).
+
+    The tuner's pruning callback can call this with ``self.model``.
+    """
+    return evaluate(model, n_episodes=n_episodes, seed=cfg.eval_seed if seed is None else seed,
+                    n_platoons=min(n_episodes, 50), **cfg.env.env_kwargs())
+
+
+@contextlib.contextmanager
+def _no_sigint() -> Any:
+    """Let a save finish even if Ctrl-C is pressed again (main thread only)."""
+    try:
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+def train(cfg: TrainConfig, out_dir: str | Path | None = None, callbacks: list | None = None,
+          progress_bar: bool = False, verbose: int = 0, resume: bool = False, *, force: bool = False,
+          command: str | None = None) -> Any:
+    """Train ``cfg.algo`` for ``cfg.timesteps`` platoon steps and return the model.
+
+    :param cfg: the resolved config (:func:`sb3_cacc.run_config.load_train_config`).
+    :param out_dir: run folder to write (layout in the module docstring); ``None`` = nothing on disk,
+        no periodic evaluation or checkpoints.
+    :param callbacks: extra SB3 callbacks, appended to the list (after evaluation/checkpoints, so a
+        pruning callback sees ``eval_log.csv`` up to date); :func:`sb3_cacc.callbacks.platoon_steps`
+        gives their ``self.model``'s progress in platoon steps, :func:`evaluate_model` evaluates it.
+        A callback returning False stops training early (the run is then saved as finished).
+    :param progress_bar: show a tqdm bar over platoon steps with live reward / collision rate.
+    :param verbose: SB3 verbosity (1 also prints SB3's tables).
+    :param resume: continue ``out_dir``'s run from ``checkpoints/latest.json`` (model, replay buffer,
+        counters) up to ``cfg.timesteps``; ``cfg`` must equal the run's config except ``timesteps``.
+    :param force: start over in an ``out_dir`` that holds another run.
+    :param command: the command line to record in ``command.txt``.
+    :raises KeyboardInterrupt: after saving ``model.zip`` and a checkpoint (status ``interrupted``).
+    :raises TrainingDivergedError: a NaN/inf appeared; the last checkpoint is left as it was.
+    :raises RunFolderError: ``out_dir`` holds another run, or there is nothing to resume.
+    """
+    cfg.validate()
+    run = None
+    if out_dir is not None:
+        out_dir = Path(out_dir)
+        if resume:
+            old = read_run_config(out_dir)
+            if dict(old.to_dict(), timesteps=0) != dict(cfg.to_dict(), timesteps=0):
+                raise RunFolderError(f"cannot resume {out_dir} with another config "
+                                     f"({_first_difference(old.to_dict(), cfg.to_dict())})")
+        else:
+            prepare_run_dir(out_dir, cfg, force=force)
+        run = RunFolder(out_dir)
+    elif resume:
+        raise ValueError("resume=True needs the run folder (out_dir)")
+
+    start_steps = 0
+    if resume:
+        start_steps = json.loads((out_dir / "checkpoints" / "latest.json").read_text())["num_timesteps"] \
+            if (out_dir / "checkpoints" / "latest.json").is_file() else 0
+    env = make_train_env(cfg, seed=cfg.seed + start_steps)
+    model = load_checkpoint(cfg, out_dir, env, verbose) if resume else build_model(cfg, env, verbose)
+    start_steps = platoon_steps(model)
+    if run is not None:
+        run.start(cfg, command, resume)
+        if cfg.timesteps != read_run_config(out_dir).timesteps:
+            atomic_write_text(out_dir / "config.yml", config_to_yaml(cfg))
+        for log in ("eval_log.csv", "train_log.csv"):
+            truncate_csv(out_dir / log, start_steps)
+        from stable_baselines3.common.logger import configure
+
+        model.set_logger(configure(str(out_dir / "tb"), ["stdout", "tensorboard"] if verbose else ["tensorboard"]))
+
+    episode_log = EpisodeLog(env.n_agents, env.config.preset.horizon,
+                             out_dir / "train_log.csv" if run is not None else None)
+    cb_list: list[Any] = [FiniteGuard(), episode_log]
+    eval_cb = None
+    if run is not None:
+        if cfg.eval_freq:
+            eval_cb = PeriodicEval(lambda m: evaluate_model(m, cfg, cfg.eval_episodes), cfg.eval_freq,
+                                   out_dir / "eval_log.csv", out_dir / "best_model.zip")
+            cb_list.append(eval_cb)
+        if cfg.checkpoint_freq:
+            cb_list.append(Checkpointer(lambda: run.checkpoint(model, cfg, env, [episode_log]),
+                                        cfg.checkpoint_freq))
+    cb_list += list(callbacks or [])
+    bar = ProgressBar(cfg.timesteps, episode_log, eval_cb) if progress_bar else None
+    if bar is not None:
+        cb_list.append(bar)
+
+    remaining = cfg.timesteps - start_steps
+    try:
+        if remaining > 0:
+            factor = model._sb3_cacc_slot_factor
+            model.learn(total_timesteps=remaining * factor, callback=cb_list, reset_num_timesteps=not resume,
+                        log_interval=None if not verbose else 4)
+    except KeyboardInterrupt:
+        if bar is not None:
+            bar.close()
+        if run is not None:
+            with _no_sigint():
+                episode_log.flush()
+                save_model(model, out_dir / "model.zip", cfg, env)
+                run.checkpoint(model, cfg, env, [episode_log])
+                run.write_metadata("interrupted", model, cfg)
+        raise
+    except TrainingDivergedError as exc:
+        if bar is not None:
+            bar.close()
+        if run is not None:
+            run.write_metadata("failed", model, cfg, error=str(exc))
+        raise
+    finally:
+        episode_log._on_training_end()
+    if bar is not None:
+        bar.close()
+    if run is not None:
+        with _no_sigint():
+            save_model(model, out_dir / "model.zip", cfg, env)
+            run.checkpoint(model, cfg, env, [episode_log])
+        if cfg.final_eval_episodes:
+            metrics = evaluate_model(model, cfg, cfg.final_eval_episodes)
+            metrics["settings"] = _jsonable(dict(cfg.env.env_kwargs(), reward_shaping=False))
+            metrics["num_timesteps"] = platoon_steps(model)
+            atomic_write_json(out_dir / "final_eval.json", metrics)
+        run.write_metadata("finished", model, cfg)
+    return model
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+__all__ = ["train", "build_model", "make_train_env", "evaluate_model", "save_model", "model_metadata",
+           "read_run_config", "RunFolderError", "TrainingDivergedError", "METADATA_MEMBER", "platoon_steps"]
