@@ -1,0 +1,215 @@
+"""The tuning objective: train with the sampled settings, score on the paper's fixed evaluation.
+
+The score never depends on what is tuned. A trial trains with its sampled reward weights,
+scale, filter gain ranges and learner hyperparameters, then is evaluated with
+:func:`sb3_cacc.evaluation.evaluate` on held-out seeds, in the same environment **with the
+preset's published reward** (``liu2024``: w = (-1, -1, -0.2), C = 15 — SPEC §5), so trials that
+changed the weights are compared on one scale:
+
+- single objective: maximize R̄ (SPEC §10) subject to ``collisions <= max_collisions``
+  (an Optuna constraint, ``trial.set_constraint``; infeasible trials never become "best");
+- ``multi_objective``: minimize collisions (safety), maximize R̄ without its comfort term
+  (tracking), minimize the RMS acceleration (comfort) — a Pareto front.
+
+The filter's gain ranges are part of the policy's action space, so the evaluation keeps the
+trained ranges (and every other non-reward setting); only the reward fields go back to the
+preset's. Intermediate evaluations (on other held-out seeds) feed Optuna's pruner; a trial whose
+metrics or weights are not finite is pruned as diverged, never counted as complete.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+import optuna
+from stable_baselines3.common.callbacks import BaseCallback
+
+from ..envs.config import resolve_config
+from ..evaluation import evaluate
+from .space import SearchSpace
+
+REWARD_FIELDS = ("w1", "w2", "w3", "reward_scale", "collision_reward", "reward_shaping", "shaping_weight",
+                 "shaping_headway")
+"""Preset fields that define the reward: tuned for training, reset to the preset's for scoring."""
+
+MULTI_OBJECTIVES = (("collisions", "minimize"), ("tracking_reward", "maximize"), ("rms_acceleration", "minimize"))
+SINGLE_OBJECTIVE = ("mean_reward", "maximize")
+METRIC_ATTRS = ("mean_reward", "tracking_reward", "collisions", "rms_acceleration", "avg_headway", "avg_velocity",
+                "min_headway", "reward_std")
+
+
+@dataclass(frozen=True)
+class ObjectiveSettings:
+    """How trials are scored."""
+
+    eval_episodes: int = 20
+    """Episodes of the final evaluation of each trial."""
+    eval_seed: int = 10_000
+    """Episode e of the final evaluation uses seed ``eval_seed + e`` (held out from training)."""
+    n_evaluations: int = 2
+    """Intermediate evaluations during training, for pruning (0 = none)."""
+    intermediate_episodes: int = 5
+    """Episodes of each intermediate evaluation."""
+    intermediate_seed: int = 20_000
+    """Seed base of the intermediate evaluations (held out from training and the final score)."""
+    max_collisions: int = 0
+    """Single objective: a trial with more collisions than this is infeasible."""
+    multi_objective: bool = False
+
+    @property
+    def directions(self) -> list[str]:
+        return [d for _, d in MULTI_OBJECTIVES] if self.multi_objective else [SINGLE_OBJECTIVE[1]]
+
+    @property
+    def names(self) -> list[str]:
+        return [n for n, _ in MULTI_OBJECTIVES] if self.multi_objective else [SINGLE_OBJECTIVE[0]]
+
+
+def eval_env_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The scoring environment of a trial: its training env with the preset's own reward."""
+    return {k: v for k, v in env_kwargs.items() if k not in REWARD_FIELDS}
+
+
+def scored_metrics(metrics: dict[str, Any], env_kwargs: dict[str, Any]) -> dict[str, float]:
+    """The evaluation's metrics a study records, plus ``tracking_reward``: R̄ without its comfort term.
+
+    The comfort part of R̄ is ``w3 Σu² / (C T)`` per episode; ``evaluate`` gives the RMS
+    acceleration over all executed vehicle-steps, and the executed steps follow from the
+    collision steps, so it is recovered exactly.
+    """
+    preset = resolve_config(**env_kwargs).preset
+    n = int(env_kwargs.get("n_vehicles", 8))
+    steps = [preset.horizon if s is None else s + 1 for s in metrics["collision_steps"]]
+    u2_total = metrics["rms_acceleration"] ** 2 * n * sum(steps)
+    comfort = preset.w3 * u2_total / (preset.reward_scale * preset.horizon * len(steps))
+    out = {k: float(metrics[k]) for k in METRIC_ATTRS if k != "tracking_reward" and metrics.get(k) is not None}
+    out["tracking_reward"] = float(metrics["mean_reward"] - comfort)
+    return out
+
+
+def _finite_weights(model: Any) -> bool:
+    policy = getattr(model, "policy", None)
+    if policy is None or not hasattr(policy, "parameters"):
+        return True
+    return all(bool(np.isfinite(p.detach().cpu().numpy()).all()) for p in policy.parameters())
+
+
+class TrialEvalCallback(BaseCallback):
+    """Evaluate during training and report to the trial, so the pruner can stop it (the zoo's idea).
+
+    Every ``eval_every`` platoon steps it runs :func:`~sb3_cacc.evaluation.evaluate` with the
+    scoring environment and reports R̄ at that step. It stops training when the pruner says so
+    (``is_pruned``) or when R̄ is not finite (``diverged``). Multi-objective studies cannot be
+    pruned by Optuna, so there it only watches for divergence.
+    """
+
+    def __init__(self, trial: optuna.Trial, env_kwargs: dict[str, Any], eval_every: int,
+                 n_episodes: int = 5, seed: int = 20_000, report: bool = True, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.trial, self.env_kwargs = trial, env_kwargs
+        self.eval_every = max(int(eval_every), 1)
+        self.n_episodes, self.seed, self.report = n_episodes, seed, report
+        self.next_eval = self.eval_every
+        self.eval_idx = 0
+        self.is_pruned = False
+        self.diverged: str | None = None
+        self.last_mean_reward = -math.inf
+
+    @property
+    def platoon_steps(self) -> int:
+        from ..callbacks import platoon_steps
+
+        return platoon_steps(self.model)
+
+    def _on_step(self) -> bool:
+        if self.platoon_steps < self.next_eval:
+            return True
+        self.next_eval += self.eval_every
+        self.eval_idx += 1
+        result = evaluate(self.model, n_episodes=self.n_episodes, seed=self.seed, **self.env_kwargs)
+        value = float(result["mean_reward"])
+        self.last_mean_reward = value
+        if not math.isfinite(value) or not _finite_weights(self.model):
+            self.diverged = f"diverged at {self.platoon_steps} platoon steps (R̄={value})"
+            return False
+        if self.report:
+            self.trial.report(value, self.platoon_steps)
+            if self.trial.should_prune():
+                self.is_pruned = True
+                return False
+        return True
+
+
+TrainFn = Callable[..., Any]
+
+
+class Objective:
+    """``objective(trial)``: sample, build the train config, train, score (see the module docstring).
+
+    :param base: the resolved train config every trial starts from (``--config`` and ``--set``).
+    :param space: what is tuned.
+    :param settings: how trials are scored.
+    :param train_fn: ``train(cfg, callbacks=[...]) -> model`` (default :func:`sb3_cacc.training.train`).
+    """
+
+    def __init__(self, base: Any, space: SearchSpace, settings: ObjectiveSettings,
+                 train_fn: TrainFn | None = None) -> None:
+        self.base, self.space, self.settings = base, space, settings
+        self.train_fn = train_fn
+
+    def trial_config(self, values: dict[str, Any]) -> Any:
+        """The train config of a trial: the base config with ``{dotted key: value}`` applied."""
+        from ..run_config import TrainConfig, set_dotted
+
+        data = self.base.to_dict()
+        for key, value in values.items():
+            set_dotted(data, key, value)
+        return TrainConfig.from_dict(data)
+
+    def __call__(self, trial: optuna.Trial) -> float | tuple[float, ...]:
+        values = self.space.suggest(trial)
+        try:
+            cfg = self.trial_config(values)
+        except ValueError as e:  # a sampled combination the config rejects: not a result, not a crash
+            raise optuna.TrialPruned(f"invalid configuration: {e}") from None
+        env_kwargs = eval_env_kwargs(cfg.env.env_kwargs())
+        s = self.settings
+        callbacks = []
+        cb = None
+        if s.n_evaluations > 0:
+            cb = TrialEvalCallback(trial, env_kwargs, eval_every=cfg.timesteps // (s.n_evaluations + 1) or 1,
+                                   n_episodes=s.intermediate_episodes,
+                                   seed=s.intermediate_seed, report=not s.multi_objective)
+            callbacks.append(cb)
+        train = self.train_fn
+        if train is None:
+            from ..training import train
+        from ..callbacks import TrainingDivergedError
+
+        start = time.monotonic()
+        try:
+            model = train(cfg, callbacks=callbacks)
+        except TrainingDivergedError as e:
+            raise optuna.TrialPruned(f"diverged: {str(e).splitlines()[0]}") from None
+        trial.set_user_attr("train_seconds", round(time.monotonic() - start, 3))
+        if cb is not None and cb.diverged:
+            raise optuna.TrialPruned(cb.diverged)
+        if cb is not None and cb.is_pruned:
+            raise optuna.TrialPruned(f"pruned at {cb.platoon_steps} platoon steps (R̄={cb.last_mean_reward:.3f})")
+        if not _finite_weights(model):
+            raise optuna.TrialPruned("diverged: the policy's weights are not finite")
+        metrics = scored_metrics(evaluate(model, n_episodes=s.eval_episodes, seed=s.eval_seed, **env_kwargs),
+                                 env_kwargs)
+        for key, value in metrics.items():
+            trial.set_user_attr(key, value)
+        objectives = [metrics[name] for name in s.names]
+        if not all(math.isfinite(v) for v in objectives):
+            raise optuna.TrialPruned(f"diverged: non-finite score {dict(zip(s.names, objectives))}")
+        if s.multi_objective:
+            return tuple(objectives)
+        trial.set_constraint("collisions", metrics["collisions"] - s.max_collisions)
+        return objectives[0]
