@@ -5,3 +5,17 @@ Cruise Control with Model-based Stability Enhancement".
 """
 
 __version__ = "0.1.0"
+
+_LAZY = {"MATD3": "sb3_cacc.matd3", "MADDPG": "sb3_cacc.matd3"}
+
+
+def __getattr__(name: str):
+    """``from sb3_cacc import MATD3, MADDPG`` without importing torch for env-only users."""
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'sb3_cacc' has no attribute {name!r}")
+
+
+__all__ = ["__version__", "MATD3", "MADDPG"]

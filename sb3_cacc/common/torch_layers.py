@@ -1,0 +1,117 @@
+"""The DAMARL attention features extractor (SPEC §9).
+
+Ground floor: this module imports nothing else of ``sb3_cacc``. It reads the token layout from
+the observation space's ``n_tokens`` / ``token_dim`` / ``presence_index`` attributes (what
+:class:`sb3_cacc.envs.spaces.TokenBox` carries), or from keyword arguments when a copy of the
+space has lost them (e.g. a plain ``Box`` after a wrapper).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import gymnasium as gym
+import torch as th
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, create_mlp
+from torch import nn
+
+DEFAULT_PRESENCE_INDEX = 5
+"""Column of the presence flag when the space does not say (five features first, SPEC §6)."""
+
+
+def read_token_layout(space: gym.spaces.Box, n_tokens: int | None = None,
+                      presence_index: int | None = None) -> tuple[int, int, int]:
+    """``(n_tokens, token_dim, presence_index)`` of a flat token observation space.
+
+    The space's own attributes win; ``n_tokens`` / ``presence_index`` are the fallback for a
+    plain ``Box``. Raises ``ValueError`` when the layout cannot be known or does not fit.
+    """
+    if len(space.shape) != 1:
+        raise ValueError(f"token observations must be flat vectors, got shape {space.shape}")
+    dim = int(space.shape[0])
+    n_tokens = getattr(space, "n_tokens", n_tokens)
+    presence_index = getattr(space, "presence_index", presence_index)
+    if n_tokens is None:
+        raise ValueError(f"cannot tell the token layout of {space!r}: use an sb3_cacc env (TokenBox) or pass "
+                         f"features_extractor_kwargs=dict(n_tokens=...)")
+    n_tokens = int(n_tokens)
+    if n_tokens < 1 or dim % n_tokens:
+        raise ValueError(f"an observation of {dim} values does not split into n_tokens={n_tokens} equal tokens")
+    token_dim = dim // n_tokens
+    presence_index = DEFAULT_PRESENCE_INDEX if presence_index is None else int(presence_index)
+    if not 0 <= presence_index < token_dim:
+        raise ValueError(f"presence_index={presence_index} is outside a token of width {token_dim}")
+    return n_tokens, token_dim, presence_index
+
+
+class AttentionExtractor(BaseFeaturesExtractor):
+    """Ego-query multi-head attention over an agent's tokens (SPEC §9, DAMARL's actor).
+
+    1. every token goes through the same MLP encoder (``encoder_arch``, default 64×64);
+    2. the ego token's encoding queries all tokens (ego included) with ``n_heads`` heads of total
+       width ``attention_dim``; absent neighbours (presence flag 0) are masked out, so their
+       content cannot change the output;
+    3. an MLP decoder (``decoder_arch``) maps ``[ego encoding, attention output]`` to the features.
+
+    Works on any leading batch shape ``(..., n_tokens * token_dim)``.
+
+    :param observation_space: flat token space (``TokenBox``) or a ``Box`` plus ``n_tokens``
+    :param encoder_arch: hidden sizes of the per-token encoder
+    :param attention_dim: width of queries/keys/values over all heads
+    :param n_heads: attention heads (must divide ``attention_dim``)
+    :param decoder_arch: hidden sizes of the decoder; its last size is ``features_dim``
+    :param activation_fn: activation of the encoder and decoder
+    :param n_tokens: token count when the space does not carry it
+    :param presence_index: presence column when the space does not carry it
+    """
+
+    def __init__(self, observation_space: gym.spaces.Box, encoder_arch: Sequence[int] = (64, 64),
+                 attention_dim: int = 128, n_heads: int = 2, decoder_arch: Sequence[int] = (128,),
+                 activation_fn: type[nn.Module] = nn.ReLU, n_tokens: int | None = None,
+                 presence_index: int | None = None) -> None:
+        layout = read_token_layout(observation_space, n_tokens, presence_index)
+        encoder_arch, decoder_arch = list(encoder_arch), list(decoder_arch)
+        if not encoder_arch:
+            raise ValueError("encoder_arch needs at least one layer")
+        if attention_dim % n_heads:
+            raise ValueError(f"attention_dim={attention_dim} is not divisible by n_heads={n_heads}")
+        enc_dim = encoder_arch[-1]
+        features_dim = decoder_arch[-1] if decoder_arch else enc_dim + attention_dim
+        super().__init__(observation_space, features_dim)
+        self.n_tokens, self.token_dim, self.presence_index = layout
+        self.n_heads, self.head_dim = n_heads, attention_dim // n_heads
+        self.encoder = nn.Sequential(*create_mlp(self.token_dim, -1, encoder_arch, activation_fn))
+        self.query = nn.Linear(enc_dim, attention_dim)
+        self.key_value = nn.Linear(enc_dim, 2 * attention_dim)
+        self.out = nn.Linear(attention_dim, attention_dim)
+        self.decoder = nn.Sequential(*create_mlp(enc_dim + attention_dim, -1, decoder_arch, activation_fn))
+
+    def _attend(self, observations: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """``(ego encoding (B, E), attention output (B, D), weights (B, heads, tokens))``."""
+        tokens = observations.reshape(-1, self.n_tokens, self.token_dim)
+        ego_slot = th.arange(self.n_tokens, device=tokens.device) == 0
+        present = (tokens[..., self.presence_index] > 0.5) | ego_slot  # the ego token is always there
+        enc = self.encoder(tokens)  # (B, T, E), one shared MLP per token
+        b, t, h, d = enc.shape[0], self.n_tokens, self.n_heads, self.head_dim
+        q = self.query(enc[:, 0]).reshape(b, h, d)
+        k, v = self.key_value(enc).reshape(b, t, 2, h, d).unbind(2)
+        # Absent neighbours get zero weight and zero value: nothing of their content gets through.
+        v = v.masked_fill(~present[:, :, None, None], 0.0)
+        scores = th.einsum("bhd,bthd->bht", q, k) / math.sqrt(d)
+        weights = th.softmax(scores.masked_fill(~present[:, None, :], float("-inf")), dim=-1)
+        attended = th.einsum("bht,bthd->bhd", weights, v).reshape(b, h * d)
+        return enc[:, 0], self.out(attended), weights
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        lead = observations.shape[:-1]
+        ego, attended, _ = self._attend(observations)
+        return self.decoder(th.cat([ego, attended], dim=-1)).reshape(*lead, self.features_dim)
+
+    def attention_weights(self, observations: th.Tensor) -> th.Tensor:
+        """Attention weights ``(..., n_heads, n_tokens)``; each head's weights sum to 1 over present tokens."""
+        lead = observations.shape[:-1]
+        return self._attend(observations)[2].reshape(*lead, self.n_heads, self.n_tokens)
+
+
+__all__ = ["AttentionExtractor", "read_token_layout", "DEFAULT_PRESENCE_INDEX"]

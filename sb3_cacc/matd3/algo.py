@@ -1,0 +1,362 @@
+"""DAMARL's learner: multi-agent TD3 with centralized critics (SPEC §9), and MADDPG.
+
+MATD3 (Ackermann et al. 2019, "Reducing Overestimation Bias in Multi-Agent Domains Using
+Double Centralized Critics", arXiv:1910.01465) is MADDPG (Lowe et al. 2017, arXiv:1706.02275)
+with TD3's three changes (Fujimoto et al. 2018, arXiv:1802.09477): clipped double Q, target
+policy smoothing and delayed actor updates. Subclassed from SB3's :class:`TD3`; only
+``_setup_model``, ``collect_rollouts`` (platoon counters and metrics), ``train`` (the
+update rule) and ``save`` (the JSON description) change.
+
+Counting: ``num_timesteps``, ``total_timesteps`` and ``learning_starts`` count *platoon
+steps* (one step of one platoon, the paper's "environment steps"); ``buffer_size`` counts
+platoon transitions; ``train_freq`` counts ``VecEnv.step`` calls as in SB3; the default
+``gradient_steps=-1`` gives one gradient step per platoon step.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+import pathlib
+from collections import deque
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import TD3
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.noise import ActionNoise, NormalActionNoise, VectorizedActionNoise
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import open_path
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, Schedule, TrainFreq
+from stable_baselines3.common.utils import FloatSchedule, polyak_update, safe_mean, should_collect_more_steps, \
+    update_learning_rate
+from stable_baselines3.common.vec_env import VecEnv
+from torch.nn import functional as F
+
+from .buffers import PlatoonReplayBuffer
+from .policies import AttentionPolicy, MATD3Policy, MlpPolicy
+
+SelfMATD3 = TypeVar("SelfMATD3", bound="MATD3")
+
+
+def platoon_size(env: VecEnv | None, n_agents: int | None = None) -> tuple[int, int] | None:
+    """``(n_platoons, n_agents)`` of a VecEnv whose slots are agents grouped by platoon.
+
+    The platoon size comes from ``n_agents`` or the env's ``n_agents`` attribute; raises
+    ``ValueError`` when it is unknown or ``num_envs`` is not a multiple of it.
+    """
+    if env is None:
+        return None
+    n = getattr(env, "n_agents", None)
+    if n is not None and n_agents is not None and int(n) != int(n_agents):
+        raise ValueError(f"n_agents={n_agents} contradicts the env's platoon size {n}")
+    n = n if n is not None else n_agents
+    if n is None:
+        raise ValueError(f"cannot tell the platoon size of {type(env).__name__}: pass n_agents=... or use "
+                         "sb3_cacc.envs.make_vec_env / sb3_cacc.matd3.make_supersuit_vec_env")
+    n = int(n)
+    if n < 1 or env.num_envs % n:
+        raise ValueError(f"the VecEnv has num_envs={env.num_envs} slots, which is not a multiple of the platoon "
+                         f"size n_agents={n}; slot p * N + i must be agent i of platoon p")
+    return env.num_envs // n, n
+
+
+class MATD3(TD3):
+    """Multi-agent TD3 with decentralized actors and centralized twin critics (DAMARL, SPEC §9).
+
+    Takes any VecEnv whose slots are agents grouped by platoon (slot ``p * N + i`` is agent ``i``
+    of platoon ``p``): :func:`sb3_cacc.envs.make_vec_env`, or a PettingZoo env vectorized with
+    SuperSuit through :class:`sb3_cacc.matd3.SuperSuitVecEnv`. Rewards are per agent.
+
+    :param policy: ``"AttentionPolicy"`` (DAMARL's actor), ``"MlpPolicy"`` or a policy class
+    :param env: the agent-slot VecEnv
+    :param learning_rate: actor learning rate, float or schedule (paper: 5e-4)
+    :param critic_learning_rate: critics' learning rate, float or schedule (paper: 2.5e-4)
+    :param buffer_size: replay capacity in platoon transitions
+    :param learning_starts: platoon steps of uniform random actions before learning
+    :param batch_size: platoon transitions per gradient step
+    :param tau: Polyak coefficient of the target networks
+    :param gamma: discount (paper: 0.99)
+    :param train_freq: update every ``train_freq`` VecEnv steps (SB3 semantics)
+    :param gradient_steps: gradient steps per update; -1 (default): one per platoon step collected
+    :param action_noise: exploration noise (on actions scaled to [-1, 1]); ``None`` builds
+        Gaussian noise of std ``exploration_noise``
+    :param exploration_noise: std of the default Gaussian exploration noise; 0 turns it off
+    :param policy_delay: critic updates per actor and target update (TD3)
+    :param target_policy_noise: std of the target policy smoothing noise (TD3); 0 turns it off
+    :param target_noise_clip: clip of the smoothing noise
+    :param share_parameters: one actor and one critic set for all agents (default), or one per agent
+    :param n_agents: platoon size, when the env has no ``n_agents`` attribute
+    :param check_finite: stop with a ``FloatingPointError`` on NaN/inf observations, rewards or losses
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy,
+                                                             "AttentionPolicy": AttentionPolicy}
+    policy: MATD3Policy
+    replay_buffer: PlatoonReplayBuffer
+
+    def __init__(
+        self,
+        policy: str | type[MATD3Policy],
+        env: GymEnv | str | None,
+        learning_rate: float | Schedule = 5e-4,
+        critic_learning_rate: float | Schedule = 2.5e-4,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 100,
+        batch_size: int = 256,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = -1,
+        action_noise: ActionNoise | None = None,
+        exploration_noise: float = 0.1,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        policy_delay: int = 2,
+        target_policy_noise: float = 0.2,
+        target_noise_clip: float = 0.5,
+        share_parameters: bool = True,
+        n_agents: int | None = None,
+        check_finite: bool = True,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        super().__init__(policy, env, learning_rate, buffer_size, learning_starts, batch_size, tau, gamma,
+                         train_freq, gradient_steps, action_noise=action_noise,
+                         replay_buffer_class=replay_buffer_class, replay_buffer_kwargs=replay_buffer_kwargs,
+                         optimize_memory_usage=optimize_memory_usage, policy_delay=policy_delay,
+                         target_policy_noise=target_policy_noise, target_noise_clip=target_noise_clip,
+                         stats_window_size=stats_window_size, tensorboard_log=tensorboard_log,
+                         policy_kwargs=policy_kwargs, verbose=verbose, seed=seed, device=device,
+                         _init_setup_model=False)
+        self.critic_learning_rate = critic_learning_rate
+        self.exploration_noise = exploration_noise
+        self.check_finite = check_finite
+        self.share_parameters = bool(self.policy_kwargs.get("share_parameters", share_parameters))
+        self._env_n_agents = n_agents
+        size = platoon_size(self.env, n_agents)
+        self.n_agents = int(self.policy_kwargs.get("n_agents", size[1] if size else n_agents or 1))
+        self.policy_kwargs.update(n_agents=self.n_agents, share_parameters=self.share_parameters)
+        if _init_setup_model:
+            self._setup_model()
+
+    # -- setup ------------------------------------------------------------------------------
+    def _setup_model(self) -> None:
+        # ``n_agents`` is the model's platoon size (its critics' width); on load it is the saved one.
+        self._env_platoon = platoon_size(self.env, getattr(self, "_env_n_agents", None))
+        env_agents = self._env_platoon[1] if self._env_platoon else self.n_agents
+        if self._env_platoon and env_agents != self.n_agents and not self.share_parameters:
+            raise ValueError(f"this model has per-agent parameters for {self.n_agents} agents; the env's platoons "
+                             f"have {env_agents}")
+        if self.replay_buffer_class is None:
+            self.replay_buffer_class = PlatoonReplayBuffer
+        if issubclass(self.replay_buffer_class, PlatoonReplayBuffer):
+            self.replay_buffer_kwargs = {**self.replay_buffer_kwargs, "n_agents": env_agents}
+        super()._setup_model()
+        self.critic_lr_schedule = FloatSchedule(self.critic_learning_rate)
+        update_learning_rate(self.critic.optimizer, self.critic_lr_schedule(1.0))
+        if self.action_noise is None and self.exploration_noise > 0:
+            dim = int(np.prod(self.action_space.shape))
+            self.action_noise = NormalActionNoise(np.zeros(dim), self.exploration_noise * np.ones(dim))
+
+    def _setup_learn(self, total_timesteps: int, callback: MaybeCallback = None, reset_num_timesteps: bool = True,
+                     tb_log_name: str = "run", progress_bar: bool = False) -> tuple[int, BaseCallback]:
+        if self._env_platoon is None:
+            raise ValueError("learn() needs an environment: pass env= to the constructor or to load()")
+        if self._env_platoon[1] != self.n_agents:
+            raise ValueError(f"this model's centralized critics were built for platoons of {self.n_agents} agents; "
+                             f"the env's platoons have {self._env_platoon[1]}: it can act on this env "
+                             "(predict) but not train on it")
+        noise = self.action_noise
+        if isinstance(noise, VectorizedActionNoise) and noise.n_envs != self.env.num_envs:
+            self.action_noise = noise.base_noise  # re-vectorized for this env below
+        if reset_num_timesteps or getattr(self, "_platoon_episodes", None) is None:
+            self._platoon_episodes: deque = deque(maxlen=self._stats_window_size)
+        self._filter_counts = np.zeros(2)  # (agent steps with the OVM branch, agent steps)
+        return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        super().set_env(env, force_reset)
+        self._env_platoon = platoon_size(self.env, getattr(self, "_env_n_agents", None))
+
+    def _excluded_save_params(self) -> list[str]:
+        return super()._excluded_save_params() + ["_platoon_episodes", "_filter_counts", "_env_platoon"]
+
+    # -- rollouts ---------------------------------------------------------------------------
+    def collect_rollouts(self, env: VecEnv, callback: BaseCallback, train_freq: TrainFreq,
+                         replay_buffer: ReplayBuffer, action_noise: ActionNoise | None = None,
+                         learning_starts: int = 0, log_interval: int | None = None) -> RolloutReturn:
+        """SB3's loop with platoon counters: ``num_timesteps`` grows by ``P`` per VecEnv step and an
+        episode is a platoon episode."""
+        self.policy.set_training_mode(False)
+        n_platoons, n = self._env_platoon
+        steps, episodes = 0, 0
+        callback.on_rollout_start()
+        while should_collect_more_steps(train_freq, steps, episodes):
+            actions, buffer_actions = self._sample_action(learning_starts, action_noise, env.num_envs)
+            new_obs, rewards, dones, infos = env.step(actions)
+            if self.check_finite:
+                self._check_finite("observations from the env", new_obs)
+                self._check_finite("rewards from the env", rewards)
+            self.num_timesteps += n_platoons
+            steps += 1
+            callback.update_locals(locals())
+            if not callback.on_step():
+                return RolloutReturn(steps * n_platoons, episodes, continue_training=False)
+            self._update_info_buffer(infos, dones)
+            self._record_platoon_stats(env, dones, infos)
+            self._store_transition(replay_buffer, buffer_actions, new_obs, rewards, dones, infos)
+            self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
+            self._on_step()
+            for p in np.flatnonzero(np.asarray(dones).reshape(n_platoons, n).any(axis=1)):
+                episodes += 1
+                self._episode_num += 1
+                if action_noise is not None:
+                    action_noise.reset(**({"indices": list(range(p * n, (p + 1) * n))} if env.num_envs > 1 else {}))
+                if log_interval is not None and self._episode_num % log_interval == 0:
+                    self.dump_logs()
+        callback.on_rollout_end()
+        return RolloutReturn(steps * n_platoons, episodes, continue_training=True)
+
+    def _record_platoon_stats(self, env: VecEnv, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
+        """Platoon episode returns per agent, collisions (termination), OVM filter branch counts."""
+        n = self._env_platoon[1]
+        branch = getattr(env, "last_info", {}).get("filter_ovm")
+        if branch is not None:
+            self._filter_counts += (np.count_nonzero(branch), np.size(branch))
+        for p in np.flatnonzero(np.asarray(dones)[::n]):
+            slots = infos[p * n : (p + 1) * n]
+            returns = [info.get("episode", {}).get("r", np.nan) for info in slots]
+            collision = not slots[0].get("TimeLimit.truncated", False)  # collisions are the only termination
+            self._platoon_episodes.append({"r": returns, "collision": collision})
+
+    def _check_finite(self, what: str, value: np.ndarray | th.Tensor | float) -> None:
+        finite = math.isfinite(value) if isinstance(value, float) else bool(
+            th.isfinite(value).all() if isinstance(value, th.Tensor) else np.isfinite(value).all())
+        if not finite:
+            raise FloatingPointError(
+                f"MATD3 stopped: NaN or inf in {what} at platoon step {self.num_timesteps} (update "
+                f"{self._n_updates}); the parameters and any saved checkpoint are from before this step")
+
+    def dump_logs(self) -> None:
+        episodes = list(self._platoon_episodes)
+        if episodes:
+            returns = np.array([e["r"] for e in episodes], dtype=np.float64)  # (episodes, N)
+            self.logger.record("rollout/platoon_ep_rew_mean", float(np.nanmean(returns.sum(axis=1))))
+            for i, r in enumerate(np.nanmean(returns, axis=0)):
+                self.logger.record(f"rollout/agent_{i}_ep_rew_mean", float(r))
+            self.logger.record("rollout/collision_rate", safe_mean([e["collision"] for e in episodes]))
+        if self._filter_counts[1] > 0:
+            self.logger.record("rollout/filter_override_rate", self._filter_counts[0] / self._filter_counts[1])
+            self._filter_counts[:] = 0
+        super().dump_logs()
+
+    # -- the update rule ----------------------------------------------------------------------
+    def _update_learning_rate(self, optimizers: Any = None) -> None:
+        progress = self._current_progress_remaining
+        actor_lr, critic_lr = self.lr_schedule(progress), self.critic_lr_schedule(progress)
+        self.logger.record("train/learning_rate", actor_lr)
+        self.logger.record("train/critic_learning_rate", critic_lr)
+        update_learning_rate(self.actor.optimizer, actor_lr)
+        update_learning_rate(self.critic.optimizer, critic_lr)
+
+    def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        self.policy.set_training_mode(True)
+        self._update_learning_rate()
+        actor_losses, critic_losses, q_values = [], [], []
+        for _ in range(gradient_steps):
+            self._n_updates += 1
+            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            obs, actions = data.observations, data.actions  # (B, N, D), (B, N, A): whole platoons
+            with th.no_grad():
+                next_actions = self.actor_target(data.next_observations)
+                if self.target_policy_noise > 0:  # target policy smoothing (TD3, Fujimoto et al. eq. 14)
+                    noise = th.randn_like(next_actions) * self.target_policy_noise
+                    next_actions = (next_actions + noise.clamp(-self.target_noise_clip, self.target_noise_clip))
+                    next_actions = next_actions.clamp(-1, 1)
+                # Clipped double Q per agent: y_i = r_i + γ (1 - d) min_k Q'_k,i(x', a'_1..a'_N)
+                next_q = th.stack(self.critic_target(data.next_observations, next_actions)).min(dim=0).values
+                target_q = data.rewards + (1 - data.dones) * self.gamma * next_q  # (B, N)
+            current_q = self.critic(obs, actions)
+            critic_loss = sum(F.mse_loss(q, target_q) for q in current_q)
+            critic_losses.append(critic_loss.item())
+            if self.check_finite:
+                self._check_finite("the critic loss", critic_losses[-1])
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()
+            self.critic.optimizer.step()
+            q_values.append(current_q[0].detach().mean(dim=0))
+
+            if self._n_updates % self.policy_delay == 0:  # delayed actor and target updates (TD3)
+                # MADDPG gradient: ∇θ Q_1,i(x, a_1..μ_i(o_i)..a_N), the others' actions from the buffer
+                actor_loss = -self.critic.q1_own(obs, actions, self.actor(obs)).mean()
+                actor_losses.append(actor_loss.item())
+                if self.check_finite:
+                    self._check_finite("the actor loss", actor_losses[-1])
+                self.actor.optimizer.zero_grad()
+                actor_loss.backward()
+                self.actor.optimizer.step()
+                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        if actor_losses:
+            self.logger.record("train/actor_loss", np.mean(actor_losses))
+        self.logger.record("train/critic_loss", np.mean(critic_losses))
+        for i, q in enumerate(th.stack(q_values).mean(dim=0).tolist()):
+            self.logger.record(f"train/agent_{i}_q_mean", q)
+
+    def learn(self: SelfMATD3, total_timesteps: int, callback: MaybeCallback = None, log_interval: int = 4,
+              tb_log_name: str = "MATD3", reset_num_timesteps: bool = True, progress_bar: bool = False) -> SelfMATD3:
+        """Train for ``total_timesteps`` *platoon* steps (see the module docstring)."""
+        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
+
+    # -- saving -----------------------------------------------------------------------------
+    def save(self, path: str | pathlib.Path | io.BufferedIOBase, exclude: Any = None, include: Any = None) -> None:
+        """SB3's zip plus ``sb3_cacc.json``, the plain-JSON description that
+        :func:`sb3_cacc.matd3.serialization.safe_load` rebuilds the model from."""
+        from .serialization import add_metadata, model_metadata
+
+        buffer = io.BytesIO()
+        super().save(buffer, exclude=exclude, include=include)
+        add_metadata(buffer, model_metadata(self))
+        if isinstance(path, (str, os.PathLike)):
+            with open_path(pathlib.Path(path), "w", verbose=0, suffix="zip") as file:
+                file.write(buffer.getvalue())
+        else:
+            path.write(buffer.getvalue())
+
+
+class MADDPG(MATD3):
+    """MADDPG (Lowe et al. 2017), the paper's baseline, as a configuration of :class:`MATD3`.
+
+    One centralized critic per agent (DDPG-style, no clipped double Q), no target policy
+    smoothing, no policy delay, an MLP actor. Same arguments as :class:`MATD3`.
+    """
+
+    def __init__(self, policy: str | type[MATD3Policy] = "MlpPolicy", env: GymEnv | str | None = None,
+                 policy_delay: int = 1, target_policy_noise: float = 0.0, target_noise_clip: float = 0.0,
+                 policy_kwargs: dict[str, Any] | None = None, _init_setup_model: bool = True, **kwargs: Any) -> None:
+        policy_kwargs = {"n_critics": 1, **(policy_kwargs or {})}
+        super().__init__(policy, env, policy_delay=policy_delay, target_policy_noise=target_policy_noise,
+                         target_noise_clip=target_noise_clip, policy_kwargs=policy_kwargs,
+                         _init_setup_model=False, **kwargs)
+        if _init_setup_model:
+            self._setup_model()
+
+    def learn(self: SelfMATD3, total_timesteps: int, callback: MaybeCallback = None, log_interval: int = 4,
+              tb_log_name: str = "MADDPG", reset_num_timesteps: bool = True, progress_bar: bool = False) -> SelfMATD3:
+        return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
+
+
+__all__ = ["MATD3", "MADDPG", "platoon_size"]

@@ -1,0 +1,281 @@
+"""Networks of multi-agent TD3: decentralized actors, centralized twin critics (SPEC §9).
+
+Shapes: the learner works on whole platoons, ``obs (B, N, D)``, ``actions (B, N, A)``. With
+``share_parameters=True`` (the default, the paper's "shared policy") one actor acts for every
+agent and each critic is one network with ``N`` outputs ``Q_1..Q_N``; with
+``share_parameters=False`` every agent has its own actor and critics, stored as stacked
+parameters (:class:`AgentStack`) and evaluated in one batched call, not a loop over agents.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any, Callable
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BaseModel, BasePolicy
+from stable_baselines3.common.preprocessing import get_action_dim, get_flattened_obs_dim
+from stable_baselines3.common.torch_layers import (
+    BaseFeaturesExtractor,
+    FlattenExtractor,
+    create_mlp,
+    get_actor_critic_arch,
+)
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+
+from ..common.torch_layers import AttentionExtractor
+
+
+class AgentStack(nn.Module):
+    """``n`` independent copies of a module, run in one batched call (``torch.func.vmap``).
+
+    Every parameter is stored once with a leading axis of size ``n`` (so optimizers, Polyak
+    updates and state dicts see ordinary tensors). ``forward(x)`` takes ``x`` of shape
+    ``(n, ...)`` (one input per copy) or, with ``shared_input=True``, one input for all copies;
+    it returns ``(n, ...)``.
+    """
+
+    def __init__(self, make: Callable[[], nn.Module], n: int) -> None:
+        super().__init__()
+        copies = [make() for _ in range(n)]
+        params, buffers = th.func.stack_module_state(copies)
+        if buffers:
+            raise ValueError("AgentStack supports modules without buffers (no batch norm)")
+        self.n = n
+        self._names = {name: name.replace(".", "__") for name in params}
+        self.params = nn.ParameterDict({key: nn.Parameter(params[name]) for name, key in self._names.items()})
+        # A parameter-free template, kept out of the module tree (not in state_dict, never on a device).
+        self.__dict__["_template"] = copy.deepcopy(copies[0]).to("meta")
+
+    def forward(self, x: th.Tensor, shared_input: bool = False) -> th.Tensor:
+        params = {name: self.params[key] for name, key in self._names.items()}
+
+        def call(p: dict[str, th.Tensor], xi: th.Tensor) -> th.Tensor:
+            return th.func.functional_call(self._template, p, (xi,))
+
+        return th.func.vmap(call, in_dims=(0, None if shared_input else 0))(params, x)
+
+
+class AgentActor(nn.Module):
+    """One agent's deterministic actor: features extractor, then an MLP with ``tanh`` output."""
+
+    def __init__(self, observation_space: spaces.Box, action_dim: int, net_arch: list[int],
+                 features_extractor_class: type[BaseFeaturesExtractor], features_extractor_kwargs: dict[str, Any],
+                 activation_fn: type[nn.Module]) -> None:
+        super().__init__()
+        self.features_extractor = features_extractor_class(observation_space, **features_extractor_kwargs)
+        dim = self.features_extractor.features_dim
+        self.mu = nn.Sequential(*create_mlp(dim, action_dim, net_arch, activation_fn, squash_output=True))
+
+    def forward(self, obs: th.Tensor) -> th.Tensor:
+        lead = obs.shape[:-1]
+        features = self.features_extractor(obs.reshape(-1, obs.shape[-1]))
+        return self.mu(features).reshape(*lead, -1)
+
+
+class MultiAgentActor(BasePolicy):
+    """Decentralized actors: agent ``i``'s action depends on its local observation ``o_i`` only.
+
+    ``forward`` takes ``(..., N, D)`` (with shared parameters any ``(..., D)``) and returns
+    actions in ``[-1, 1]``.
+    """
+
+    def __init__(self, observation_space: spaces.Box, action_space: spaces.Box, net_arch: list[int],
+                 n_agents: int = 1, share_parameters: bool = True,
+                 features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+                 features_extractor_kwargs: dict[str, Any] | None = None,
+                 activation_fn: type[nn.Module] = nn.ReLU, normalize_images: bool = False) -> None:
+        super().__init__(observation_space, action_space, features_extractor_class, features_extractor_kwargs,
+                         normalize_images=normalize_images, squash_output=True)
+        self.net_arch, self.activation_fn = net_arch, activation_fn
+        self.n_agents, self.share_parameters = n_agents, share_parameters
+
+        def make() -> AgentActor:
+            return AgentActor(observation_space, get_action_dim(action_space), net_arch, features_extractor_class,
+                              self.features_extractor_kwargs, activation_fn)
+
+        self.net = make() if share_parameters else AgentStack(make, n_agents)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(net_arch=self.net_arch, n_agents=self.n_agents, share_parameters=self.share_parameters,
+                    features_extractor_class=self.features_extractor_class,
+                    features_extractor_kwargs=self.features_extractor_kwargs, activation_fn=self.activation_fn)
+        return data
+
+    def forward(self, obs: th.Tensor) -> th.Tensor:
+        obs = obs.float()
+        if self.share_parameters:
+            return self.net(obs)
+        if obs.dim() < 2 or obs.shape[-2] != self.n_agents:
+            raise ValueError(f"per-agent actors need observations of shape (..., {self.n_agents}, obs_dim), "
+                             f"got {tuple(obs.shape)}")
+        return self.net(obs.movedim(-2, 0)).movedim(0, -2)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        if self.share_parameters:
+            return self(observation)
+        m = observation.shape[0]
+        if m % self.n_agents:
+            raise ValueError(f"per-agent actors act on whole platoons: got {m} observations, not a multiple of "
+                             f"the platoon size {self.n_agents} (slot p * N + i is agent i of platoon p)")
+        return self(observation.reshape(m // self.n_agents, self.n_agents, -1)).reshape(m, -1)
+
+
+class CentralizedCritic(BaseModel):
+    """Twin centralized critics ``Q_k,i(x, a_1..a_N)``, one value per agent (SPEC §9).
+
+    ``x`` is the concatenation of the ``N`` agents' observations. ``forward(obs, actions)``
+    returns ``n_critics`` tensors of shape ``(B, N)``.
+    """
+
+    def __init__(self, observation_space: spaces.Box, action_space: spaces.Box, net_arch: list[int],
+                 n_agents: int = 1, share_parameters: bool = True, n_critics: int = 2,
+                 activation_fn: type[nn.Module] = nn.ReLU, normalize_images: bool = False) -> None:
+        super().__init__(observation_space, action_space, normalize_images=normalize_images)
+        self.net_arch, self.activation_fn = net_arch, activation_fn
+        self.n_agents, self.share_parameters, self.n_critics = n_agents, share_parameters, n_critics
+        in_dim = n_agents * (get_flattened_obs_dim(observation_space) + get_action_dim(action_space))
+        out_dim = n_agents if share_parameters else 1
+
+        def make() -> nn.Module:
+            return nn.Sequential(*create_mlp(in_dim, out_dim, net_arch, activation_fn))
+
+        self.q_networks = nn.ModuleList(
+            [make() if share_parameters else AgentStack(make, n_agents) for _ in range(n_critics)]
+        )
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(net_arch=self.net_arch, n_agents=self.n_agents, share_parameters=self.share_parameters,
+                    n_critics=self.n_critics, activation_fn=self.activation_fn)
+        return data
+
+    def _q(self, net: nn.Module, x: th.Tensor) -> th.Tensor:
+        """``x``: ``(B, in)`` seen by every agent's critic, or ``(B, N, in)``, row ``i`` for agent ``i``."""
+        if self.share_parameters:
+            q = net(x)  # (B, N) or (B, N_rows, N_heads)
+            return q if x.dim() == 2 else q.diagonal(dim1=-2, dim2=-1)
+        if x.dim() == 2:
+            return net(x, shared_input=True).squeeze(-1).transpose(0, 1)
+        return net(x.movedim(1, 0)).squeeze(-1).transpose(0, 1)
+
+    def forward(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+        x = th.cat([obs.float().flatten(-2), actions.flatten(-2)], dim=-1)
+        return tuple(self._q(net, x) for net in self.q_networks)
+
+    def q1_own(self, obs: th.Tensor, actions: th.Tensor, own_actions: th.Tensor) -> th.Tensor:
+        """``Q_1,i(x, a_1..a_{i-1}, own_i, a_{i+1}..a_N)`` for every ``i``, shape ``(B, N)``.
+
+        The MADDPG policy gradient (Lowe et al. 2017, eq. 5): agent i's own action from its
+        current actor, the others' from the replay buffer; one batched call for all agents.
+        """
+        n = self.n_agents
+        own = th.eye(n, dtype=th.bool, device=obs.device)[:, :, None]  # (N_i, N_j, 1)
+        joint = th.where(own, own_actions[:, None], actions[:, None])  # (B, N_i, N_j, A)
+        x = th.cat([obs.float().flatten(-2)[:, None].expand(-1, n, -1), joint.flatten(-2)], dim=-1)
+        return self._q(self.q_networks[0], x)
+
+
+class MATD3Policy(BasePolicy):
+    """Actor, critics and their targets for :class:`~sb3_cacc.matd3.MATD3` (TD3Policy's layout).
+
+    :param net_arch: ``dict(pi=[...], qf=[...])`` or one list for both; ``pi`` is the MLP after
+        the actor's features extractor, ``qf`` the centralized critics' hidden layers
+    :param n_critics: 2 for TD3's clipped double Q, 1 for MADDPG
+    :param n_agents: platoon size ``N`` (the critics' input width depends on it)
+    :param share_parameters: one actor and one critic set for all agents (default), or one per agent
+    """
+
+    actor: MultiAgentActor
+    actor_target: MultiAgentActor
+    critic: CentralizedCritic
+    critic_target: CentralizedCritic
+    default_net_arch: dict[str, list[int]] = {"pi": [64, 64], "qf": [256, 256]}
+
+    def __init__(self, observation_space: spaces.Box, action_space: spaces.Box, lr_schedule: Schedule,
+                 net_arch: list[int] | dict[str, list[int]] | None = None, activation_fn: type[nn.Module] = nn.ReLU,
+                 features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+                 features_extractor_kwargs: dict[str, Any] | None = None, normalize_images: bool = False,
+                 optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+                 optimizer_kwargs: dict[str, Any] | None = None, n_critics: int = 2, n_agents: int = 1,
+                 share_parameters: bool = True) -> None:
+        super().__init__(observation_space, action_space, features_extractor_class, features_extractor_kwargs,
+                         optimizer_class=optimizer_class, optimizer_kwargs=optimizer_kwargs, squash_output=True,
+                         normalize_images=normalize_images)
+        self.net_arch = copy.deepcopy(self.default_net_arch) if net_arch is None else net_arch
+        self.actor_arch, self.critic_arch = get_actor_critic_arch(self.net_arch)
+        self.activation_fn, self.n_critics = activation_fn, n_critics
+        self.n_agents, self.share_parameters = int(n_agents), bool(share_parameters)
+        self._build(lr_schedule)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        self.actor, self.actor_target = self.make_actor(), self.make_actor()
+        self.actor_target.load_state_dict(self.actor.state_dict())
+        self.actor.optimizer = self.optimizer_class(self.actor.parameters(), lr=lr_schedule(1),
+                                                    **self.optimizer_kwargs)
+        self.critic, self.critic_target = self.make_critic(), self.make_critic()
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        # The algorithm sets the critic's own learning rate (paper: 2.5e-4 vs the actor's 5e-4).
+        self.critic.optimizer = self.optimizer_class(self.critic.parameters(), lr=lr_schedule(1),
+                                                     **self.optimizer_kwargs)
+        self.actor_target.set_training_mode(False)
+        self.critic_target.set_training_mode(False)
+
+    def make_actor(self) -> MultiAgentActor:
+        return MultiAgentActor(self.observation_space, self.action_space, self.actor_arch, self.n_agents,
+                               self.share_parameters, self.features_extractor_class, self.features_extractor_kwargs,
+                               self.activation_fn, self.normalize_images).to(self.device)
+
+    def make_critic(self) -> CentralizedCritic:
+        return CentralizedCritic(self.observation_space, self.action_space, self.critic_arch, self.n_agents,
+                                 self.share_parameters, self.n_critics, self.activation_fn,
+                                 self.normalize_images).to(self.device)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(net_arch=self.net_arch, activation_fn=self.activation_fn, n_critics=self.n_critics,
+                    lr_schedule=self._dummy_schedule, optimizer_class=self.optimizer_class,
+                    optimizer_kwargs=self.optimizer_kwargs, features_extractor_class=self.features_extractor_class,
+                    features_extractor_kwargs=self.features_extractor_kwargs, n_agents=self.n_agents,
+                    share_parameters=self.share_parameters)
+        return data
+
+    def forward(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        return self._predict(observation, deterministic=deterministic)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        return self.actor._predict(observation)  # TD3's actor is deterministic either way
+
+    def set_training_mode(self, mode: bool) -> None:
+        self.actor.set_training_mode(mode)
+        self.critic.set_training_mode(mode)
+        self.training = mode
+
+
+class MlpPolicy(MATD3Policy):
+    """MLP actor on the flat local observation (MADDPG's actor); centralized MLP critics."""
+
+
+class AttentionPolicy(MATD3Policy):
+    """DAMARL's actor: :class:`~sb3_cacc.common.torch_layers.AttentionExtractor` then a linear
+    ``tanh`` head; centralized MLP critics."""
+
+    default_net_arch = {"pi": [], "qf": [256, 256]}
+
+    def __init__(self, observation_space: spaces.Box, action_space: spaces.Box, lr_schedule: Schedule,
+                 net_arch: list[int] | dict[str, list[int]] | None = None, activation_fn: type[nn.Module] = nn.ReLU,
+                 features_extractor_class: type[BaseFeaturesExtractor] = AttentionExtractor,
+                 features_extractor_kwargs: dict[str, Any] | None = None, normalize_images: bool = False,
+                 optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+                 optimizer_kwargs: dict[str, Any] | None = None, n_critics: int = 2, n_agents: int = 1,
+                 share_parameters: bool = True) -> None:
+        super().__init__(observation_space, action_space, lr_schedule, net_arch, activation_fn,
+                         features_extractor_class, features_extractor_kwargs, normalize_images, optimizer_class,
+                         optimizer_kwargs, n_critics, n_agents, share_parameters)
+
+
+__all__ = ["AgentStack", "AgentActor", "MultiAgentActor", "CentralizedCritic", "MATD3Policy", "MlpPolicy",
+           "AttentionPolicy"]
