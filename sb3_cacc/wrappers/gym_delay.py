@@ -11,7 +11,7 @@ from gymnasium import spaces
 from ..envs.core import push_pop_queue
 
 
-class GymActionDelay(gym.Wrapper):
+class GymActionDelay(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Execute each action ``k`` steps after it was chosen (the DAMDP of Chen et al., paper eq. 1).
 
     A FIFO queue filled with ``fill`` (zeros by default, clipped into the action space) at reset;
@@ -25,7 +25,9 @@ class GymActionDelay(gym.Wrapper):
     """
 
     def __init__(self, env: gym.Env, steps: int, delay_aware: bool = True, fill: np.ndarray | None = None) -> None:
-        super().__init__(env)
+        # RecordConstructorArgs: gymnasium re-creates wrapped envs from their spec (check_env does).
+        gym.utils.RecordConstructorArgs.__init__(self, steps=steps, delay_aware=delay_aware, fill=fill)
+        gym.Wrapper.__init__(self, env)
         if not isinstance(env.action_space, spaces.Box):
             raise ValueError(f"GymActionDelay needs a Box action space, got {env.action_space!r}")
         if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:

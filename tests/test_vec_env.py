@@ -1,0 +1,159 @@
+"""The batched SB3 VecEnv (slots platoon-major): equivalence with the PettingZoo env and its wrappers,
+seeding, auto-reset, episode infos and the rest of the VecEnv interface."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
+
+from sb3_cacc.envs import CACCVecEnv, TokenBox, make_vec_env, parallel_env
+
+CONFIGS = {
+    "chu2020-plain": dict(preset="chu2020", scenario="catchup", n_vehicles=4),
+    "liu2024-delay": dict(preset="liu2024", scenario="catchup", n_vehicles=3),
+    "delay-unaware": dict(preset="liu2024", scenario="slowdown", n_vehicles=3, delay_aware=False),
+    "hetero-delay-filter": dict(preset="liu2024", scenario="catchup", n_vehicles=4, delay=[0, 0.1, 0.3, 0.5],
+                                ovm_filter=True),
+    "delay-filter-sensor-comm": dict(preset="liu2024", scenario="slowdown", n_vehicles=4, delay=0.3,
+                                     ovm_filter=True, sensor_delay=[0.1, 0.0, 0.2, 0.0],
+                                     comm_delay=[0.0, 0.2, 0.1, 0.3]),
+    "chu2020-filter-sensor-comm-range2": dict(preset="chu2020", scenario="catchup", n_vehicles=5, delay=0.2,
+                                              ovm_filter=True, sensor_delay=0.1, comm_delay=0.2, comm_range=2,
+                                              alpha_range=(0.1, 0.9), beta_range=(0.0, 0.5)),
+}
+
+
+@pytest.mark.parametrize("name", list(CONFIGS))
+def test_vec_env_matches_parallel_env_across_episode_ends(name):
+    """Platoon p of a VecEnv seeded s replays ``parallel_env(...).reset(seed=s + p)``, auto-resets included."""
+    kwargs = dict(CONFIGS[name], horizon=20)
+    n_platoons, seed, n = 3, 100, kwargs["n_vehicles"]
+    vec = make_vec_env(n_platoons=n_platoons, seed=seed, **kwargs)
+    envs = [parallel_env(**kwargs) for _ in range(n_platoons)]
+    assert vec.observation_space == envs[0].observation_space("cav_0")
+    assert vec.action_space == envs[0].action_space("cav_0")
+    obs = vec.reset()
+    pz_obs = [e.reset(seed=seed + p)[0] for p, e in enumerate(envs)]
+    rng = np.random.default_rng(0)
+    low, high = vec.action_space.low, vec.action_space.high
+    ends = 0
+    for t in range(55):  # episode ends at steps 20 and 40 (or earlier at a collision)
+        for p in range(n_platoons):
+            np.testing.assert_array_equal(obs[p * n : (p + 1) * n], np.array([pz_obs[p][a] for a in envs[p].agents]))
+        span = high - low
+        actions = rng.uniform(low - 0.3 * span, high + 0.3 * span, (vec.num_envs, len(low))).astype(np.float32)
+        obs, rewards, dones, infos = vec.step(actions)
+        for p, env in enumerate(envs):
+            sl = slice(p * n, (p + 1) * n)
+            o, r, term, trunc, inf = env.step({a: actions[p * n + i] for i, a in enumerate(env.agents)})
+            agents = env.possible_agents
+            r = np.array([r[a] for a in agents])
+            np.testing.assert_array_equal(vec.last_info["reward"][p], r)
+            np.testing.assert_array_equal(rewards[sl], r.astype(np.float32))
+            for key in ("headway", "velocity", "acceleration", "command"):
+                np.testing.assert_array_equal(vec.last_info[key][p], [inf[a][key] for a in agents])
+            if "filter_ovm" in vec.last_info:
+                assert [("ovm" if b else "policy") for b in vec.last_info["filter_ovm"][p]] == \
+                    [inf[a]["filter_branch"] for a in agents]
+            done = term["cav_0"] or trunc["cav_0"]
+            assert list(dones[sl]) == [done] * n
+            if done:
+                ends += 1
+                final = np.array([infos[s]["terminal_observation"] for s in range(sl.start, sl.stop)])
+                np.testing.assert_array_equal(final, np.array([o[a] for a in agents]))
+                assert {infos[s]["TimeLimit.truncated"] for s in range(sl.start, sl.stop)} == {trunc["cav_0"]}
+                pz_obs[p] = env.reset()[0]
+            else:
+                assert all(info == {} for info in infos[sl])
+                pz_obs[p] = o
+    assert ends >= 2 * n_platoons
+
+
+def test_episode_info_and_independent_resets():
+    """A collision ends only its own platoon; returns/lengths are per slot, as VecMonitor reports them."""
+    vec = make_vec_env(n_platoons=2, seed=0, preset="liu2024", scenario="catchup", n_vehicles=2, delay=0.0,
+                       horizon=30)
+    vec.set_options([{"headways": [20.0, 1.2], "velocities": [15.0, 20.0]}] * 2 + [None, None])
+    vec.reset()
+    obs, rewards, dones, infos = vec.step(np.zeros((4, 1)))
+    first = vec.last_info["reward"].reshape(-1).copy()
+    assert list(dones) == [True, True, False, False]
+    for s in (0, 1):
+        assert infos[s]["TimeLimit.truncated"] is False
+        assert infos[s]["episode"]["l"] == 1
+        assert infos[s]["episode"]["r"] == pytest.approx(-1000 / 15)
+    returns = np.zeros(4)
+    for t in range(29):
+        obs, rewards, dones, infos = vec.step(np.zeros((4, 1)))
+        returns += vec.last_info["reward"].reshape(-1)
+        assert not dones[:2].any()  # platoon 0 restarted from its own scenario draw
+    assert list(dones) == [False, False, True, True]
+    for s in (2, 3):
+        assert infos[s]["TimeLimit.truncated"] is True and infos[s]["episode"]["l"] == 30
+        assert infos[s]["episode"]["r"] == pytest.approx(returns[s] + first[s])
+
+
+def test_seeding():
+    def first_obs(seed):
+        vec = make_vec_env(n_platoons=4, seed=None, preset="chu2020", n_vehicles=2)
+        slot_seeds = vec.seed(seed)
+        assert slot_seeds == [seed + p for p in range(4) for _ in range(2)]
+        return vec.reset()
+
+    np.testing.assert_array_equal(first_obs(7), first_obs(7))
+    assert not np.array_equal(first_obs(7), first_obs(8))
+    # platoon p with seed s is platoon 0 with seed s + p
+    np.testing.assert_array_equal(first_obs(7)[2:4], first_obs(8)[0:2])
+    vec = make_vec_env(n_platoons=2, seed=3, preset="chu2020", n_vehicles=2)
+    a = vec.reset()
+    b = vec.reset()  # no new seed: the generators go on
+    assert not np.array_equal(a, b)
+
+
+def test_same_seed_same_trajectories_through_make_vec_env():
+    def run(seed):
+        vec = make_vec_env(n_platoons=3, seed=seed, preset="liu2024", scenario="slowdown", n_vehicles=3,
+                           ovm_filter=True, horizon=15)
+        rng = np.random.default_rng(1)
+        out = [vec.reset()]
+        for _ in range(40):
+            out.extend(vec.step(rng.uniform(-1, 3, (9, 3)))[:3])
+        return out
+
+    for x, y in zip(run(5), run(5)):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_interface():
+    vec = make_vec_env(n_platoons=3, seed=0, preset="liu2024", n_vehicles=4)
+    assert isinstance(vec, (CACCVecEnv, VecEnv)) and vec.num_envs == 12 and vec.n_agents == 4
+    assert isinstance(vec.observation_space, TokenBox)
+    obs = vec.reset()
+    assert obs.shape == (12,) + vec.observation_space.shape and obs.dtype == np.float32
+    obs, rewards, dones, infos = vec.step(np.zeros((12, 1), dtype=np.float32))
+    assert rewards.shape == (12,) and dones.shape == (12,) and len(infos) == 12
+    assert len({id(i) for i in infos}) == 12  # distinct dicts
+    assert vec.get_attr("n_platoons") == [3] * 12
+    assert vec.get_attr("n_platoons", indices=[0, 5]) == [3, 3]
+    assert vec.env_is_wrapped(VecMonitor) == [False] * 12
+    assert len(vec.env_method("seed", 1, indices=0)) == 1
+    assert vec.get_images() == [None] * 12
+    vec.close()
+
+
+def test_sb3_wrappers_run():
+    vec = VecNormalize(VecMonitor(make_vec_env(n_platoons=2, seed=0, preset="liu2024", n_vehicles=2,
+                                               horizon=10)))
+    vec.reset()
+    seen = 0
+    for _ in range(25):
+        _, _, dones, infos = vec.step(np.zeros((4, 1)))
+        seen += sum("episode" in i for i in infos)
+    assert seen >= 8
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True])
+def test_bad_n_platoons(bad):
+    with pytest.raises(ValueError, match="n_platoons"):
+        make_vec_env(n_platoons=bad, preset="liu2024")
