@@ -141,7 +141,7 @@ class LearnerConfig:
     """Actor learning rate (paper: 5e-4). For ``td3`` the one rate of both networks."""
     critic_learning_rate: Union[float, None] = 2.5e-4
     """Critic learning rate (paper: 2.5e-4); ``None`` = ``learning_rate``. ``td3`` needs ``None``."""
-    buffer_size: int = 1_000_000
+    buffer_size: int = 200_000
     """Replay buffer capacity in platoon steps (each holds every agent's transition)."""
     learning_starts: int = 10_000
     """Platoon steps of uniform random actions before learning starts."""
@@ -165,8 +165,9 @@ class LearnerConfig:
     """Update the model every ``train_freq`` calls of the VecEnv's ``step`` (SB3's meaning)."""
     gradient_steps: int = 1
     """Gradient steps per update (SB3's meaning; -1 = as many as steps collected)."""
-    net_arch: list[int] = field(default_factory=lambda: [400, 300])
-    """Hidden layers of the actor and critic MLPs (td3, maddpg) or of the decoder (damarl)."""
+    net_arch: Union[list[int], dict[str, list[int]], None] = field(default_factory=lambda: [400, 300])
+    """Hidden layers: one list for actor and critics, or ``{pi: [...], qf: [...]}``; for damarl
+    ``pi`` is the head after the attention extractor. ``None`` = the policy's default."""
     share_parameters: bool = True
     """One actor for every agent (the shared policy); false = one set per agent (multi-agent only)."""
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
@@ -301,6 +302,17 @@ def load_train_config(algo: str, config_file: str | Path | None = None,
     for key, value in (overrides or {}).items():
         set_dotted(data, key, parse_value(value))
     return TrainConfig.from_dict(data)
+
+
+def apply_env_overrides(settings: EnvSettings, overrides: dict[str, Any] | None) -> EnvSettings:
+    """A validated copy of ``settings`` with dotted overrides applied (keys as for
+    :func:`load_train_config`, the ``env.`` prefix optional: ``horizon=100``, ``env.delay=0.2``)."""
+    data = {"env": _plain(dataclasses.asdict(settings))}
+    for key, value in (overrides or {}).items():
+        set_dotted(data, key if key.startswith("env.") else f"env.{key}", parse_value(value))
+    out = _build(EnvSettings, data["env"], "env.")
+    out.validate()
+    return out
 
 
 def parse_value(value: Any) -> Any:
@@ -505,5 +517,5 @@ def config_to_yaml(cfg: TrainConfig) -> str:
 
 __all__ = [
     "ALGOS", "EnvSettings", "LearnerConfig", "TrainConfig", "load_train_config", "default_config_path",
-    "parse_assignments", "parse_value", "valid_keys", "config_to_yaml", "read_yaml", "SCENARIOS", "PRESETS",
+    "parse_assignments", "parse_value", "apply_env_overrides", "valid_keys", "config_to_yaml", "read_yaml", "SCENARIOS", "PRESETS",
 ]

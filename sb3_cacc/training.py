@@ -77,10 +77,11 @@ def algo_class(algo: str) -> type:
         raise ValueError(f"algo={algo!r} needs sb3_cacc.MATD3/MADDPG, which this installation lacks") from None
 
 
-def slot_factor(model_or_env: Any, n_platoons: int) -> int:
-    """SB3 ``num_timesteps`` per platoon step: the learner's VecEnv slots per platoon."""
-    return max(1, int(model_or_env.num_envs if hasattr(model_or_env, "num_envs") else model_or_env.n_envs)
-               // n_platoons)
+def slot_factor(algo: str, env: CACCVecEnv) -> int:
+    """The learner's ``num_timesteps`` per platoon step: SB3's TD3 counts every agent slot
+    (``N``); MATD3/MADDPG count platoon steps themselves (1). Replay capacity and
+    ``learning_starts`` scale the same way."""
+    return env.n_agents if algo == "td3" else 1
 
 
 def _action_noise(cfg: TrainConfig, action_dim: int) -> Any:
@@ -98,10 +99,11 @@ def _action_noise(cfg: TrainConfig, action_dim: int) -> Any:
 def build_model(cfg: TrainConfig, env: CACCVecEnv, verbose: int = 0) -> Any:
     """A fresh learner for ``cfg`` on ``env`` (step counts converted from platoon steps)."""
     lr = cfg.learner
-    factor = env.num_envs // cfg.n_platoons if cfg.algo == "td3" else 1
+    factor = slot_factor(cfg.algo, env)
     cls = algo_class(cfg.algo)
     policy_kwargs = dict(lr.policy_kwargs)
-    policy_kwargs.setdefault("net_arch", list(lr.net_arch))
+    if lr.net_arch is not None:
+        policy_kwargs.setdefault("net_arch", lr.net_arch)
     kwargs: dict[str, Any] = dict(
         learning_rate=lr.learning_rate, buffer_size=lr.buffer_size * factor,
         learning_starts=lr.learning_starts * factor, batch_size=lr.batch_size, tau=lr.tau, gamma=lr.gamma,
@@ -113,7 +115,7 @@ def build_model(cfg: TrainConfig, env: CACCVecEnv, verbose: int = 0) -> Any:
     if cfg.algo != "td3":
         kwargs.update(critic_learning_rate=lr.critic_learning_rate, share_parameters=lr.share_parameters)
     model = cls(lr.policy, env, **kwargs)
-    model._sb3_cacc_slot_factor = slot_factor(model, cfg.n_platoons)
+    model._sb3_cacc_slot_factor = factor
     return model
 
 
@@ -122,7 +124,7 @@ def model_metadata(model: Any, cfg: TrainConfig, env: CACCVecEnv) -> dict[str, A
     return {
         "format": 1, "sb3_cacc_version": __version__, "algo": cfg.algo, "class": type(model).__name__,
         "policy": cfg.learner.policy, "policy_kwargs": _jsonable(dict(cfg.learner.policy_kwargs,
-                                                                       net_arch=list(cfg.learner.net_arch))),
+                                                                       net_arch=cfg.learner.net_arch)),
         "env_config": env.config.to_dict(), "observation_shape": list(env.observation_space.shape),
         "action_low": env.action_space.low.tolist(), "action_high": env.action_space.high.tolist(),
         "num_timesteps": platoon_steps(model), "sb3_num_timesteps": int(model.num_timesteps),
@@ -155,7 +157,7 @@ def load_checkpoint(cfg: TrainConfig, run_dir: Path, env: CACCVecEnv, verbose: i
     buffer = run_dir / "checkpoints" / info["replay_buffer"]
     if buffer.is_file():
         model.load_replay_buffer(buffer)
-    model._sb3_cacc_slot_factor = slot_factor(model, cfg.n_platoons)
+    model._sb3_cacc_slot_factor = slot_factor(cfg.algo, env)
     return model
 
 
@@ -380,12 +382,14 @@ def train(cfg: TrainConfig, out_dir: str | Path | None = None, callbacks: list |
                 run.checkpoint(model, cfg, env, [episode_log])
                 run.write_metadata("interrupted", model, cfg)
         raise
-    except TrainingDivergedError as exc:
+    except (TrainingDivergedError, FloatingPointError) as exc:  # MATD3 raises FloatingPointError
         if bar is not None:
             bar.close()
         if run is not None:
             run.write_metadata("failed", model, cfg, error=str(exc))
-        raise
+        if isinstance(exc, TrainingDivergedError):
+            raise
+        raise TrainingDivergedError(str(exc)) from exc
     finally:
         episode_log._on_training_end()
     if bar is not None:

@@ -28,8 +28,8 @@ learner:
   policy: MlpPolicy
   learning_rate: 5.0e-4         # actor (paper)
   critic_learning_rate: 2.5e-4  # critic (paper)
-  buffer_size: 1000000
-  learning_starts: 10000
+  buffer_size: 200000          # platoon transitions
+  learning_starts: 10000        # platoon steps
   batch_size: 256
   gamma: 0.99
   tau: 0.005
@@ -39,8 +39,8 @@ learner:
   target_policy_noise: 0.0
   target_noise_clip: 0.5
   train_freq: 1
-  gradient_steps: 1
-  net_arch: [64, 64]
+  gradient_steps: -1            # one gradient step per platoon step
+  net_arch: {pi: [64, 64], qf: [256, 256]}
   share_parameters: true
   policy_kwargs: {}
   device: auto

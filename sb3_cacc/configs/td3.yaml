@@ -28,8 +28,8 @@ learner:
   policy: MlpPolicy
   learning_rate: 5.0e-4
   critic_learning_rate: null     # td3: one rate for both
-  buffer_size: 1000000
-  learning_starts: 10000
+  buffer_size: 200000          # platoon transitions
+  learning_starts: 10000        # platoon steps
   batch_size: 256
   gamma: 0.99
   tau: 0.005
@@ -39,8 +39,8 @@ learner:
   target_policy_noise: 0.2
   target_noise_clip: 0.5
   train_freq: 1
-  gradient_steps: 1
-  net_arch: [64, 64]
+  gradient_steps: 1             # per VecEnv step (n_platoons platoon steps)
+  net_arch: [400, 300]
   share_parameters: true
   policy_kwargs: {}
   device: auto

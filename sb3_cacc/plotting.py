@@ -1,0 +1,155 @@
+"""PNG figures in the paper's style, drawn with matplotlib's Agg canvas (no display needed).
+
+- :func:`plot_episode`: headway and velocity of each vehicle over one episode (the paper's Fig. 4);
+- :func:`plot_curves`: learning curves of a run folder (Fig. 3), from ``eval_log.csv`` and
+  ``train_log.csv``;
+- :func:`plot_compare`: the ``compare`` results (CSV) as bars of R̄ and collisions per setting.
+
+Every function writes the file atomically and returns its path.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .utils import atomic_write_bytes
+
+
+def _figure(rows: int, cols: int = 1, size: tuple[float, float] = (7.0, 6.0)) -> tuple[Any, Any]:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size, layout="constrained")
+    axes = fig.subplots(rows, cols, squeeze=False)
+    return fig, axes
+
+
+def _save(fig: Any, path: str | Path) -> Path:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=120)
+    path = Path(path)
+    atomic_write_bytes(path, buffer.getvalue())
+    return path
+
+
+def plot_episode(trace: dict[str, Any], path: str | Path, title: str = "") -> Path:
+    """Fig. 4: gaps (top) and speeds (bottom, leader dashed) of every vehicle over an episode.
+
+    ``trace`` is :func:`sb3_cacc.evaluation.record_episode`'s output.
+    """
+    fig, axes = _figure(2, size=(7.5, 6.0))
+    t, h, v = np.asarray(trace["time"]), np.asarray(trace["headway"]), np.asarray(trace["velocity"])
+    ax_h, ax_v = axes[0, 0], axes[1, 0]
+    for i in range(h.shape[1]):
+        ax_h.plot(t, h[:, i], lw=1.2, label=f"CAV {i + 1}")
+        ax_v.plot(t, v[:, i], lw=1.2, label=f"CAV {i + 1}")
+    if "leader" in trace and len(trace["leader"]):
+        ax_v.plot(t, np.asarray(trace["leader"]).reshape(len(t), -1)[:, 0], "k--", lw=1.0, label="leader")
+    step = trace.get("collision_step")
+    if step is not None:
+        for ax in (ax_h, ax_v):
+            ax.axvline(t[min(step, len(t) - 1)], color="red", ls=":", lw=1.0, label="collision")
+    ax_h.set_ylabel("headway (m)")
+    ax_v.set_ylabel("velocity (m/s)")
+    ax_v.set_xlabel("time (s)")
+    ax_h.set_title(title or "Headway and velocity of each vehicle")
+    for ax in (ax_h, ax_v):
+        ax.grid(alpha=0.3)
+    ax_h.legend(fontsize=7, ncol=min(5, h.shape[1] + 1), loc="upper right")
+    return _save(fig, path)
+
+
+def _read_rows(path: Path) -> list[dict[str, str]]:
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _smooth(y: np.ndarray, window: int) -> np.ndarray:
+    if len(y) < 2 or window <= 1:
+        return y
+    window = min(window, len(y))
+    kernel = np.ones(window) / window
+    head = np.array([y[: i + 1].mean() for i in range(window - 1)])
+    return np.concatenate([head, np.convolve(y, kernel, mode="valid")])
+
+
+def plot_curves(run_dir: str | Path, path: str | Path, window: int = 20) -> Path:
+    """Fig. 3: average reward over training (evaluations with ±std band, training episodes
+    smoothed over ``window``) and the collision rate, against platoon steps."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise FileNotFoundError(f"run folder not found: {run_dir}")
+    evals, episodes = _read_rows(run_dir / "eval_log.csv"), _read_rows(run_dir / "train_log.csv")
+    if not evals and not episodes:
+        raise ValueError(f"{run_dir} has no eval_log.csv or train_log.csv to plot (not a run folder, or no "
+                         "episode finished yet)")
+    fig, axes = _figure(2, size=(7.5, 6.0))
+    ax_r, ax_c = axes[0, 0], axes[1, 0]
+    if episodes:
+        x = np.array([float(r["timesteps"]) for r in episodes])
+        r = np.array([float(r["reward"]) for r in episodes])
+        c = np.array([float(r["collision"]) for r in episodes])
+        ax_r.plot(x, r, ".", color="tab:blue", alpha=0.25, ms=3)
+        ax_r.plot(x, _smooth(r, window), color="tab:blue", lw=1.5, label=f"training episodes (mean of {window})")
+        ax_c.plot(x, _smooth(c, window), color="tab:blue", lw=1.5, label="training episodes")
+    if evals:
+        x = np.array([float(r["timesteps"]) for r in evals])
+        m = np.array([float(r["mean_reward"]) for r in evals])
+        s = np.array([float(r["reward_std"]) for r in evals])
+        c = np.array([float(r["collision_rate"]) for r in evals])
+        ax_r.plot(x, m, "o-", color="tab:orange", lw=1.5, ms=3, label="evaluation (deterministic)")
+        ax_r.fill_between(x, m - s, m + s, color="tab:orange", alpha=0.2)
+        ax_c.plot(x, c, "o-", color="tab:orange", lw=1.5, ms=3, label="evaluation")
+    ax_r.set_ylabel("average reward R̄")
+    ax_r.set_title(f"Learning curve: {run_dir.name}")
+    ax_c.set_ylabel("collision rate")
+    ax_c.set_ylim(-0.05, 1.05)
+    ax_c.set_xlabel("platoon steps")
+    for ax in (ax_r, ax_c):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def plot_compare(csv_path: str | Path, path: str | Path) -> Path:
+    """The ``compare`` table as bars: R̄ (top) and collisions (bottom) per method, grouped by setting."""
+    csv_path = Path(csv_path)
+    if not csv_path.is_file():
+        raise FileNotFoundError(f"results file not found: {csv_path}")
+    rows = _read_rows(csv_path)
+    needed = {"method", "scenario", "n_vehicles", "mean_reward", "collisions"}
+    if not rows or not needed <= set(rows[0]):
+        raise ValueError(f"{csv_path} is not a `sb3_cacc compare` CSV (needs columns {', '.join(sorted(needed))})")
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    settings = list(dict.fromkeys((r["scenario"], r["n_vehicles"]) for r in rows))
+    value = {(r["method"], r["scenario"], r["n_vehicles"]): r for r in rows}
+    fig, axes = _figure(2, size=(max(6.0, 1.6 * len(settings) * max(1, len(methods)) / 2), 6.0))
+    width = 0.8 / max(1, len(methods))
+    x = np.arange(len(settings))
+    for k, method in enumerate(methods):
+        for ax, key in ((axes[0, 0], "mean_reward"), (axes[1, 0], "collisions")):
+            ys = [float(value[(method, *s)][key]) if (method, *s) in value else np.nan for s in settings]
+            ax.bar(x + (k - (len(methods) - 1) / 2) * width, ys, width, label=method)
+    labels = [f"{s.capitalize()}\nN = {n}" for s, n in settings]
+    episodes = rows[0].get("episodes", "")
+    axes[1, 0].set_ylim(0, max(1.0, 1.1 * max(float(r["collisions"]) for r in rows)))
+    axes[0, 0].set_ylabel("average reward R̄")
+    axes[1, 0].set_ylabel(f"collisions (of {episodes})" if episodes else "collisions")
+    for ax in axes[:, 0]:
+        ax.set_xticks(x, labels)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    axes[0, 0].set_title("Comparison on the same seeds")
+    return _save(fig, path)
+
+
+__all__ = ["plot_episode", "plot_curves", "plot_compare"]
