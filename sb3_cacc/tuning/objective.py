@@ -91,6 +91,16 @@ def scored_metrics(metrics: dict[str, Any], env_kwargs: dict[str, Any]) -> dict[
     return out
 
 
+def _evaluate(model: Any, **kwargs: Any) -> dict[str, Any] | None:
+    """``evaluate``, or ``None`` when the policy's actions are not finite (the env refuses them)."""
+    try:
+        return evaluate(model, **kwargs)
+    except ValueError as e:
+        if "NaN" in str(e) or "inf" in str(e):
+            return None
+        raise
+
+
 def _finite_weights(model: Any) -> bool:
     policy = getattr(model, "policy", None)
     if policy is None or not hasattr(policy, "parameters"):
@@ -130,10 +140,11 @@ class TrialEvalCallback(BaseCallback):
             return True
         self.next_eval += self.eval_every
         self.eval_idx += 1
-        result = evaluate(self.model, n_episodes=self.n_episodes, seed=self.seed, **self.env_kwargs)
-        value = float(result["mean_reward"])
+        result = _evaluate(self.model, n_episodes=self.n_episodes, seed=self.seed, **self.env_kwargs) \
+            if _finite_weights(self.model) else None
+        value = math.nan if result is None else float(result["mean_reward"])
         self.last_mean_reward = value
-        if not math.isfinite(value) or not _finite_weights(self.model):
+        if not math.isfinite(value):
             self.diverged = f"diverged at {self.platoon_steps} platoon steps (R̄={value})"
             return False
         if self.report:
@@ -202,8 +213,10 @@ class Objective:
             raise optuna.TrialPruned(f"pruned at {cb.platoon_steps} platoon steps (R̄={cb.last_mean_reward:.3f})")
         if not _finite_weights(model):
             raise optuna.TrialPruned("diverged: the policy's weights are not finite")
-        metrics = scored_metrics(evaluate(model, n_episodes=s.eval_episodes, seed=s.eval_seed, **env_kwargs),
-                                 env_kwargs)
+        result = _evaluate(model, n_episodes=s.eval_episodes, seed=s.eval_seed, **env_kwargs)
+        if result is None:
+            raise optuna.TrialPruned("diverged: the policy's actions are not finite")
+        metrics = scored_metrics(result, env_kwargs)
         for key, value in metrics.items():
             trial.set_user_attr(key, value)
         objectives = [metrics[name] for name in s.names]

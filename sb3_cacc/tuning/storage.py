@@ -66,8 +66,7 @@ def mask_url(url: str | None) -> str | None:
     """``postgresql://user:***@host/db`` for ``postgresql://user:secret@host/db``; files unchanged."""
     if url is None:
         return None
-    secret = _password(url)
-    return redact(url, [secret]) if secret else url
+    return redact(url, secrets_of(url))
 
 
 def secrets_of(url: str | None) -> list[str]:
@@ -271,6 +270,21 @@ def _first_line(e: BaseException) -> str:
     return (text.splitlines() or [type(e).__name__])[0].strip()
 
 
+def driver_url(url: str) -> str:
+    """``url`` with an explicit PostgreSQL driver when only psycopg2 is installed.
+
+    SQLAlchemy 2.1 maps a bare ``postgresql://`` to psycopg 3; the ``postgres`` extra installs
+    psycopg2, so a bare URL is pointed at it unless psycopg 3 is there.
+    """
+    import importlib.util
+
+    scheme, sep, rest = url.partition("://")
+    if scheme.lower() in ("postgresql", "postgres") and importlib.util.find_spec("psycopg") is None \
+            and importlib.util.find_spec("psycopg2") is not None:
+        return f"postgresql+psycopg2{sep}{rest}"
+    return url
+
+
 def open_storage(url: str, heartbeat_interval: int = 60, grace_period: int = 180,
                  max_retry: int = 1) -> StorageHandle:
     """Open ``url``: a journal file path (``PATH`` or ``journal:PATH``) or an SQLAlchemy URL.
@@ -293,6 +307,7 @@ def open_storage(url: str, heartbeat_interval: int = 60, grace_period: int = 180
     if scheme.startswith(("redis", "grpc")):
         raise StorageError(f"storage {mask_url(url)}: unsupported scheme {scheme!r}; use a journal file or an "
                            "SQLAlchemy URL (postgresql://, sqlite:///, mysql://)")
+    engine_url = driver_url(url)
     engine_kwargs: dict[str, Any] = {"pool_pre_ping": True}
     if scheme.startswith("postgres"):
         engine_kwargs["connect_args"] = {"connect_timeout": 10}
@@ -300,7 +315,7 @@ def open_storage(url: str, heartbeat_interval: int = 60, grace_period: int = 180
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ExperimentalWarning)
             storage = optuna.storages.RDBStorage(
-                url, engine_kwargs=engine_kwargs, heartbeat_interval=heartbeat_interval,
+                engine_url, engine_kwargs=engine_kwargs, heartbeat_interval=heartbeat_interval,
                 grace_period=grace_period, heartbeat_stale_trial_callback=retry)
     except ImportError as e:
         raise StorageError(f"storage {mask_url(url)} needs a database driver: {redact(_first_line(e), secrets)} "
@@ -309,7 +324,7 @@ def open_storage(url: str, heartbeat_interval: int = 60, grace_period: int = 180
         raise StorageError(f"cannot reach the study database {mask_url(url)}: "
                            f"{redact(_first_line(e), secrets)}") from None
     if scheme.startswith("postgres"):
-        lock_factory: Callable[[str], Any] = lambda key: _AdvisoryLock(url, f"sb3_cacc.tune:{key}")
+        lock_factory: Callable[[str], Any] = lambda key: _AdvisoryLock(engine_url, f"sb3_cacc.tune:{key}")
     elif scheme.startswith("sqlite") and ":///" in url and ":memory:" not in url:
         db = url.split(":///", 1)[1].split("?", 1)[0]
         lock_factory = lambda key: _FileLock(Path(f"{db}.ask.lock"))
