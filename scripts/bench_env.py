@@ -8,7 +8,9 @@ VecEnv at 256 platoons with delay 0.5 s and the OVM filter >= 30x.
 
     python scripts/bench_env.py [--steps 2000] [--repeats 3]
 
-Fixed seeds; the best of ``--repeats`` timings is reported for every row (yardstick included).
+Fixed seeds; the best of ``--repeats`` timings is reported for every row. The yardstick is
+timed at the start and again at the end and its best is used, so a busy machine during one
+yardstick timing cannot inflate the ratios.
 """
 
 from __future__ import annotations
@@ -74,20 +76,24 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--steps", type=int, default=2000, help="env steps per timing")
     parser.add_argument("--repeats", type=int, default=3, help="timings per row (best is kept)")
     args = parser.parse_args(argv)
-    base = yardstick(args.repeats)
+    first = yardstick(args.repeats)
     plain = dict(preset="chu2020", scenario="catchup", delay=0.0)
     rows: list[tuple[str, float, float | None]] = [
-        ("loop_env yardstick (1 platoon, N=8)", base, None),
+        ("loop_env yardstick (1 platoon, N=8)", first, None),
         ("parallel_env (1 platoon, dict actions)", pz_steps_per_second(args.steps, args.repeats), 1.0),
     ]
+    # Every VecEnv timing spans at least one horizon (600 steps), so episode ends and auto-resets
+    # are in it at their real rate.
     for p in (1, 16, 64, 256):
-        steps = max(args.steps // max(p // 16, 1), 100)
+        steps = max(args.steps // max(p // 16, 1), 600)
         rows.append((f"make_vec_env n_platoons={p}", vec_steps_per_second(p, steps, args.repeats, **plain),
                      50.0 if p == 256 else None))
-    steps = max(args.steps // 16, 100)
+    steps = max(args.steps // 16, 600)
     rows.append(("make_vec_env n_platoons=256, delay=0.5, ovm_filter",
                  vec_steps_per_second(256, steps, args.repeats, preset="liu2024", scenario="catchup", delay=0.5,
                                       ovm_filter=True), 30.0))
+    base = max(first, yardstick(args.repeats))
+    rows[0] = (rows[0][0], base, None)
     print(f"N = {N_VEHICLES} vehicles per platoon; numpy {np.__version__}; best of {args.repeats}\n")
     print("| setting | platoon-steps/s | × yardstick | required |")
     print("|---|---:|---:|---:|")

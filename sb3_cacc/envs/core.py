@@ -21,8 +21,9 @@ PRESENCE_INDEX = N_FEATURES
 
 def ovm_velocity(h: np.ndarray, p: Preset) -> np.ndarray:
     """Optimal velocity ``v°(h)`` (SPEC §3): 0 below h_s, cosine ramp, v_max above h_g."""
-    ramp = 0.5 * p.v_max * (1.0 - np.cos(np.pi * (h - p.h_s) / (p.h_g - p.h_s)))
-    return np.where(h <= p.h_s, 0.0, np.where(h >= p.h_g, p.v_max, ramp))
+    # Clamping h to [h_s, h_g] gives exactly 0 and v_max outside (cos 0 = 1, cos π = -1), fewer ops than np.where.
+    h = np.minimum(np.maximum(h, p.h_s), p.h_g)
+    return 0.5 * p.v_max * (1.0 - np.cos(np.pi * (h - p.h_s) / (p.h_g - p.h_s)))
 
 
 def ovm_acceleration(h, v, v_lead, alpha, beta, p: Preset) -> np.ndarray:
@@ -82,7 +83,8 @@ def platoon_rewards(h, v, u, p: Preset, shaping: bool):
     r = tracking_reward(h, v, u, p)
     if shaping:
         r = r + safety_shaping(h, p)
-    r = np.where(collision[..., None], p.collision_penalty, r)
+    if collision.any():
+        r = np.where(collision[..., None], p.collision_penalty, r)
     return r, collision
 
 

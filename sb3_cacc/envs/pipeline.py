@@ -122,7 +122,8 @@ class PlatoonBatch(Stage):
     def reset(self, mask: np.ndarray, options: dict[str, Any] | None = None) -> None:
         p = self.preset
         # New arrays: the last step's info arrays must keep the terminal state.
-        self.h, self.v, self.u, self.leader = self.h.copy(), self.v.copy(), self.u.copy(), self.leader.copy()
+        # (The leader profile is in no info, so it is overwritten in place: no 2.4 MB copy per reset at P = 256.)
+        self.h, self.v, self.u = self.h.copy(), self.v.copy(), self.u.copy()
         for k in np.flatnonzero(mask):
             h, v, leader = core.sample_initial_state(self.scenario, self.n_vehicles, self.rngs[k], p)
             if options:
@@ -130,7 +131,13 @@ class PlatoonBatch(Stage):
             self.h[k], self.v[k], self.leader[k] = h, v, leader
         self.u[mask] = 0.0  # SPEC §6: the applied acceleration is 0 at reset
         self.t[mask] = 0
-        self._rows = None
+        if self._rows is None or mask.all():
+            self._rows = None
+        else:  # recompute the features of the reset platoons only (new array: the old may be referenced)
+            rows = self._rows.copy()
+            rows[mask] = core.vehicle_features(self.h[mask], self.v[mask], self.u[mask],
+                                               core.predecessor_speeds(self.v[mask], self.leader[mask, 0]), p)
+            self._rows = rows
 
     def _apply_options(self, options: dict[str, Any], h, v, leader):
         allowed = {"headways": self.n_vehicles, "velocities": self.n_vehicles, "leader_velocities": len(leader)}
@@ -346,10 +353,13 @@ class Pipeline:
         """Reset the platoons in ``mask`` (all by default); ``options`` as in SPEC §4."""
         self.top.reset(self._all if mask is None else mask, options)
 
-    def observations(self) -> np.ndarray:
-        """``(P, N, obs_dim)`` float32 observations of every agent."""
-        tokens = core.assemble_tokens(self.top.own_rows(), self.top.published_rows(), self.comm_range, np.float32)
-        return tokens.reshape(self.n_platoons, self.n_vehicles, self.obs_dim)
+    def observations(self, platoons: np.ndarray | None = None) -> np.ndarray:
+        """``(P, N, obs_dim)`` float32 observations of every agent (of the ``platoons`` mask/index only, if given)."""
+        own, published = self.top.own_rows(), self.top.published_rows()
+        if platoons is not None:
+            own, published = own[platoons], published[platoons]
+        tokens = core.assemble_tokens(own, published, self.comm_range, np.float32)
+        return tokens.reshape(own.shape[0], self.n_vehicles, self.obs_dim)
 
     def global_state(self) -> np.ndarray:
         """``(P, N * W)``: every vehicle's own row, for centralized critics."""

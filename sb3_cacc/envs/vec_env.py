@@ -97,16 +97,18 @@ class CACCVecEnv(VecEnv):
         if done.any():
             self._finish_episodes(done, result.truncated, obs, infos)
             pipe.reset(done)
-            obs = pipe.observations().reshape(self.num_envs, -1)
+            # Only the platoons that reset get new observations.
+            obs.reshape(self.n_platoons, n, -1)[done] = pipe.observations(done)
         return obs, rewards.astype(np.float32), np.repeat(done, n), infos
 
     def _finish_episodes(self, done, truncated, obs, infos) -> None:
         n = self.n_agents
-        for p in np.flatnonzero(done):
+        final = obs.reshape(self.n_platoons, n, -1)[done]  # one copy for all finished platoons
+        for j, p in enumerate(np.flatnonzero(done)):
             length, trunc = int(self._lengths[p]), bool(truncated[p])
-            for slot in range(p * n, (p + 1) * n):
+            for i, slot in enumerate(range(p * n, (p + 1) * n)):
                 infos[slot] = {
-                    "terminal_observation": obs[slot].copy(),
+                    "terminal_observation": final[j, i],
                     "TimeLimit.truncated": trunc,
                     "episode": {"r": float(self._returns[slot]), "l": length},
                 }
