@@ -44,11 +44,14 @@ class _Formatter(argparse.RawDescriptionHelpFormatter):
 def _env_flags(p: argparse.ArgumentParser, source: str) -> None:
     """The environment flags of evaluate / compare / plot episode; defaults come from ``source``."""
     g = p.add_argument_group("environment (each defaults to " + source + ")")
-    g.add_argument("--scenario", choices=SCENARIOS, help="leader profile: catchup or slowdown")
-    g.add_argument("--n-vehicles", type=int, metavar="N", help="vehicles (agents) per platoon")
+    g.add_argument("--scenario", choices=SCENARIOS, help="leader profile: catchup or slowdown (default: see above)")
+    g.add_argument("--n-vehicles", type=int, metavar="N", help="vehicles (agents) per platoon; a shared-policy "
+                                                                 "model drives any size (default: see above)")
     g.add_argument("--delay", metavar="SEC[,SEC...]",
-                   help="action delay tau in seconds, one number or one per vehicle (comma-separated)")
-    g.add_argument("--preset", choices=tuple(PRESETS), help="physical constants and reward weights")
+                   help="action delay tau in seconds, one number or one per vehicle (comma-separated) "
+                        "(default: see above)")
+    g.add_argument("--preset", choices=tuple(PRESETS), help="physical constants and reward weights "
+                                                             "(default: see above)")
     g.add_argument("--set", dest="set", action="append", nargs="+", default=[], metavar="KEY=VALUE",
                    help="any other env setting or preset field, e.g. horizon=100 sensor_delay=0.1 "
                         "(same keys as train's env.*; default: none)")
@@ -128,7 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "on the\nsame seeds: episode e uses seed + e. Prints the table; --json writes "
                                    "all metrics.")
     e.add_argument("model", nargs="?", metavar="MODEL.zip", help="a saved model (safe loading, no unpickling)")
-    e.add_argument("--controller", choices=tuple(CONTROLLERS), help="evaluate a classical controller instead")
+    e.add_argument("--controller", choices=tuple(CONTROLLERS), help="evaluate a classical controller instead of a model (default: none)")
     _env_flags(e, "the model's training setting; for controllers: catchup, 8 vehicles, liu2024, 0.5 s")
     e.add_argument("--episodes", type=int, default=50, help="episodes (default: 50)")
     e.add_argument("--seed", type=int, default=0, help="seed of the first episode (default: 0)")
@@ -168,7 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
     pe = psub.add_parser("episode", formatter_class=_Formatter, help="headway and velocity per vehicle (Fig. 4)",
                          description="Headway and velocity of each vehicle over one episode (the paper's Fig. 4).")
     pe.add_argument("model", nargs="?", metavar="MODEL.zip", help="a saved model")
-    pe.add_argument("--controller", choices=tuple(CONTROLLERS), help="plot a classical controller instead")
+    pe.add_argument("--controller", choices=tuple(CONTROLLERS), help="plot a classical controller instead of a model (default: none)")
     _env_flags(pe, "the model's training setting; for controllers: catchup, 8 vehicles, liu2024, 0.5 s")
     pe.add_argument("--seed", type=int, default=0, help="episode seed (default: 0)")
     pe.add_argument("--out", required=True, metavar="PNG", help="output file (required)")
@@ -182,6 +185,11 @@ def build_parser() -> argparse.ArgumentParser:
                          description="Bars of R̄ and collisions from `sb3_cacc compare --csv`.")
     pb.add_argument("csv", metavar="RESULTS.csv", help="the CSV of `sb3_cacc compare --csv`")
     pb.add_argument("--out", required=True, metavar="PNG", help="output file (required)")
+
+    # tune (sb3_cacc.tuning)
+    from .tuning import add_tune_parser
+
+    add_tune_parser(sub)
     return parser
 
 
@@ -201,7 +209,7 @@ def _default_out(cfg: Any) -> Path:
 
 def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
     from .run_config import config_to_yaml, load_train_config
-    from .training import read_run_config, train
+    from .training import prepare_run_dir, read_run_config, train
 
     if args.threads:
         import torch
@@ -232,6 +240,8 @@ def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
     if args.show_config:
         sys.stdout.write(config_to_yaml(cfg))
         return 0
+    if not args.resume and not args.force:
+        prepare_run_dir(out, cfg)  # refuse a folder holding another run before saying anything
     progress = sys.stderr.isatty() if args.progress is None else args.progress
     command = shlex.join([PROG, *argv])
     print(f"{'resuming' if args.resume else 'training'} {cfg.algo} for {cfg.timesteps} platoon steps "
@@ -505,6 +515,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_evaluate(args)
         if args.command == "compare":
             return cmd_compare(args)
+        if args.command == "tune":
+            from .tuning import run_tune
+
+            return run_tune(args)
         return cmd_plot(args)
     except TrainingDivergedError as exc:
         print(f"{PROG}: error: training diverged: {_one_line(exc)}; the last checkpoint is intact", file=sys.stderr)

@@ -17,12 +17,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from .controllers import CONTROLLERS, make_controller
 from .run_config import EnvSettings
 
 METADATA_MEMBER = "sb3_cacc.json"
+MODEL_CLASSES = ("MATD3", "MADDPG", "TD3")
+"""The ``algo`` entry of a model's metadata: the class that saved it."""
 
 
 @dataclass
@@ -68,8 +68,8 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
         raise ValueError(f"{path} is not a valid model zip (corrupt or not a zip file)") from None
     except (json.JSONDecodeError, UnicodeDecodeError, OSError, EOFError, zipfile.LargeZipFile) as exc:
         raise ValueError(f"{path} is corrupt ({type(exc).__name__}: {exc})") from None
-    if not isinstance(meta, dict) or "env_config" not in meta or "algo" not in meta:
-        raise ValueError(f"{path} has sb3_cacc metadata without algo/env_config; not a model this version can load")
+    if not isinstance(meta, dict) or not meta.get("env_config") or meta.get("algo") not in MODEL_CLASSES:
+        raise ValueError(f"{path} is not a valid sb3_cacc model (its {METADATA_MEMBER} names no known algo or env)")
     return meta
 
 
@@ -83,7 +83,7 @@ def load_model(path: str | Path, trust_pickle: bool = False) -> LoadedPolicy:
             from .training import algo_class
 
             model = algo_class(algo).load(path, device="cpu")
-        elif algo == "td3":
+        elif algo == "TD3":
             model = _safe_load_td3(path, meta)
         else:
             from .matd3.serialization import safe_load
@@ -122,26 +122,18 @@ def parse_entry(entry: str, trust_pickle: bool = False) -> LoadedPolicy:
 
 
 def check_compatible(loaded: LoadedPolicy, env: Any) -> None:
-    """ValueError naming the setting when ``env``'s spaces differ from the model's."""
+    """ValueError naming the problem when ``env``'s per-agent spaces or platoon size do not fit the model."""
     meta = loaded.metadata
     if not meta:
         return
-    obs = list(env.observation_space.shape)
-    want = meta.get("observation_shape")
-    if want is not None and list(want) != obs:
-        raise ValueError(f"{loaded.label} expects observations of size {want[0]} but this env gives {obs[0]} "
-                         "(the delay changes the observation of delay-aware models); choose settings the "
-                         "model was trained for")
-    low = meta.get("action_low")
-    if low is not None and len(low) != env.action_space.shape[0]:
-        raise ValueError(f"{loaded.label} outputs {len(low)} action values but this env takes "
-                         f"{env.action_space.shape[0]} (ovm_filter differs)")
-    n_train = meta["env_config"]["n_vehicles"]
-    shared = meta.get("train_config", {}).get("learner", {}).get("share_parameters", True)
-    shared = meta.get("share_parameters", shared)
-    if not shared and env.n_agents != n_train:
-        raise ValueError(f"{loaded.label} has one policy per agent for {n_train} vehicles; it cannot drive "
-                         f"{env.n_agents} (only shared-policy models change platoon size)")
+    from .matd3.serialization import check_env_spaces, decode_space
+
+    try:
+        check_env_spaces(decode_space(meta["observation_space"]), decode_space(meta["action_space"]), env,
+                         int(meta.get("n_agents", env.n_agents)), bool(meta.get("share_parameters", True)))
+    except ValueError as exc:
+        raise ValueError(f"{loaded.label} cannot run in these settings (the delay changes the observation of a "
+                         f"delay-aware model, the OVM filter the action): {exc}") from None
 
 
 def _label(path: Path) -> str:
@@ -149,32 +141,31 @@ def _label(path: Path) -> str:
 
 
 def _safe_load_td3(path: Path, meta: dict[str, Any]) -> Any:
-    """Rebuild an SB3 TD3 policy from the JSON and load ``policy.pth`` without unpickling."""
+    """Rebuild an SB3 ``TD3Policy`` from the JSON and load ``policy.pth`` without unpickling."""
     import torch
-    from gymnasium import spaces
     from stable_baselines3.td3.policies import TD3Policy
 
-    from .envs import resolve_config
-    from .envs.spaces import TokenBox
+    from .matd3.serialization import decode_space
 
-    settings = EnvSettings.from_platoon_config(meta["env_config"])
-    from .envs.pipeline import build_stack
-
-    pipe = build_stack(resolve_config(**settings.env_kwargs()), 1)
-    obs_space = TokenBox(pipe.n_tokens, pipe.token_dim, pipe.token_columns)
-    if list(obs_space.shape) != list(meta["observation_shape"]):
-        raise ValueError(f"{path}: metadata does not match its env ({obs_space.shape} vs {meta['observation_shape']})")
-    action_space = spaces.Box(np.asarray(meta["action_low"], dtype=np.float32),
-                              np.asarray(meta["action_high"], dtype=np.float32), dtype=np.float32)
-    kwargs = {k: v for k, v in (meta.get("policy_kwargs") or {}).items() if v is not None}
-    policy = TD3Policy(obs_space, action_space, lambda _: 0.0, **kwargs)
+    if meta.get("policy") != "MlpPolicy":
+        raise ValueError(f"{path}: a TD3 policy {meta.get('policy')!r} cannot be rebuilt safely; use --trust-pickle")
+    kwargs = meta.get("policy_kwargs") or {}
+    if any(isinstance(v, dict) and ("__class__" in v or "__unsupported__" in v) for v in kwargs.values()) or \
+            set(kwargs) - {"net_arch", "n_critics", "share_features_extractor"}:
+        raise ValueError(f"{path}: policy_kwargs {sorted(kwargs)} cannot be rebuilt safely; use --trust-pickle")
+    policy = TD3Policy(decode_space(meta["observation_space"]), decode_space(meta["action_space"]), lambda _: 0.0,
+                       **kwargs)
     with zipfile.ZipFile(path) as zf:
         if "policy.pth" not in zf.namelist():
-            raise ValueError(f"{path} has no policy.pth; not a complete model")
-        state = torch.load(io.BytesIO(zf.read("policy.pth")), map_location="cpu", weights_only=True)
+            raise ValueError(f"{path} is not a valid sb3_cacc model zip: missing policy.pth")
+        try:
+            state = torch.load(io.BytesIO(zf.read("policy.pth")), map_location="cpu", weights_only=True)
+        except Exception as exc:
+            raise ValueError(f"{path}: refusing policy.pth, it is not plain tensor data ({type(exc).__name__})") \
+                from None
     try:
         policy.load_state_dict(state)
-    except RuntimeError as exc:
+    except (RuntimeError, TypeError, AttributeError) as exc:
         raise ValueError(f"{path}: the weights do not fit the described policy ({str(exc).splitlines()[0]})") from None
     policy.set_training_mode(False)
     return policy

@@ -64,17 +64,18 @@ def make_train_env(cfg: TrainConfig, seed: int | None = None) -> CACCVecEnv:
 
 
 def algo_class(algo: str) -> type:
-    """The learner class of ``algo``: SB3's ``TD3`` or sb3_cacc's ``MATD3`` / ``MADDPG``."""
+    """The learner class of ``algo`` (``damarl``/``maddpg``/``td3``, or a class name as stored in a
+    model's metadata: ``MATD3``/``MADDPG``/``TD3``)."""
+    algo = {"MATD3": "damarl", "MADDPG": "maddpg", "TD3": "td3"}.get(algo, algo)
     if algo == "td3":
         from stable_baselines3 import TD3
 
         return TD3
     import sb3_cacc
 
-    try:
-        return {"damarl": sb3_cacc.MATD3, "maddpg": sb3_cacc.MADDPG}[algo]
-    except AttributeError:  # pragma: no cover - while the learner is not installed
-        raise ValueError(f"algo={algo!r} needs sb3_cacc.MATD3/MADDPG, which this installation lacks") from None
+    if algo not in ("damarl", "maddpg"):
+        raise ValueError(f"algo={algo!r} is not known; allowed values: damarl, maddpg, td3")
+    return sb3_cacc.MATD3 if algo == "damarl" else sb3_cacc.MADDPG
 
 
 def slot_factor(algo: str, env: CACCVecEnv) -> int:
@@ -120,27 +121,33 @@ def build_model(cfg: TrainConfig, env: CACCVecEnv, verbose: int = 0) -> Any:
 
 
 def model_metadata(model: Any, cfg: TrainConfig, env: CACCVecEnv) -> dict[str, Any]:
-    """The JSON stored beside the weights in a model zip (the learner's metadata format)."""
+    """``sb3_cacc.json`` of an SB3 TD3 model, in the learner's format
+    (:func:`sb3_cacc.matd3.serialization.model_metadata`) plus the run's ``train_config``."""
+    from .matd3.serialization import FORMAT, encode_space
+
     return {
-        "format": 1, "sb3_cacc_version": __version__, "algo": cfg.algo, "class": type(model).__name__,
-        "policy": cfg.learner.policy, "policy_kwargs": _jsonable(dict(cfg.learner.policy_kwargs,
-                                                                       net_arch=cfg.learner.net_arch)),
-        "env_config": env.config.to_dict(), "observation_shape": list(env.observation_space.shape),
-        "action_low": env.action_space.low.tolist(), "action_high": env.action_space.high.tolist(),
-        "num_timesteps": platoon_steps(model), "sb3_num_timesteps": int(model.num_timesteps),
+        "format": FORMAT, "algo": type(model).__name__, "policy": cfg.learner.policy,
+        "policy_kwargs": _jsonable(model.policy_kwargs), "share_parameters": True, "n_agents": env.n_agents,
+        "observation_space": encode_space(model.observation_space), "action_space": encode_space(model.action_space),
+        "env_config": json.loads(json.dumps(env.config.to_dict(), default=str)),
+        "num_timesteps": platoon_steps(model), "timesteps_unit": "platoon steps",
+        "sb3_num_timesteps": int(model.num_timesteps), "sb3_cacc_version": __version__,
         "train_config": cfg.to_dict(),
     }
 
 
 def save_model(model: Any, path: str | Path, cfg: TrainConfig, env: CACCVecEnv) -> None:
-    """``model.save`` plus the sb3_cacc JSON (``sb3_cacc.json`` in the zip), atomically."""
+    """``model.save`` plus the sb3_cacc JSON (``sb3_cacc.json`` in the zip), atomically.
+
+    MATD3/MADDPG write their JSON themselves; SB3's TD3 gets :func:`model_metadata`.
+    """
     check_parameters(model)
-    meta = model_metadata(model, cfg, env)
+    meta = model_metadata(model, cfg, env) if cfg.algo == "td3" else None
 
     def write(tmp: Path) -> None:
         model.save(tmp)
         with zipfile.ZipFile(tmp, "a") as zf:
-            if METADATA_MEMBER not in zf.namelist():
+            if meta is not None and METADATA_MEMBER not in zf.namelist():
                 zf.writestr(METADATA_MEMBER, json.dumps(meta, indent=2))
 
     atomic_write_with(path, write, suffix=".zip")
