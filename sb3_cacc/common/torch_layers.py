@@ -94,13 +94,15 @@ class AttentionExtractor(BaseFeaturesExtractor):
         present = (tokens[..., self.presence_index] > 0.5) | ego_slot  # the ego token is always there
         enc = self.encoder(tokens)  # (B, T, E), one shared MLP per token
         b, t, h, d = enc.shape[0], self.n_tokens, self.n_heads, self.head_dim
-        q = self.query(enc[:, 0]).reshape(b, h, d)
+        q = self.query(enc[:, 0]).reshape(b, 1, h, d)
         k, v = self.key_value(enc).reshape(b, t, 2, h, d).unbind(2)
         # Absent neighbours get zero weight and zero value: nothing of their content gets through.
+        # (Broadcast products, not einsum: with a handful of tokens they are several times faster on CPU.)
         v = v.masked_fill(~present[:, :, None, None], 0.0)
-        scores = th.einsum("bhd,bthd->bht", q, k) / math.sqrt(d)
-        weights = th.softmax(scores.masked_fill(~present[:, None, :], float("-inf")), dim=-1)
-        attended = th.einsum("bht,bthd->bhd", weights, v).reshape(b, h * d)
+        scores = (q * k).sum(-1) / math.sqrt(d)  # (B, T, H)
+        weights = th.softmax(scores.masked_fill(~present[:, :, None], float("-inf")), dim=1)
+        attended = (weights[..., None] * v).sum(1).reshape(b, h * d)
+        weights = weights.transpose(1, 2)  # (B, H, T)
         return enc[:, 0], self.out(attended), weights
 
     def forward(self, observations: th.Tensor) -> th.Tensor:

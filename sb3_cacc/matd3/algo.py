@@ -142,11 +142,12 @@ class MATD3(TD3):
         self.critic_learning_rate = critic_learning_rate
         self.exploration_noise = exploration_noise
         self.check_finite = check_finite
-        self.share_parameters = bool(self.policy_kwargs.get("share_parameters", share_parameters))
+        self.share_parameters = bool(share_parameters)
         self._env_n_agents = n_agents
         size = platoon_size(self.env, n_agents)
-        self.n_agents = int(self.policy_kwargs.get("n_agents", size[1] if size else n_agents or 1))
-        self.policy_kwargs.update(n_agents=self.n_agents, share_parameters=self.share_parameters)
+        self.n_agents = size[1] if size else int(n_agents or 1)  # on load, the saved value replaces it
+        self.policy_kwargs = {**self.policy_kwargs, "n_agents": self.n_agents,
+                              "share_parameters": self.share_parameters}
         if _init_setup_model:
             self._setup_model()
 
