@@ -385,6 +385,7 @@ def test_training_divergence_is_a_one_line_error(tmp_path: Path, capsys, monkeyp
 # -- help -------------------------------------------------------------------------------------
 
 def _parsers():
+    """Every (sub)parser of train / evaluate / compare / plot (``tune`` is tested in test_tuning.py)."""
     parser = build_parser()
     todo, seen = [("sb3_cacc", parser)], []
     while todo:
@@ -392,7 +393,7 @@ def _parsers():
         seen.append((name, p))
         for action in p._actions:
             if hasattr(action, "choices") and isinstance(action.choices, dict):
-                todo += [(f"{name} {k}", sub) for k, sub in action.choices.items()]
+                todo += [(f"{name} {k}", sub) for k, sub in action.choices.items() if k != "tune"]
     return seen
 
 
