@@ -250,8 +250,11 @@ def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
         model = train(cfg, out, progress_bar=progress, verbose=args.verbose, resume=bool(args.resume),
                       force=args.force, command=command)
     except KeyboardInterrupt:
-        print(f"\n{PROG}: interrupted; model saved to {out / 'model.zip'}; continue with: "
-              f"{PROG} train --resume {shlex.quote(str(out))}", file=sys.stderr)
+        if (out / "checkpoints" / "latest.json").is_file():
+            print(f"\n{PROG}: interrupted; model saved to {out / 'model.zip'}; continue with: "
+                  f"{PROG} train --resume {shlex.quote(str(out))}", file=sys.stderr)
+        else:
+            print(f"\n{PROG}: interrupted before training started; nothing saved", file=sys.stderr)
         return 130
     from .callbacks import platoon_steps
 
