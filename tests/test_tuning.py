@@ -121,6 +121,10 @@ def test_evaluation_ignores_the_tuned_reward():
     kwargs = eval_env_kwargs(cfg.env.env_kwargs())
     assert "w1" not in kwargs and "reward_scale" not in kwargs and kwargs["horizon"] == 50
     assert cfg.env.overrides["w1"] == -3.0  # ...while training uses it
+    # the filter's gain ranges define the policy's actions: the evaluation keeps the trained ones
+    settings = TuneSettings(**dict(TINY, algo="damarl", overrides=dict(TINY_SET, **{"env.alpha_range": "[0.2,1.5]"})))
+    kwargs = eval_env_kwargs(base_config(settings).env.env_kwargs())
+    assert kwargs["ovm_filter"] is True and kwargs["alpha_range"] == (0.2, 1.5)
 
 
 def test_tracking_reward_is_mean_reward_without_comfort():
@@ -396,3 +400,13 @@ def test_objective_settings_directions():
     assert ObjectiveSettings().directions == ["maximize"]
     assert ObjectiveSettings(multi_objective=True).names == ["collisions", "tracking_reward", "rms_acceleration"]
     assert Objective is not None and TuneError is not None
+
+
+def test_tune_is_a_subcommand_of_the_cli(tmp_path, capsys):
+    from sb3_cacc.cli import main
+
+    space = write_space(tmp_path / "space.yaml", {"params": {"env.w9": {"type": "float", "low": 0, "high": 1}}})
+    assert main(["tune", *TINY_FLAGS, "--search-space", space, "--out", str(tmp_path)]) == 2
+    assert "unknown parameter 'env.w9'" in error_line(capsys.readouterr().err)
+    assert main(["tune", "--help"]) == 0
+    assert "--multi-objective" in capsys.readouterr().out

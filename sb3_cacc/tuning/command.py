@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from .runner import TuneError, TuneSettings, load_space, tune
+from .runner import TuneError, TuneSettings, load_space, train_command, tune
 from .storage import StorageError, mask_url, open_storage, redact, redacted_logging, secrets_of
 
 STORAGE_ENV = "SB3_CACC_TUNE_STORAGE"
@@ -130,7 +130,7 @@ def run_tune(args: argparse.Namespace) -> int:
     finished = sum(t.state.name in ("COMPLETE", "PRUNED") for t in study.get_trials(deepcopy=False))
     print(f"study {study.study_name}: {finished}/{settings.n_trials} trials finished ({result.n_run} here)")
     if result.best_config is not None:
-        print(f"best config: {result.best_config}  (train it: sb3_cacc train --config {result.best_config})")
+        print(f"best config: {result.best_config}  (train it: {train_command(settings.algo, result.best_config)})")
     else:
         print("no complete trial satisfies the collision constraint yet; no best config written")
     return 0

@@ -144,7 +144,7 @@ def report(study: optuna.Study, out_dir: Path | None = None) -> str:
     counts = {s.name: sum(t.state == s for t in trials) for s in TrialState}
     lines = [f"study {study.study_name}: {len(trials)} trials ("
              + ", ".join(f"{n.lower()} {c}" for n, c in counts.items() if c) + ")",
-             f"objectives: " + ", ".join(f"{n} ({d.name.lower()})" for n, d in zip(
+             "objectives: " + ", ".join(f"{n} ({d.name.lower()})" for n, d in zip(
                  study.metric_names or ["value"] * len(study.directions), study.directions)), "",
              trials_table(study), ""]
     best = best_trials(study)

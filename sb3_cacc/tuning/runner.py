@@ -297,9 +297,9 @@ def write_best_config(study: optuna.Study, space: SearchSpace, objective: Object
     def config_of(trial: optuna.trial.FrozenTrial) -> Any:
         return objective.trial_config(space.values_from_params(trial.params))
 
-    header = (f"# best trial {best[0].number} of study {study.study_name!r}: values {best[0].values}\n"
-              f"# train it with: sb3_cacc train --config <this file>\n")
     path = out_dir / "best_config.yaml"
+    header = (f"# best trial {best[0].number} of study {study.study_name!r}: values {best[0].values}\n"
+              f"# train it with: {train_command(objective.base.algo, path)}\n")
     atomic_write_text(path, header + config_to_yaml(config_of(best[0])))
     if len(study.directions) > 1:
         for trial in best:
@@ -309,6 +309,10 @@ def write_best_config(study: optuna.Study, space: SearchSpace, objective: Object
                "pareto_front": [t.number for t in best] if len(study.directions) > 1 else None}
     atomic_write_text(out_dir / "best_trial.json", json.dumps(summary, indent=2) + "\n")
     return path
+
+
+def train_command(algo: str, config: Path) -> str:
+    return f"sb3_cacc train --algo {algo} --config {config}"
 
 
 def write_run_record(settings: TuneSettings, handle: StorageHandle) -> None:

@@ -35,7 +35,7 @@ _SPEC_KEYS = {
     "categorical": {"type", "choices"},
     "range": {"type", "low", "high"},
 }
-FIXED_KEYS = ("env.scenario", "env.n_vehicles", "env.delay", "env.preset")
+FIXED_KEYS = ("algo", "timesteps", "seed", "env.scenario", "env.n_vehicles", "env.delay", "env.preset")
 """Keys that define the evaluation task itself: set with the tune flags, never tuned."""
 
 
