@@ -34,9 +34,9 @@ def bench_td3(steps: int, warmup: int) -> float:
     return steps / timed_learn(model, steps)
 
 
-def bench_matd3(steps: int, warmup: int, n_platoons: int, n_vehicles: int) -> float:
+def bench_matd3(steps: int, warmup: int, n_platoons: int, n_vehicles: int, batch_size: int) -> float:
     env = make_vec_env(n_platoons=n_platoons, seed=0, n_vehicles=n_vehicles, delay=0.5, ovm_filter=True)
-    model = MATD3("AttentionPolicy", env, batch_size=256, learning_starts=warmup, train_freq=1, gradient_steps=-1,
+    model = MATD3("AttentionPolicy", env, batch_size=batch_size, learning_starts=warmup, train_freq=1, gradient_steps=-1,
                   seed=0, device="cpu")
     model.learn(warmup + 10 * n_platoons)
     return steps / timed_learn(model, steps)
@@ -48,18 +48,19 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=512, help="steps collected before timing")
     parser.add_argument("--n-platoons", type=int, default=16)
     parser.add_argument("--n-vehicles", type=int, default=8)
+    parser.add_argument("--batch-size", type=int, default=256, help="MATD3 batch in platoon transitions")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (same for both)")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     td3 = bench_td3(args.steps, args.warmup)
-    matd3 = bench_matd3(args.steps, args.warmup, args.n_platoons, args.n_vehicles)
+    matd3 = bench_matd3(args.steps, args.warmup, args.n_platoons, args.n_vehicles, args.batch_size)
     ratio = matd3 / td3
     print(f"# {platform.processor() or platform.machine()}, torch {th.__version__}, {args.threads} thread(s)")
-    print("| learner | steps/s (1 gradient step, batch 256, per step) |")
+    print("| learner | steps/s (1 gradient step per step) |")
     print("|---|---|")
-    print(f"| SB3 TD3 MlpPolicy [64, 64], Pendulum-v1 | {td3:.1f} |")
-    print(f"| MATD3 AttentionPolicy, N={args.n_vehicles}, τ=0.5 s, filter, P={args.n_platoons} | {matd3:.1f} "
-          "platoon steps/s |")
+    print(f"| SB3 TD3 MlpPolicy [64, 64], Pendulum-v1, batch 256 | {td3:.1f} |")
+    print(f"| MATD3 AttentionPolicy, N={args.n_vehicles}, τ=0.5 s, filter, P={args.n_platoons}, batch "
+          f"{args.batch_size} platoon transitions | {matd3:.1f} platoon steps/s |")
     print(f"ratio MATD3 / TD3: {ratio:.2f} (required >= 0.5)")
     print(f"time to 1M platoon steps: {1e6 / matd3 / 3600:.1f} h")
 
