@@ -233,9 +233,10 @@ class _WorkerObjective:
         return self.objective(trial)
 
 
-def run_worker(study: optuna.Study, objective: Objective, handle: StorageHandle, settings: TuneSettings) -> int:
+def run_worker(study: optuna.Study, objective: Objective, handle: StorageHandle, settings: TuneSettings,
+               lock: Any = None) -> int:
     """Run trials of ``study`` until its budget is spent (see the module docstring); trials run here."""
-    lock = handle.ask_lock(settings.name)
+    lock = lock or handle.ask_lock(settings.name)
     wrapped = _WorkerObjective(objective, lock)
     n_run, waiting_since = 0, None
     while True:
@@ -366,8 +367,13 @@ def tune(settings: TuneSettings | None = None, space: SearchSpace | None = None,
         raise TuneError(str(e)) from None
     with redacted_logging(handle.secrets):
         write_run_record(settings, handle)
-        study = open_study(settings, handle, space, base)
+        lock = handle.ask_lock(settings.name)
+        lock.acquire()  # two workers starting together: one creates the study and its definition
+        try:
+            study = open_study(settings, handle, space, base)
+        finally:
+            lock.release()
         logger.info("study %s on %s: budget %d trials", settings.name, handle.masked, settings.n_trials)
-        n_run = run_worker(study, objective, handle, settings)
+        n_run = run_worker(study, objective, handle, settings, lock)
         best = write_best_config(study, space, objective, settings.out_dir)
     return TuneResult(study, best, n_run)
