@@ -385,7 +385,7 @@ def test_training_divergence_is_a_one_line_error(tmp_path: Path, capsys, monkeyp
 # -- help -------------------------------------------------------------------------------------
 
 def _parsers():
-    """Every (sub)parser of train / evaluate / compare / plot (``tune`` is tested in test_tuning.py)."""
+    """Every (sub)parser: train / evaluate / compare / plot / tune."""
     parser = build_parser()
     todo, seen = [("sb3_cacc", parser)], []
     while todo:
@@ -393,7 +393,7 @@ def _parsers():
         seen.append((name, p))
         for action in p._actions:
             if hasattr(action, "choices") and isinstance(action.choices, dict):
-                todo += [(f"{name} {k}", sub) for k, sub in action.choices.items() if k != "tune"]
+                todo += [(f"{name} {k}", sub) for k, sub in action.choices.items()]
     return seen
 
 
