@@ -79,7 +79,7 @@ def platoon_rewards(h, v, u, p: Preset, shaping: bool):
     ``h, v, u`` have shape ``(..., N)``. A collision (any gap below ``h_min``) gives every agent
     of that platoon ``-G / C`` and no shaping.
     """
-    collision = np.any(h < p.h_min, axis=-1)
+    collision = (h < p.h_min).any(axis=-1)
     r = tracking_reward(h, v, u, p)
     if shaping:
         r = r + safety_shaping(h, p)

@@ -41,7 +41,7 @@ def _validate_actions(actions: np.ndarray, shape: tuple[int, ...]) -> np.ndarray
             actions = actions.reshape(shape)
         else:
             raise ValueError(f"actions have shape {actions.shape}, expected {shape} (platoons, vehicles, action dim)")
-    if not np.all(np.isfinite(actions)):
+    if not np.isfinite(actions).all():
         raise ValueError("actions contain NaN or inf; every command must be a finite number")
     return actions
 
