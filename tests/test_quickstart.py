@@ -1,6 +1,6 @@
-"""The quick start of docs/cli.md, run command by command exactly as written there.
+"""The quick start of the README (and docs/cli.md), run command by command exactly as written.
 
-The code block that follows the ``<!-- quickstart`` marker is parsed from the document, so the
+The code block that follows the ``<!-- quickstart`` marker is parsed from each document, so the
 documented commands and the tested ones cannot drift apart.
 """
 
@@ -16,20 +16,23 @@ from pathlib import Path
 
 import pytest
 
-DOC = Path(__file__).resolve().parents[1] / "docs" / "cli.md"
+ROOT = Path(__file__).resolve().parents[1]
+DOC = ROOT / "docs" / "cli.md"
+README = ROOT / "README.md"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
-def quickstart_commands() -> list[str]:
-    text = DOC.read_text()
+def quickstart_commands(doc: Path = DOC) -> list[str]:
+    text = doc.read_text()
     match = re.search(r"<!-- quickstart.*?-->\s*```bash\n(.*?)```", text, flags=re.S)
-    assert match, "docs/cli.md has no quickstart code block"
+    assert match, f"{doc.name} has no quickstart code block"
     return [line.strip() for line in match.group(1).splitlines() if line.strip() and not line.startswith("#")]
 
 
 def test_quickstart_block_is_parsed() -> None:
     commands = quickstart_commands()
     assert commands[0].startswith("sb3_cacc train ") and all(c.startswith("sb3_cacc ") for c in commands)
+    assert quickstart_commands(README) == commands, "the README's quick start differs from docs/cli.md's"
 
 
 @pytest.mark.slow
