@@ -12,10 +12,12 @@ learner logs the same metrics as on the native VecEnv.
 
 from __future__ import annotations
 
-from typing import Any, Iterable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
-from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvStepReturn
+
+from ..envs.vec_env import WholeEnvAttributes
 
 
 def _gym_vector_env(venv: Any) -> Any:
@@ -25,7 +27,7 @@ def _gym_vector_env(venv: Any) -> Any:
     return venv.venv if isinstance(venv, SB3VecEnvWrapper) else venv
 
 
-class SuperSuitVecEnv(VecEnv):
+class SuperSuitVecEnv(WholeEnvAttributes, VecEnv):
     """SB3 VecEnv over ``supersuit.concat_vec_envs_v1(...)`` (either ``base_class``).
 
     :param venv: SuperSuit's concatenated vector env; slot ``p * N + i`` is agent ``i`` of copy ``p``
@@ -94,25 +96,6 @@ class SuperSuitVecEnv(VecEnv):
     def close(self) -> None:
         self.venv.close()
 
-    def _indices(self, indices: VecEnvIndices) -> Iterable[int]:
-        if indices is None:
-            return range(self.num_envs)
-        return [indices] if isinstance(indices, int) else indices
-
-    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        return [getattr(self, attr_name) for _ in self._indices(indices)]
-
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        setattr(self, attr_name, value)
-
-    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
-        return [getattr(self, method_name)(*method_args, **method_kwargs) for _ in self._indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
-        return [False for _ in self._indices(indices)]
-
-    def get_images(self) -> Sequence[np.ndarray | None]:
-        return [None for _ in range(self.num_envs)]
 
 
 def make_supersuit_vec_env(n_platoons: int = 16, seed: int | None = 0, **env_kwargs: Any) -> SuperSuitVecEnv:
