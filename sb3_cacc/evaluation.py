@@ -80,7 +80,8 @@ def evaluate(policy: Any, n_episodes: int = 50, seed: int = 0, deterministic: bo
     """Evaluate ``policy`` (anything with SB3's ``predict``) on ``n_episodes`` episodes.
 
     ``env_kwargs`` go to :func:`sb3_cacc.envs.make_vec_env` (scenario, n_vehicles, preset, delay,
-    ovm_filter, ...); the training-only reward shaping is always off. Up to ``n_platoons``
+    ovm_filter, ...); the training-only reward terms (shaping, ``collision_cost_to_go``) are
+    always off. Up to ``n_platoons``
     episodes run side by side.
 
     Returns the paper's metrics — ``episodes``, ``collisions`` (episodes with a collision),
@@ -94,7 +95,7 @@ def evaluate(policy: Any, n_episodes: int = 50, seed: int = 0, deterministic: bo
     """
     if isinstance(n_episodes, bool) or not isinstance(n_episodes, (int, np.integer)) or n_episodes < 1:
         raise ValueError(f"n_episodes must be an integer >= 1, got {n_episodes!r}")
-    env_kwargs = dict(env_kwargs, reward_shaping=False)
+    env_kwargs = dict(env_kwargs, reward_shaping=False, collision_cost_to_go=False)
     batches = []
     done = 0
     while done < n_episodes:
@@ -138,7 +139,7 @@ def record_episode(policy: Any, seed: int = 0, deterministic: bool = True, **env
     (``(T', N)``), ``leader`` (``(T',)``) and ``collision_step`` (or ``None``); ``T'`` is the
     number of executed steps.
     """
-    env = make_vec_env(n_platoons=1, seed=seed, **dict(env_kwargs, reward_shaping=False))
+    env = make_vec_env(n_platoons=1, seed=seed, **dict(env_kwargs, reward_shaping=False, collision_cost_to_go=False))
     _bind(policy, env)
     out = _run_batch(policy, env, deterministic, record=True)
     steps = int(out["steps"][0])

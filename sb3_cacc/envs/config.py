@@ -56,6 +56,12 @@ class Preset:
     """Training-only safety shaping ``-shaping_weight * min(h - shaping_headway, 0)²``."""
     shaping_weight: float = 5.0
     shaping_headway: float = 10.0
+    collision_cost_to_go: bool = False
+    """Training only: a collision costs every agent the discounted value of staying frozen at
+    ``-G / C`` per step until the horizon, ``-G/C · (1 - γ^(T - t)) / (1 - γ)``, the training
+    counterpart of how R̄ counts a collision (SPEC §10), so ending an episode early never pays."""
+    cost_to_go_discount: float = 0.99
+    """γ of ``collision_cost_to_go`` (the learner's discount)."""
     catchup_gap_factor: tuple[float, float] = (3.0, 4.0)
     """Catchup: the first gap starts at ``a * h*``, ``a ~ U[low, high]``."""
     slowdown_speed_factor: tuple[float, float] = (1.5, 2.5)

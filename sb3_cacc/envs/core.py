@@ -73,18 +73,33 @@ def safety_shaping(h, p: Preset) -> np.ndarray:
     return -p.shaping_weight * np.minimum(h - p.shaping_headway, 0.0) ** 2
 
 
-def platoon_rewards(h, v, u, p: Preset, shaping: bool):
+def collision_rewards(t, p: Preset) -> np.ndarray:
+    """Per-agent reward of a collision at step ``t`` (the step count after it), SPEC §5.
+
+    ``-G / C``; with ``collision_cost_to_go`` (training only) the discounted sum of ``-G / C`` over
+    the ``T - t + 1`` steps from the collision to the horizon, as if the platoon stayed frozen.
+    """
+    if not p.collision_cost_to_go:
+        return np.full(np.shape(t), p.collision_penalty)
+    g = p.cost_to_go_discount
+    remaining = p.horizon - np.asarray(t) + 1
+    return p.collision_penalty * (remaining if g == 1.0 else (1.0 - g**remaining) / (1.0 - g))
+
+
+def platoon_rewards(h, v, u, p: Preset, shaping: bool, t=None):
     """Rewards after a step and the collision flag per platoon (SPEC §5).
 
-    ``h, v, u`` have shape ``(..., N)``. A collision (any gap below ``h_min``) gives every agent
-    of that platoon ``-G / C`` and no shaping.
+    ``h, v, u`` have shape ``(..., N)``, ``t`` the platoons' step counts after this step (only
+    needed with ``collision_cost_to_go``). A collision (any gap below ``h_min``) gives every
+    agent of that platoon :func:`collision_rewards` and no shaping.
     """
     collision = (h < p.h_min).any(axis=-1)
     r = tracking_reward(h, v, u, p)
     if shaping:
         r = r + safety_shaping(h, p)
     if collision.any():
-        r = np.where(collision[..., None], p.collision_penalty, r)
+        penalty = collision_rewards(p.horizon if t is None else t, p)
+        r = np.where(collision[..., None], np.asarray(penalty)[..., None], r)
     return r, collision
 
 

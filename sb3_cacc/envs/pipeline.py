@@ -170,7 +170,7 @@ class PlatoonBatch(Stage):
             self.h, self.v, self.leader_speed(), self.leader_speed(1), command, p
         )
         self.t = self.t + 1
-        rewards, collision = core.platoon_rewards(self.h, self.v, self.u, p, self.shaping)
+        rewards, collision = core.platoon_rewards(self.h, self.v, self.u, p, self.shaping, self.t)
         self._rows = core.vehicle_features(self.h, self.v, self.u, v_pred_next, p)
         truncated = (self.t >= p.horizon) & ~collision
         info = {"headway": self.h, "velocity": self.v, "acceleration": self.u, "command": command,
