@@ -11,7 +11,9 @@ so the command can be re-run after a crash or with more seeds. Every model is ev
 evaluation uses. Output (``--out``, default ``docs/results``): ``README.md`` (the tables, the
 budget, wall-clock times), ``results.json``, ``table1.md``, ``table2.md``, ``curves_*.png``
 (Fig. 3), ``episode_*.png`` (Fig. 4); with ``--ship``, the best seed's model of each setting as
-``models/{algo}-{scenario}-n{N}.zip`` with its ``.yml`` config.
+``models/{algo}-{scenario}-n{N}.zip`` with its ``.yml`` config. Each run's model is its
+``best_model.zip`` (the best periodic evaluation, on seeds disjoint from the held-out ones, as
+SB3's ``EvalCallback`` selects it), else its final ``model.zip``.
 """
 
 from __future__ import annotations
@@ -82,10 +84,14 @@ def run_one(algo: str, scenario: str, n: int, seed: int, args: argparse.Namespac
         seconds = time.perf_counter() - start
         record.write_text(json.dumps({"train_seconds": seconds, "timesteps": timesteps}))
     info = json.loads(record.read_text())
-    loaded = load_model(run_dir / "model.zip")
+    # Model selection as SB3's EvalCallback does it: the best periodic evaluation (its own seeds,
+    # disjoint from the held-out ones below), else the final model.
+    model = run_dir / "best_model.zip" if (run_dir / "best_model.zip").exists() else run_dir / "model.zip"
+    loaded = load_model(model)
     settings = loaded.default_settings()
     metrics = evaluate(loaded.policy, n_episodes=args.episodes, seed=args.eval_seed, **settings.env_kwargs())
     return {"method": LABELS[algo], "algo": algo, "scenario": scenario, "n": n, "seed": seed, "run": str(run_dir),
+            "model": str(model),
             "train_seconds": info["train_seconds"], "timesteps": info["timesteps"], **_summary(metrics)}
 
 
@@ -201,14 +207,14 @@ def main() -> None:
     best = best_runs(rows)
     for (algo, scenario, n), r in best.items():
         if n == (8 if 8 in args.sizes else args.sizes[0]):
-            loaded = load_model(Path(r["run"]) / "model.zip")
+            loaded = load_model(r["model"])
             trace = record_episode(loaded.policy, seed=args.eval_seed, **loaded.default_settings().env_kwargs())
             name = f"episode_{algo}_{scenario}_n{n}.png"
             plot_episode(trace, args.out / name, title=f"{LABELS[algo]}, {scenario}, N = {n} (seed {args.eval_seed})")
             figures.append(name)
         if args.ship:
             args.ship.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(Path(r["run"]) / "model.zip", args.ship / f"{algo}-{scenario}-n{n}.zip")
+            shutil.copyfile(r["model"], args.ship / f"{algo}-{scenario}-n{n}.zip")
             shutil.copyfile(Path(r["run"]) / "config.yml", args.ship / f"{algo}-{scenario}-n{n}.yml")
     (args.out / "results.json").write_text(json.dumps({"budget": args.budget, "seeds": args.seeds,
                                                        "episodes": args.episodes, "eval_seed": args.eval_seed,
