@@ -1,17 +1,27 @@
 """Training throughput of MATD3("AttentionPolicy") against SB3's TD3 on Pendulum, in one run.
 
-Both learners do one gradient step (batch 256) per environment step: a *platoon* step for
-MATD3 (8 vehicles, delay 0.5 s, OVM filter; 16 platoons per VecEnv step, so 16 gradient steps
-per call), a Pendulum step for TD3 (net_arch [64, 64]). Prints a table with steps per second,
-the ratio and the implied time to 1M platoon steps.
+Both learners do one gradient step per environment step: a *platoon* step for MATD3
+(8 vehicles, delay 0.5 s, OVM filter; 16 platoons per VecEnv step, so 16 gradient steps per
+call), a Pendulum step for TD3 (``MlpPolicy``, net_arch [64, 64], batch 256).
 
-    python scripts/bench_train.py            # 2000 timed steps each, 1 torch thread
+The default MATD3 batch is the comparable one: **batch 256 agent transitions = 32 platoon
+transitions** (each platoon transition holds 8 agents' transitions, so every gradient step sees
+256 agent samples, as TD3's batch 256 does). The ratio MATD3 / TD3 of that row is the
+requirement (>= 0.5). A second row, batch 256 *platoon* transitions (2048 agent samples per
+gradient step, 8x the compute), is printed for information; ``--info-batch 0`` skips it.
+
+The learners are timed in alternation over ``--rounds`` rounds (a shared machine slows them
+alike); the table gives each one's median steps/s. Both run with the same torch thread count.
+
+    python scripts/bench_train.py                # 3 rounds, 2000 timed steps each, 1 torch thread
+    python scripts/bench_train.py --threads 2
 """
 
 from __future__ import annotations
 
 import argparse
 import platform
+import statistics
 import time
 
 import torch as th
@@ -22,47 +32,78 @@ from sb3_cacc.envs import make_vec_env
 
 
 def timed_learn(model, steps: int) -> float:
+    """Steps per second of ``model.learn(steps)`` (continuing, buffer already filled)."""
     start = time.perf_counter()
     model.learn(steps, reset_num_timesteps=False)
-    return time.perf_counter() - start
+    return steps / (time.perf_counter() - start)
 
 
-def bench_td3(steps: int, warmup: int) -> float:
+def make_td3(warmup: int):
     model = TD3("MlpPolicy", "Pendulum-v1", batch_size=256, learning_starts=warmup, train_freq=1, gradient_steps=1,
                 policy_kwargs=dict(net_arch=[64, 64]), seed=0, device="cpu")
     model.learn(warmup + 100)  # fill the buffer, warm up the kernels
-    return steps / timed_learn(model, steps)
+    return model
 
 
-def bench_matd3(steps: int, warmup: int, n_platoons: int, n_vehicles: int, batch_size: int) -> float:
+def make_matd3(warmup: int, n_platoons: int, n_vehicles: int, batch_size: int):
     env = make_vec_env(n_platoons=n_platoons, seed=0, n_vehicles=n_vehicles, delay=0.5, ovm_filter=True)
-    model = MATD3("AttentionPolicy", env, batch_size=batch_size, learning_starts=warmup, train_freq=1, gradient_steps=-1,
-                  seed=0, device="cpu")
+    model = MATD3("AttentionPolicy", env, batch_size=batch_size, learning_starts=warmup, train_freq=1,
+                  gradient_steps=-1, seed=0, device="cpu")
     model.learn(warmup + 10 * n_platoons)
-    return steps / timed_learn(model, steps)
+    return model
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=2000, help="timed env steps (= gradient steps) per learner")
+    parser.add_argument("--steps", type=int, default=2000, help="timed env steps (= gradient steps) per learner "
+                                                                 "and round")
+    parser.add_argument("--rounds", type=int, default=3, help="alternating timing rounds (median reported)")
     parser.add_argument("--warmup", type=int, default=512, help="steps collected before timing")
     parser.add_argument("--n-platoons", type=int, default=16)
     parser.add_argument("--n-vehicles", type=int, default=8)
-    parser.add_argument("--batch-size", type=int, default=256, help="MATD3 batch in platoon transitions")
+    parser.add_argument("--batch-size", type=int, default=None,
+                        help="MATD3 batch in platoon transitions (default: 256 agent transitions / n_vehicles = 32)")
+    parser.add_argument("--info-batch", type=int, default=256,
+                        help="MATD3 batch (platoon transitions) of the information row; 0 skips it")
+    parser.add_argument("--info-steps", type=int, default=320, help="timed platoon steps of the information row")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (same for both)")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
-    td3 = bench_td3(args.steps, args.warmup)
-    matd3 = bench_matd3(args.steps, args.warmup, args.n_platoons, args.n_vehicles, args.batch_size)
-    ratio = matd3 / td3
-    print(f"# {platform.processor() or platform.machine()}, torch {th.__version__}, {args.threads} thread(s)")
-    print("| learner | steps/s (1 gradient step per step) |")
-    print("|---|---|")
-    print(f"| SB3 TD3 MlpPolicy [64, 64], Pendulum-v1, batch 256 | {td3:.1f} |")
-    print(f"| MATD3 AttentionPolicy, N={args.n_vehicles}, τ=0.5 s, filter, P={args.n_platoons}, batch "
-          f"{args.batch_size} platoon transitions | {matd3:.1f} platoon steps/s |")
-    print(f"ratio MATD3 / TD3: {ratio:.2f} (required >= 0.5)")
-    print(f"time to 1M platoon steps: {1e6 / matd3 / 3600:.1f} h")
+    batch = args.batch_size or max(1, 256 // args.n_vehicles)
+    steps = -(-args.steps // args.n_platoons) * args.n_platoons  # whole VecEnv steps
+
+    td3 = make_td3(args.warmup)
+    matd3 = make_matd3(args.warmup, args.n_platoons, args.n_vehicles, batch)
+    td3_rates, matd3_rates = [], []
+    for _ in range(args.rounds):
+        td3_rates.append(timed_learn(td3, args.steps))
+        matd3_rates.append(timed_learn(matd3, steps))
+    info = None
+    if args.info_batch:
+        info_model = make_matd3(args.warmup, args.n_platoons, args.n_vehicles, args.info_batch)
+        info_steps = -(-args.info_steps // args.n_platoons) * args.n_platoons
+        info = timed_learn(info_model, info_steps)
+    td3_rate, matd3_rate = statistics.median(td3_rates), statistics.median(matd3_rates)
+    ratio = matd3_rate / td3_rate
+    n = args.n_vehicles
+
+    print(f"# {platform.processor() or platform.machine()}, torch {th.__version__}, {args.threads} thread(s), "
+          f"{args.rounds} rounds (TD3 {args.steps} steps, MATD3 {steps} platoon steps each), median")
+    print("| learner | batch per gradient step | steps/s (1 gradient step per step) | ratio to TD3 |")
+    print("|---|---|---|---|")
+    print(f"| SB3 TD3 MlpPolicy [64, 64], Pendulum-v1 | 256 transitions | {td3_rate:.1f} | 1 |")
+    print(f"| MATD3 AttentionPolicy, N={n}, τ=0.5 s, filter, P={args.n_platoons} | {batch * n} agent transitions "
+          f"= {batch} platoon transitions | {matd3_rate:.1f} platoon steps/s | **{ratio:.2f}** |")
+    if info is not None:
+        print(f"| (info) MATD3, same, batch {args.info_batch} platoon transitions | {args.info_batch * n} agent "
+              f"transitions = {args.info_batch} platoon transitions | {info:.1f} platoon steps/s "
+              f"({info_steps} steps, 1 round) | {info / td3_rate:.2f} |")
+    print(f"per round: TD3 {', '.join(f'{r:.0f}' for r in td3_rates)}; MATD3 "
+          f"{', '.join(f'{r:.0f}' for r in matd3_rates)}")
+    print(f"ratio MATD3 / TD3 at batch {batch * n} agent transitions = {batch} platoon transitions: {ratio:.2f} "
+          f"(required >= 0.5): {'PASS' if ratio >= 0.5 else 'FAIL'}")
+    print(f"time to 1M platoon steps: {1e6 / matd3_rate / 3600:.1f} h at batch {batch} platoon transitions"
+          + (f", {1e6 / info / 3600:.1f} h at batch {args.info_batch}" if info is not None else ""))
 
 
 if __name__ == "__main__":

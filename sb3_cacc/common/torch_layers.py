@@ -88,22 +88,39 @@ class AttentionExtractor(BaseFeaturesExtractor):
         self.decoder = nn.Sequential(*create_mlp(enc_dim + attention_dim, -1, decoder_arch, activation_fn))
 
     def _attend(self, observations: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        """``(ego encoding (B, E), attention output (B, D), weights (B, heads, tokens))``."""
+        """``(ego encoding (B, E), attention output (B, D), weights (B, heads, tokens))``.
+
+        Standard scaled dot-product attention, computed without projecting every token: with
+        ``q_h`` the ego query of head ``h`` and ``K_h``, ``V_h``, ``c_h`` the head's key/value
+        weights and value bias,
+
+        * ``q_h · (K_h e_t + b_k,h) = (K_h^T q_h) · e_t + const``, and a per-query constant does
+          not change a softmax, so the scores are ``(K_h^T q_h) · e_t / sqrt(d)``;
+        * the weights sum to 1, so ``sum_t w_ht (V_h e_t + c_h) = V_h (sum_t w_ht e_t) + c_h``.
+
+        Same function (and gradients) as projecting keys and values per token, fewer flops.
+        """
         tokens = observations.reshape(-1, self.n_tokens, self.token_dim)
-        ego_slot = th.arange(self.n_tokens, device=tokens.device) == 0
-        present = (tokens[..., self.presence_index] > 0.5) | ego_slot  # the ego token is always there
+        absent = ~(tokens[..., self.presence_index] > 0.5)
+        absent[:, 0] = False  # the ego token is always there
+        # Absent neighbours get zero weight, and their content is zeroed before the encoder, so
+        # nothing of it (not even a NaN) gets through.
+        tokens = tokens.masked_fill(absent[..., None], 0.0)
         enc = self.encoder(tokens)  # (B, T, E), one shared MLP per token
-        b, t, h, d = enc.shape[0], self.n_tokens, self.n_heads, self.head_dim
-        q = self.query(enc[:, 0]).reshape(b, 1, h, d)
-        k, v = self.key_value(enc).reshape(b, t, 2, h, d).unbind(2)
-        # Absent neighbours get zero weight and zero value: nothing of their content gets through.
-        # (Broadcast products, not einsum: with a handful of tokens they are several times faster on CPU.)
-        v = v.masked_fill(~present[:, :, None, None], 0.0)
-        scores = (q * k).sum(-1) / math.sqrt(d)  # (B, T, H)
-        weights = th.softmax(scores.masked_fill(~present[:, :, None], float("-inf")), dim=1)
-        attended = (weights[..., None] * v).sum(1).reshape(b, h * d)
+        b, h, d = enc.shape[0], self.n_heads, self.head_dim
+        ego = enc[:, 0]
+        w_k, w_v = self.key_value.weight.reshape(2, h, d, -1).unbind(0)  # (H, d, E) each
+        b_v = self.key_value.bias.reshape(2, h * d)[1]
+        q = self.query(ego).reshape(b, h, d)
+        q_k = th.einsum("bhd,hde->bhe", q, w_k) / math.sqrt(d)  # (B, H, E): queries in encoding space
+        # Broadcast products over the handful of tokens (not bmm/einsum: several times faster on
+        # CPU); tokens on dim 1, where a softmax over 2-3 entries is much faster than on the last.
+        scores = (enc[:, :, None] * q_k[:, None]).sum(-1)  # (B, T, H)
+        weights = th.softmax(scores.masked_fill(absent[:, :, None], float("-inf")), dim=1)  # (B, T, H)
+        pooled = (weights[..., None] * enc[:, :, None]).sum(1)  # (B, H, E): attention-weighted encodings
+        attended = th.einsum("bhe,hde->bhd", pooled, w_v).reshape(b, h * d) + b_v
         weights = weights.transpose(1, 2)  # (B, H, T)
-        return enc[:, 0], self.out(attended), weights
+        return ego, self.out(attended), weights
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
         lead = observations.shape[:-1]

@@ -20,7 +20,7 @@ import math
 import os
 import pathlib
 from collections import deque
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, Iterator, TypeVar
 
 import numpy as np
 import torch as th
@@ -31,8 +31,9 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise, VectorizedActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import open_path
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, Schedule, TrainFreq
-from stable_baselines3.common.utils import FloatSchedule, polyak_update, safe_mean, should_collect_more_steps, \
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, RolloutReturn, Schedule, \
+    TrainFreq
+from stable_baselines3.common.utils import FloatSchedule, safe_mean, should_collect_more_steps, \
     update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
@@ -271,44 +272,94 @@ class MATD3(TD3):
         update_learning_rate(self.actor.optimizer, actor_lr)
         update_learning_rate(self.critic.optimizer, critic_lr)
 
+    _SAMPLE_ROWS = 4096
+    """Most platoon transitions drawn from the replay buffer in one call (several gradient steps' batches)."""
+
+    def _target_groups(self, gradient_steps: int) -> list[int]:
+        """Gradient steps of this call split at the target updates: the target networks are the
+        same for all steps of a group (they change after a step whose number is a multiple of
+        ``policy_delay``), so a group's TD targets can be computed in one batched call."""
+        groups, n, left = [], self._n_updates, gradient_steps
+        while left > 0:
+            size = min(left, self.policy_delay - n % self.policy_delay)
+            groups.append(size)
+            n, left = n + size, left - size
+        return groups
+
+    def _group_batches(self, groups: list[int], batch_size: int) -> Iterator[ReplayBufferSamples]:
+        """One sample of ``size * batch_size`` rows per group (i.i.d. rows, so the same as ``size``
+        samples of ``batch_size``); the buffer does not change during ``train``, so several groups
+        are drawn in one call."""
+        if not isinstance(self.replay_buffer, PlatoonReplayBuffer):  # a custom buffer: one call per step
+            for size in groups:
+                samples = [self.replay_buffer.sample(batch_size, env=self._vec_normalize_env) for _ in range(size)]
+                yield ReplayBufferSamples(*(None if parts[0] is None else th.cat(parts) for parts in zip(*samples)))
+            return
+        i = 0
+        while i < len(groups):
+            j, rows = i + 1, groups[i] * batch_size
+            while j < len(groups) and rows + groups[j] * batch_size <= max(self._SAMPLE_ROWS, batch_size):
+                rows, j = rows + groups[j] * batch_size, j + 1
+            data, start = self.replay_buffer.sample(rows, env=self._vec_normalize_env), 0
+            for size in groups[i:j]:
+                stop = start + size * batch_size
+                yield ReplayBufferSamples(*(None if t is None else t[start:stop] for t in data))
+                start = stop
+            i = j
+
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rate()
         actor_losses, critic_losses, q_values = [], [], []
-        for _ in range(gradient_steps):
-            self._n_updates += 1
-            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
-            obs, actions = data.observations, data.actions  # (B, N, D), (B, N, A): whole platoons
-            with th.no_grad():
-                next_actions = self.actor_target(data.next_observations)
+        actor_params = list(self.actor.parameters())
+        online_params = list(self.critic.parameters()) + actor_params
+        target_params = list(self.critic_target.parameters()) + list(self.actor_target.parameters())
+        if len(online_params) != len(target_params):
+            raise ValueError("the target networks do not match the online networks")
+        groups = self._target_groups(gradient_steps)
+        for size, group in zip(groups, self._group_batches(groups, batch_size)):
+            with th.no_grad():  # the TD targets of the group's steps: fixed target networks, one call
+                next_actions = self.actor_target(group.next_observations)
                 if self.target_policy_noise > 0:  # target policy smoothing (TD3, Fujimoto et al. eq. 14)
                     noise = th.randn_like(next_actions) * self.target_policy_noise
                     next_actions = (next_actions + noise.clamp(-self.target_noise_clip, self.target_noise_clip))
                     next_actions = next_actions.clamp(-1, 1)
                 # Clipped double Q per agent: y_i = r_i + γ (1 - d) min_k Q'_k,i(x', a'_1..a'_N)
-                next_q = th.stack(self.critic_target(data.next_observations, next_actions)).min(dim=0).values
-                target_q = data.rewards + (1 - data.dones) * self.gamma * next_q  # (B, N)
-            current_q = self.critic(obs, actions)
-            critic_loss = sum(F.mse_loss(q, target_q) for q in current_q)
-            critic_losses.append(critic_loss.item())
-            if self.check_finite:
-                self._check_finite("the critic loss", critic_losses[-1])
-            self.critic.optimizer.zero_grad()
-            critic_loss.backward()
-            self.critic.optimizer.step()
-            q_values.append(current_q[0].detach().mean(dim=0))
-
-            if self._n_updates % self.policy_delay == 0:  # delayed actor and target updates (TD3)
-                # MADDPG gradient: ∇θ Q_1,i(x, a_1..μ_i(o_i)..a_N), the others' actions from the buffer
-                actor_loss = -self.critic.q1_own(obs, actions, self.actor(obs)).mean()
-                actor_losses.append(actor_loss.item())
+                next_q = th.min(*self.critic_target(group.next_observations, next_actions)) \
+                    if self.critic_target.n_critics == 2 else \
+                    th.stack(self.critic_target(group.next_observations, next_actions)).min(dim=0).values
+                group_targets = group.rewards + (1 - group.dones) * self.gamma * next_q  # (size * B, N)
+            for k in range(size):
+                self._n_updates += 1
+                rows = slice(k * batch_size, (k + 1) * batch_size)
+                obs, actions = group.observations[rows], group.actions[rows]  # (B, N, D), (B, N, A): platoons
+                target_q = group_targets[rows]
+                current_q = self.critic(obs, actions)
+                critic_loss = F.mse_loss(current_q[0], target_q)
+                for q in current_q[1:]:
+                    critic_loss = critic_loss + F.mse_loss(q, target_q)
+                critic_losses.append(critic_loss.item())
                 if self.check_finite:
-                    self._check_finite("the actor loss", actor_losses[-1])
-                self.actor.optimizer.zero_grad()
-                actor_loss.backward()
-                self.actor.optimizer.step()
-                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
-                polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+                    self._check_finite("the critic loss", critic_losses[-1])
+                self.critic.optimizer.zero_grad()
+                critic_loss.backward()
+                self.critic.optimizer.step()
+                q_values.append(current_q[0].detach().mean(dim=0))
+
+                if self._n_updates % self.policy_delay == 0:  # delayed actor and target updates (TD3)
+                    # MADDPG gradient: ∇θ Q_1,i(x, a_1..μ_i(o_i)..a_N), the others' actions from the buffer
+                    actor_loss = -self.critic.q1_own(obs, actions, self.actor(obs)).mean()
+                    actor_losses.append(actor_loss.item())
+                    if self.check_finite:
+                        self._check_finite("the actor loss", actor_losses[-1])
+                    self.actor.optimizer.zero_grad()
+                    # Gradients for the actor only: the critic's weight gradients are never computed.
+                    actor_loss.backward(inputs=actor_params)
+                    self.actor.optimizer.step()
+                    # Polyak averaging, SB3's polyak_update (mul_ then add) over all tensors at once.
+                    with th.no_grad():
+                        th._foreach_mul_(target_params, 1 - self.tau)
+                        th._foreach_add_(target_params, online_params, alpha=self.tau)
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if actor_losses:

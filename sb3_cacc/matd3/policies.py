@@ -171,12 +171,43 @@ class CentralizedCritic(BaseModel):
 
         The MADDPG policy gradient (Lowe et al. 2017, eq. 5): agent i's own action from its
         current actor, the others' from the replay buffer; one batched call for all agents.
+
+        With shared parameters (one critic network with ``N`` heads) this does not run the
+        network on ``B × N`` joint inputs: the first layer is linear in the actions, so
+        ``W [x, a_buf] + b`` is computed once per platoon row and agent ``i``'s row adds the
+        rank-``A`` correction ``W[:, block of a_i] (own_i - a_i)``; the hidden layers run on
+        ``B × N`` rows and the last layer computes only head ``i`` for row ``i``. Same values
+        and gradients as :meth:`q1_own_reference` (up to float rounding).
         """
+        net = self.q_networks[0]
+        if self.share_parameters and isinstance(net, nn.Sequential) and isinstance(net[0], nn.Linear) \
+                and isinstance(net[-1], nn.Linear):
+            return self._q1_own_shared(net, obs, actions, own_actions)
+        return self.q1_own_reference(obs, actions, own_actions)
+
+    def q1_own_reference(self, obs: th.Tensor, actions: th.Tensor, own_actions: th.Tensor) -> th.Tensor:
+        """:meth:`q1_own` the direct way: the critic on the ``B × N`` joint inputs (the diagonal
+        of its ``(B, N, N)`` outputs with shared parameters)."""
         n = self.n_agents
         own = th.eye(n, dtype=th.bool, device=obs.device)[:, :, None]  # (N_i, N_j, 1)
         joint = th.where(own, own_actions[:, None], actions[:, None])  # (B, N_i, N_j, A)
         x = th.cat([obs.float().flatten(-2)[:, None].expand(-1, n, -1), joint.flatten(-2)], dim=-1)
-        return self._q(self.q_networks[0], x)
+        return self._q(net=self.q_networks[0], x=x)
+
+    def _q1_own_shared(self, net: nn.Sequential, obs: th.Tensor, actions: th.Tensor,
+                       own_actions: th.Tensor) -> th.Tensor:
+        n, a_dim = self.n_agents, actions.shape[-1]
+        first, last = net[0], net[-1]
+        x = th.cat([obs.float().flatten(-2), actions.flatten(-2)], dim=-1)  # (B, in): the buffer's joint input
+        w_act = first.weight[:, -n * a_dim :].reshape(-1, n, a_dim)  # (H, N, A): the action columns, per agent
+        # Row i of agent i: W [x, a_buf] + b + W_a,i (own_i - a_i); einsum is one batched matmul over agents.
+        h = first(x)[:, None] + th.einsum("bna,hna->bnh", own_actions - actions, w_act)  # (B, N, H)
+        if len(net) > 1:
+            h = net[1:-1](h)
+            # Last layer: head i only, for row i.
+            return th.einsum("bnh,nh->bn", h, last.weight) + last.bias
+        # A single linear layer: the whole network is first; its head i for row i.
+        return h.diagonal(dim1=-2, dim2=-1)
 
 
 class MATD3Policy(BasePolicy):
@@ -215,14 +246,25 @@ class MATD3Policy(BasePolicy):
         self.actor, self.actor_target = self.make_actor(), self.make_actor()
         self.actor_target.load_state_dict(self.actor.state_dict())
         self.actor.optimizer = self.optimizer_class(self.actor.parameters(), lr=lr_schedule(1),
-                                                    **self.optimizer_kwargs)
+                                                    **self._optimizer_kwargs())
         self.critic, self.critic_target = self.make_critic(), self.make_critic()
         self.critic_target.load_state_dict(self.critic.state_dict())
         # The algorithm sets the critic's own learning rate (paper: 2.5e-4 vs the actor's 5e-4).
         self.critic.optimizer = self.optimizer_class(self.critic.parameters(), lr=lr_schedule(1),
-                                                     **self.optimizer_kwargs)
+                                                     **self._optimizer_kwargs())
         self.actor_target.set_training_mode(False)
         self.critic_target.set_training_mode(False)
+
+    def _optimizer_kwargs(self) -> dict[str, Any]:
+        """``optimizer_kwargs`` plus ``fused=True`` for Adam/AdamW when the user set none of
+        ``fused``, ``foreach``, ``differentiable``: PyTorch's default on CPU is the per-tensor loop,
+        several times slower for these small networks (the fused kernels run on CPU, CUDA and MPS).
+        Not stored in ``optimizer_kwargs``, so not in saved files either."""
+        kwargs = dict(self.optimizer_kwargs)
+        if (self.optimizer_class in (th.optim.Adam, th.optim.AdamW)
+                and not {"fused", "foreach", "differentiable"} & kwargs.keys()):
+            kwargs["fused"] = True
+        return kwargs
 
     def make_actor(self) -> MultiAgentActor:
         return MultiAgentActor(self.observation_space, self.action_space, self.actor_arch, self.n_agents,
