@@ -40,7 +40,7 @@ learner:
   target_noise_clip: 0.5
   train_freq: 1
   gradient_steps: -1            # one gradient step per platoon step
-  net_arch: {pi: [64, 64], qf: [256, 256]}
+  net_arch: {pi: [64, 64], qf: [128, 128]}
   share_parameters: true
   policy_kwargs: {}
   device: auto

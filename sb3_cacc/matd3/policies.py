@@ -224,7 +224,7 @@ class MATD3Policy(BasePolicy):
     actor_target: MultiAgentActor
     critic: CentralizedCritic
     critic_target: CentralizedCritic
-    default_net_arch: dict[str, list[int]] = {"pi": [64, 64], "qf": [256, 256]}
+    default_net_arch: dict[str, list[int]] = {"pi": [64, 64], "qf": [128, 128]}
 
     def __init__(self, observation_space: spaces.Box, action_space: spaces.Box, lr_schedule: Schedule,
                  net_arch: list[int] | dict[str, list[int]] | None = None, activation_fn: type[nn.Module] = nn.ReLU,
@@ -305,7 +305,7 @@ class AttentionPolicy(MATD3Policy):
     """DAMARL's actor: :class:`~sb3_cacc.common.torch_layers.AttentionExtractor` then a linear
     ``tanh`` head; centralized MLP critics."""
 
-    default_net_arch = {"pi": [], "qf": [256, 256]}
+    default_net_arch = {"pi": [], "qf": [128, 128]}
 
     def __init__(self, observation_space: spaces.Box, action_space: spaces.Box, lr_schedule: Schedule,
                  net_arch: list[int] | dict[str, list[int]] | None = None, activation_fn: type[nn.Module] = nn.ReLU,
