@@ -410,3 +410,28 @@ def test_tune_is_a_subcommand_of_the_cli(tmp_path, capsys):
     assert "unknown parameter 'env.w9'" in error_line(capsys.readouterr().err)
     assert main(["tune", "--help"]) == 0
     assert "--multi-objective" in capsys.readouterr().out
+
+
+def test_rdb_storage_retries_a_concurrent_schema_creation(monkeypatch):
+    # Several workers on a fresh database create its tables at once; all but one hit a duplicate.
+    from sb3_cacc.tuning import storage as storage_module
+
+    calls = []
+
+    class Flaky:
+        def __init__(self, *args, **kwargs):
+            calls.append(1)
+            if len(calls) < 3:
+                raise RuntimeError('duplicate key value violates unique constraint "alembic_version_pkc"')
+
+    monkeypatch.setattr(storage_module.optuna.storages, "RDBStorage", Flaky)
+    monkeypatch.setattr(storage_module.time, "sleep", lambda s: None)
+    assert isinstance(storage_module._rdb_storage("sqlite://", {}, 60, 180, None), Flaky)
+    assert len(calls) == 3
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("connection refused")
+
+    monkeypatch.setattr(storage_module.optuna.storages, "RDBStorage", broken)
+    with pytest.raises(RuntimeError, match="connection refused"):
+        storage_module._rdb_storage("sqlite://", {}, 60, 180, None)

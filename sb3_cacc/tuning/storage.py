@@ -27,6 +27,7 @@ import fcntl
 import logging
 import os
 import socket
+import time
 import warnings
 import zlib
 from dataclasses import dataclass, field
@@ -285,6 +286,29 @@ def driver_url(url: str) -> str:
     return url
 
 
+def _schema_race(e: BaseException) -> bool:
+    """Several workers creating a fresh database's tables at once: all but one hit a duplicate."""
+    text = str(e).lower()
+    return "duplicate key" in text or "already exists" in text or "unique constraint" in text
+
+
+def _rdb_storage(engine_url: str, engine_kwargs: dict[str, Any], heartbeat_interval: int, grace_period: int,
+                 retry: Any, attempts: int = 5) -> optuna.storages.RDBStorage:
+    """``RDBStorage`` with heartbeats; retried when a concurrent worker is creating the schema."""
+    for attempt in range(attempts):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", ExperimentalWarning)
+                return optuna.storages.RDBStorage(
+                    engine_url, engine_kwargs=engine_kwargs, heartbeat_interval=heartbeat_interval,
+                    grace_period=grace_period, heartbeat_stale_trial_callback=retry)
+        except Exception as e:
+            if attempt == attempts - 1 or not _schema_race(e):
+                raise
+            time.sleep(0.5 * (attempt + 1))  # the other worker finishes the schema meanwhile
+    raise AssertionError("unreachable")
+
+
 def open_storage(url: str, heartbeat_interval: int = 60, grace_period: int = 180,
                  max_retry: int = 1) -> StorageHandle:
     """Open ``url``: a journal file path (``PATH`` or ``journal:PATH``) or an SQLAlchemy URL.
@@ -312,11 +336,7 @@ def open_storage(url: str, heartbeat_interval: int = 60, grace_period: int = 180
     if scheme.startswith("postgres"):
         engine_kwargs["connect_args"] = {"connect_timeout": 10}
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", ExperimentalWarning)
-            storage = optuna.storages.RDBStorage(
-                engine_url, engine_kwargs=engine_kwargs, heartbeat_interval=heartbeat_interval,
-                grace_period=grace_period, heartbeat_stale_trial_callback=retry)
+        storage = _rdb_storage(engine_url, engine_kwargs, heartbeat_interval, grace_period, retry)
     except ImportError as e:
         raise StorageError(f"storage {mask_url(url)} needs a database driver: {redact(_first_line(e), secrets)} "
                            "(for PostgreSQL: pip install 'sb3_cacc[postgres]')") from None
