@@ -8,14 +8,14 @@ the one place that translates the stack's arrays into PettingZoo's per-agent dic
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from . import core
-from .config import PlatoonConfig
+from .config import DelayConfig, PlatoonConfig
 from .pipeline import Pipeline, build_stack
 from .spaces import TokenBox, action_box
 
@@ -133,10 +133,6 @@ class CACCParallelEnv(PipelineParallelMixin, ParallelEnv):
     def __init__(self, config: PlatoonConfig, render_mode: str | None = None) -> None:
         if render_mode not in (None, "ansi"):
             raise ValueError(f"render_mode={render_mode!r} is not supported; allowed: None, 'ansi'")
-        import dataclasses
-
-        from .config import DelayConfig
-
         zero = (0,) * config.n_vehicles
         self.config = dataclasses.replace(config, delays=DelayConfig(zero, zero, zero), ovm_filter=False)
         self.render_mode = render_mode
@@ -152,4 +148,4 @@ class CACCParallelEnv(PipelineParallelMixin, ParallelEnv):
         return self
 
 
-__all__ = ["CACCParallelEnv", "PipelineParallelMixin", "agent_names", "core"]
+__all__ = ["CACCParallelEnv", "PipelineParallelMixin", "agent_names"]
