@@ -34,6 +34,7 @@ from sb3_cacc.loading import load_model
 from sb3_cacc.plotting import _figure, _save, plot_episode
 from sb3_cacc.run_config import load_train_config
 from sb3_cacc.training import train
+from sb3_cacc.tuning.objective import eval_env_kwargs
 
 PAPER_STEPS = 1_000_000
 LABELS = {"damarl": "DAMARL", "maddpg": "MADDPG", "ovm": "OVM (α=β=0.5)", "linear": "linear CACC"}
@@ -88,11 +89,15 @@ def run_one(algo: str, scenario: str, n: int, seed: int, args: argparse.Namespac
     # disjoint from the held-out ones below), else the final model.
     model = run_dir / "best_model.zip" if (run_dir / "best_model.zip").exists() else run_dir / "model.zip"
     loaded = load_model(model)
-    settings = loaded.default_settings()
-    metrics = evaluate(loaded.policy, n_episodes=args.episodes, seed=args.eval_seed, **settings.env_kwargs())
+    metrics = evaluate(loaded.policy, n_episodes=args.episodes, seed=args.eval_seed, **scoring_env(loaded))
     return {"method": LABELS[algo], "algo": algo, "scenario": scenario, "n": n, "seed": seed, "run": str(run_dir),
             "model": str(model),
             "train_seconds": info["train_seconds"], "timesteps": info["timesteps"], **_summary(metrics)}
+
+
+def scoring_env(loaded: Any) -> dict[str, Any]:
+    """The model's training env with the preset's own reward (the paper's weights), as the tuner scores."""
+    return eval_env_kwargs(loaded.default_settings().env_kwargs())
 
 
 def _summary(metrics: dict[str, Any]) -> dict[str, Any]:
@@ -208,7 +213,7 @@ def main() -> None:
     for (algo, scenario, n), r in best.items():
         if n == (8 if 8 in args.sizes else args.sizes[0]):
             loaded = load_model(r["model"])
-            trace = record_episode(loaded.policy, seed=args.eval_seed, **loaded.default_settings().env_kwargs())
+            trace = record_episode(loaded.policy, seed=args.eval_seed, **scoring_env(loaded))
             name = f"episode_{algo}_{scenario}_n{n}.png"
             plot_episode(trace, args.out / name, title=f"{LABELS[algo]}, {scenario}, N = {n} (seed {args.eval_seed})")
             figures.append(name)
