@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from .controllers import CONTROLLERS, make_controller
+from .envs.config import REWARD_FIELDS
 from .run_config import EnvSettings
 
 METADATA_MEMBER = "sb3_cacc.json"
@@ -39,10 +40,12 @@ class LoadedPolicy:
         return bool(self.metadata)
 
     def default_settings(self) -> EnvSettings:
-        """The env the model was trained on (shaping off); a controller's default is the paper's
-        setting without the action buffer or the filter."""
+        """The env the model was trained on, with the preset's own reward (R̄ is the paper's
+        metric whatever weights, shaping or collision cost the model trained with); a controller's
+        default is the paper's setting without the action buffer or the filter."""
         if self.metadata:
             settings = EnvSettings.from_platoon_config(self.metadata["env_config"])
+            settings.overrides = {k: v for k, v in settings.overrides.items() if k not in REWARD_FIELDS}
         else:
             settings = EnvSettings(delay_aware=False, ovm_filter=False)
         settings.reward_shaping = False

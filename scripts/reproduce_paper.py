@@ -34,7 +34,6 @@ from sb3_cacc.loading import load_model
 from sb3_cacc.plotting import _figure, _save, plot_episode
 from sb3_cacc.run_config import load_train_config
 from sb3_cacc.training import train
-from sb3_cacc.tuning.objective import eval_env_kwargs
 
 PAPER_STEPS = 1_000_000
 LABELS = {"damarl": "DAMARL", "maddpg": "MADDPG", "ovm": "OVM (α=β=0.5)", "linear": "linear CACC"}
@@ -96,8 +95,8 @@ def run_one(algo: str, scenario: str, n: int, seed: int, args: argparse.Namespac
 
 
 def scoring_env(loaded: Any) -> dict[str, Any]:
-    """The model's training env with the preset's own reward (the paper's weights), as the tuner scores."""
-    return eval_env_kwargs(loaded.default_settings().env_kwargs())
+    """The model's training env with the preset's own reward (the paper's weights)."""
+    return loaded.default_settings().env_kwargs()
 
 
 def _summary(metrics: dict[str, Any]) -> dict[str, Any]:

@@ -61,3 +61,18 @@ def test_evaluation_ignores_the_training_only_cost():
     a = evaluate(_Throttle(), n_episodes=2, n_vehicles=2, delay=0.0)
     b = evaluate(_Throttle(), n_episodes=2, n_vehicles=2, delay=0.0, collision_cost_to_go=True)
     assert a["mean_reward"] == b["mean_reward"] and a["collisions"] == 2
+
+
+def test_models_are_scored_with_the_presets_own_reward():
+    # A model trained with tuned weights and training-only terms is evaluated on the paper's R̄,
+    # in the env it trained in otherwise (here: a shorter horizon).
+    from sb3_cacc.envs import resolve_config
+    from sb3_cacc.loading import LoadedPolicy
+
+    trained = resolve_config("slowdown", 3, "liu2024", w3=-2.0, reward_scale=30.0, collision_cost_to_go=True,
+                             horizon=100, reward_shaping=True)
+    settings = LoadedPolicy(None, "m", {"env_config": trained.to_dict()}).default_settings()
+    scored = resolve_config(**settings.env_kwargs())
+    assert scored.preset.horizon == 100 and scored.scenario == "slowdown" and scored.n_vehicles == 3
+    assert (scored.preset.w3, scored.preset.reward_scale) == (-0.2, 15.0)
+    assert not scored.preset.collision_cost_to_go and not scored.reward_shaping

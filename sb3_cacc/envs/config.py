@@ -95,6 +95,11 @@ SCENARIOS: tuple[str, ...] = ("catchup", "slowdown")
 
 _PRESET_FIELDS = tuple(f.name for f in dataclasses.fields(Preset) if f.name != "name")
 
+REWARD_FIELDS: tuple[str, ...] = ("w1", "w2", "w3", "reward_scale", "collision_reward", "reward_shaping",
+                                  "shaping_weight", "shaping_headway", "collision_cost_to_go", "cost_to_go_discount")
+"""Preset fields (and the ``reward_shaping`` keyword) that define the reward. Training may change
+them (tuning, shaping); evaluations of R̄ (SPEC §10) put the preset's own back."""
+
 
 @dataclass(frozen=True)
 class DelayConfig:

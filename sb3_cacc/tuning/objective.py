@@ -28,13 +28,9 @@ import numpy as np
 import optuna
 from stable_baselines3.common.callbacks import BaseCallback
 
-from ..envs.config import resolve_config
+from ..envs.config import REWARD_FIELDS, resolve_config
 from ..evaluation import evaluate
 from .space import SearchSpace
-
-REWARD_FIELDS = ("w1", "w2", "w3", "reward_scale", "collision_reward", "reward_shaping", "shaping_weight",
-                 "shaping_headway")
-"""Preset fields that define the reward: tuned for training, reset to the preset's for scoring."""
 
 MULTI_OBJECTIVES = (("collisions", "minimize"), ("tracking_reward", "maximize"), ("rms_acceleration", "minimize"))
 SINGLE_OBJECTIVE = ("mean_reward", "maximize")
