@@ -128,7 +128,9 @@ def test_killed_worker_trial_fails_and_is_retried(postgres, tmp_path):
             running = load(postgres, "killed").get_trials(states=(TrialState.RUNNING,))
         except KeyError:  # the study is not created yet
             continue
-        mine = [t for t in running if t.user_attrs.get(WORKER_ATTR, {}).get("pid") == victim.pid]
+        # Kill it mid-training: once its trial has every parameter (not between two suggest calls).
+        mine = [t for t in running if t.user_attrs.get(WORKER_ATTR, {}).get("pid") == victim.pid
+                and len(t.params) == len(SPACE["params"])]
         if mine:
             victim_trial = mine[0].number
     assert victim_trial is not None, "the victim never ran a trial"
