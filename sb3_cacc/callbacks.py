@@ -96,12 +96,15 @@ class EpisodeLog(_PlatoonCallback):
 
 class PeriodicEval(_PlatoonCallback):
     """Every ``eval_freq`` platoon steps: ``evaluate_fn(model)`` → a row of ``eval_log.csv``,
-    TensorBoard scalars ``eval/*`` and ``best_model.zip`` when the mean reward improves."""
+    TensorBoard scalars ``eval/*`` and ``best_model.zip`` when the mean reward improves.
+    ``eval_at_start`` also evaluates before the first step (a warm-started policy)."""
 
     def __init__(self, evaluate_fn: Callable[[Any], dict[str, Any]], eval_freq: int, log_path: Path | None = None,
-                 best_model_path: Path | None = None, start_time: float | None = None) -> None:
+                 best_model_path: Path | None = None, start_time: float | None = None,
+                 eval_at_start: bool = False) -> None:
         super().__init__()
         self.evaluate_fn, self.eval_freq = evaluate_fn, eval_freq
+        self.eval_at_start = eval_at_start
         self.log_path, self.best_model_path = log_path, best_model_path
         self.start_time = time.time() if start_time is None else start_time
         self.best = -math.inf
@@ -115,6 +118,8 @@ class PeriodicEval(_PlatoonCallback):
             self.best = max((float(r["mean_reward"]) for r in rows), default=-math.inf)
             if rows:  # resumed: wall_time goes on from the last row
                 self.start_time = time.time() - float(rows[-1]["wall_time"])
+        if self.eval_at_start and self.steps == 0:
+            self.run()
 
     def _on_step(self) -> bool:
         if self._crossed(self.eval_freq, self._last):

@@ -146,7 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "one table\nin the layout of the paper's Table I (headway / velocity, "
                                    "collisions) and Table II\n(R̄ by platoon size).")
     c.add_argument("entries", nargs="+", metavar="ENTRY",
-                   help="MODEL.zip, ovm, linear, or LABEL=either (e.g. DAMARL=runs/a/model.zip)")
+                   help="MODEL.zip, ovm, linear, predictive, or LABEL=either (e.g. DAMARL=runs/a/model.zip)")
     c.add_argument("--scenarios", default=",".join(SCENARIOS), metavar="LIST",
                    help=f"comma-separated scenarios (default: {','.join(SCENARIOS)})")
     c.add_argument("--n-vehicles", metavar="LIST", help="platoon size(s), comma-separated, e.g. 5,8,10 "
@@ -335,7 +335,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from .utils import atomic_write_json
 
     if (args.model is None) == (args.controller is None):
-        raise UserError("give either MODEL.zip or --controller {ovm,linear}")
+        raise UserError("give either MODEL.zip or --controller {ovm,linear,predictive}")
     if args.episodes < 1:
         raise UserError(f"--episodes must be >= 1, got {args.episodes}")
     loaded = load_policy(args.model, args.controller, trust_pickle=args.trust_pickle)
@@ -471,7 +471,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
         from .loading import load_policy
 
         if (args.model is None) == (args.controller is None):
-            raise UserError("give either MODEL.zip or --controller {ovm,linear}")
+            raise UserError("give either MODEL.zip or --controller {ovm,linear,predictive}")
         loaded = load_policy(args.model, args.controller, trust_pickle=args.trust_pickle)
         settings = _settings(args, loaded.default_settings(), loaded)
         _make_check_env(loaded, settings)

@@ -37,6 +37,7 @@ class Controller:
         self.preset = PRESETS[preset] if isinstance(preset, str) else preset
         self.token_dim: int | None = None
         self.n_tokens: int | None = None
+        self.columns: tuple[str, ...] = ()
         self.action_dim = 1
         self.filter_gains: tuple[float, float] = (0.0, 0.0)
 
@@ -47,6 +48,7 @@ class Controller:
             env.possible_agents[0])
         action_space = env.action_space if not callable(env.action_space) else env.action_space(env.possible_agents[0])
         self.n_tokens, self.token_dim = space.n_tokens, space.token_dim
+        self.columns = tuple(space.columns)
         self.action_dim = action_space.shape[0]
         return self
 
@@ -115,11 +117,75 @@ class LinearController(Controller):
         return f"LinearController(k_p={self.k_p}, k_d={self.k_d}, k_a={self.k_a})"
 
 
-CONTROLLERS = {"ovm": OVMController, "linear": LinearController}
+class PredictiveController(LinearController):
+    """Delay-compensating linear CACC: the :class:`LinearController` law applied to the state
+    predicted at the time the new command will run (a Smith predictor).
+
+    Under an action delay of ``k`` steps the command chosen at ``t`` runs at ``t + k``. The
+    delay-aware observation (SPEC §7) carries the ``k`` commands still queued for this vehicle and
+    for its predecessor, so the controller rolls the vehicle model (SPEC §2) ``k`` steps ahead
+    with them, holding the first vehicle's leader at its current speed, and applies
+
+        u = k_p (ĥ - h*) + k_d (v̂_lead - v̂) + k_a û_lead + k_v (v* - v̂)
+
+    on the predicted gap ``ĥ`` and speeds ``v̂``, with the predecessor's last queued command as
+    ``û_lead``. Without pending commands in the observation (no delay, or a delay-unaware env)
+    there is nothing to predict with and it is the linear law on the current state, plus the
+    ``k_v`` term. Under the OVM filter it hands ``(alpha, beta, u)`` to the filter.
+    """
+
+    def __init__(self, k_p: float = 0.2, k_d: float = 0.8, k_a: float = 0.5, k_v: float = 0.0,
+                 alpha: float = 0.5, beta: float = 1.0, preset: str | Preset = "liu2024") -> None:
+        super().__init__(k_p, k_d, k_a, preset)
+        self.k_v = float(k_v)
+        self.alpha, self.beta = float(alpha), float(beta)
+        self.filter_gains = (self.alpha, self.beta)
+        self._pending: tuple[np.ndarray, np.ndarray] | None = None
+
+    def _decode(self, obs: np.ndarray) -> _Decoded:
+        x = super()._decode(obs)
+        pending = [j for j, name in enumerate(self.columns) if name.startswith("pending_")]
+        if not pending:
+            self._pending = None
+            return x
+        p = self.preset
+        tokens = np.asarray(obs, dtype=np.float64).reshape(len(x.v), self.n_tokens, self.token_dim)
+        own = tokens[:, OWN, pending] * p.u_max
+        pred = tokens[:, PREDECESSOR, pending] * p.u_max * tokens[:, PREDECESSOR, core.PRESENCE_INDEX, None]
+        self._pending = (own, pred)
+        return x
+
+    def predicted_state(self, x: _Decoded) -> _Decoded:
+        """The state when the new command will run: ``x`` rolled ahead over the queued commands."""
+        if self._pending is None:
+            return x
+        p = self.preset
+        h, v, v_lead = x.h, x.v, x.v_lead
+        own, pred = self._pending
+        for j in range(own.shape[1]):  # k steps of SPEC §2 (a loop over time, not vehicles)
+            v_next = core.speed_update(v, own[:, j], p)[0]
+            v_lead_next = core.speed_update(v_lead, pred[:, j], p)[0]
+            h = core.gap_update(h, v, v_next, v_lead, v_lead_next, p)
+            v, v_lead = v_next, v_lead_next
+        return _Decoded(h, v, v_lead, pred[:, -1])
+
+    def command(self, x: _Decoded) -> np.ndarray:
+        p = self.preset
+        y = self.predicted_state(x)
+        u = self.k_p * (y.h - p.h_star) + self.k_d * (y.v_lead - y.v) + self.k_a * y.u_lead \
+            + self.k_v * (p.v_star - y.v)
+        return np.clip(u, p.u_min, p.u_max)
+
+    def __repr__(self) -> str:
+        return (f"PredictiveController(k_p={self.k_p}, k_d={self.k_d}, k_a={self.k_a}, k_v={self.k_v}, "
+                f"alpha={self.alpha}, beta={self.beta})")
+
+
+CONTROLLERS = {"ovm": OVMController, "linear": LinearController, "predictive": PredictiveController}
 
 
 def make_controller(name: str, **kwargs: Any) -> Controller:
-    """``"ovm"`` or ``"linear"`` with their gains as keywords."""
+    """``"ovm"``, ``"linear"`` or ``"predictive"`` with their gains as keywords."""
     if name not in CONTROLLERS:
         raise ValueError(f"controller={name!r} is not known; allowed values: {', '.join(map(repr, CONTROLLERS))}")
     return CONTROLLERS[name](**kwargs)

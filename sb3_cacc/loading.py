@@ -102,13 +102,13 @@ def load_model(path: str | Path, trust_pickle: bool = False) -> LoadedPolicy:
 
 def load_policy(spec: str | None = None, controller: str | None = None, trust_pickle: bool = False,
                 label: str | None = None) -> LoadedPolicy:
-    """A model zip (``spec``) or a controller by name (``controller``: ``ovm`` / ``linear``)."""
+    """A model zip (``spec``) or a controller by name (``controller``: ``ovm`` / ``linear`` / ``predictive``)."""
     if controller is not None:
         out = LoadedPolicy(make_controller(controller), label=controller)
     elif spec is not None:
         out = load_model(spec, trust_pickle)
     else:
-        raise ValueError("give a MODEL.zip or --controller {ovm,linear}")
+        raise ValueError("give a MODEL.zip or --controller {ovm,linear,predictive}")
     if label:
         out.label = label
     return out

@@ -14,7 +14,9 @@ Dotted-key convention (the same for ``--set`` on the command line and for the tu
   (``env.overrides.w3=-0.5``, ``env.overrides.horizon=100``). This is the canonical spelling;
   ``env.<preset field>`` is accepted as a shorthand and stored under ``env.overrides``;
 - ``learner.<field>``: a :class:`LearnerConfig` field (``learner.net_arch=[64,64]``);
-  ``learner.policy_kwargs.<key>`` sets one entry of the free-form ``policy_kwargs`` mapping.
+  ``learner.policy_kwargs.<key>`` sets one entry of the free-form ``policy_kwargs`` mapping;
+- ``warm_start.<field>``: a :class:`WarmStartConfig` field (``warm_start.controller=predictive``);
+  ``warm_start.controller_kwargs.<gain>`` sets one of the teacher's gains.
 
 Values given as strings are parsed as YAML (``"64"`` → 64, ``"[16]"`` → [16], ``"null"`` →
 None, ``"true"`` → True); other values are used as they are. An unknown key raises
@@ -176,6 +178,39 @@ class LearnerConfig:
     """Torch device: ``auto``, ``cpu``, ``cuda``."""
 
 
+CONTROLLER_NAMES: tuple[str, ...] = ("ovm", "linear", "predictive")
+"""Teachers :class:`WarmStartConfig` accepts (:data:`sb3_cacc.controllers.CONTROLLERS`)."""
+
+
+@dataclass
+class WarmStartConfig:
+    """Optional warm start from a classical controller before learning (:mod:`sb3_cacc.warm_start`):
+    demonstrations in the replay buffer, behaviour cloning of the actor, a critic warm-up.
+    Off unless ``controller`` is set; damarl/maddpg only. Step counts are platoon steps."""
+
+    controller: Union[str, None] = None
+    """Teacher: ``predictive`` (delay-compensating CACC), ``linear`` or ``ovm``; ``None`` = no warm start."""
+    controller_kwargs: dict[str, Any] = field(default_factory=dict)
+    """The teacher's gains (``k_p``, ``k_d``, ``k_a``, ``k_v``, ``alpha``, ``beta``, ...)."""
+    steps: int = 20_000
+    """Platoon steps of teacher demonstrations stored in the replay buffer."""
+    noise_std: float = 0.1
+    """Gaussian noise on the teacher's actions while demonstrating ([-1, 1] units)."""
+    actor_steps: int = 2_000
+    """Behaviour-cloning gradient steps of the actor."""
+    critic_steps: int = 2_000
+    """Critic-only TD3 gradient steps with the cloned actor held fixed."""
+    learning_rate: float = 1e-3
+    """Adam step size of behaviour cloning."""
+    q_weight: Union[float, None] = None
+    """Keep the teacher in the actor loss while learning: ``-q_weight · Q/mean|Q| + ‖μ − teacher‖²``
+    (TD3+BC's form; 2.5 there). ``None`` = MATD3's own actor loss after the warm start."""
+
+    @property
+    def enabled(self) -> bool:
+        return self.controller is not None
+
+
 @dataclass
 class TrainConfig:
     """One training run, completely: what ``config.yml`` of a run folder holds."""
@@ -186,6 +221,8 @@ class TrainConfig:
     """The training environment."""
     learner: LearnerConfig = field(default_factory=LearnerConfig)
     """The learner's hyperparameters."""
+    warm_start: WarmStartConfig = field(default_factory=WarmStartConfig)
+    """Optional warm start from a classical controller (off by default)."""
     timesteps: int = 1_000_000
     """Training length in platoon steps (paper: 1M)."""
     seed: int = 0
@@ -244,6 +281,25 @@ class TrainConfig:
                 raise ValueError("td3 has one learning rate for actor and critic: set learner.critic_learning_rate=null")
             if not lr.share_parameters:
                 raise ValueError("td3 always shares one policy across agents: learner.share_parameters must be true")
+        ws = self.warm_start
+        if ws.enabled:
+            if ws.controller not in CONTROLLER_NAMES:
+                raise ValueError(f"warm_start.controller={ws.controller!r} is not known; allowed values: "
+                                 f"{', '.join(CONTROLLER_NAMES)} (or null for no warm start)")
+            if self.algo == "td3":
+                raise ValueError("warm_start needs a multi-agent learner: use algo damarl or maddpg, or "
+                                 "set warm_start.controller=null")
+            if ws.steps < 1 or ws.actor_steps < 0 or ws.critic_steps < 0 or ws.noise_std < 0 or ws.learning_rate <= 0 \
+                    or (ws.q_weight is not None and ws.q_weight < 0):
+                raise ValueError("warm_start needs steps >= 1, actor_steps, critic_steps, noise_std >= 0, "
+                                 "learning_rate > 0 and q_weight >= 0 or null")
+            try:
+                from .controllers import make_controller
+
+                make_controller(ws.controller, **ws.controller_kwargs)
+            except TypeError as exc:
+                raise ValueError(f"warm_start.controller_kwargs do not fit the {ws.controller} controller: {exc}") \
+                    from None
 
 
 _SHORTHAND = frozenset(PRESET_FIELDS) - {f.name for f in dataclasses.fields(EnvSettings)}
@@ -344,10 +400,11 @@ def parse_assignments(items: list[str] | None) -> dict[str, str]:
 
 def valid_keys() -> list[str]:
     """Every dotted key ``--set`` accepts (``learner.policy_kwargs.<key>`` takes any key)."""
-    keys = [f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("env", "learner")]
+    keys = [f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("env", "learner", "warm_start")]
     keys += [f"env.{f.name}" for f in dataclasses.fields(EnvSettings) if f.name != "overrides"]
     keys += [f"env.overrides.{name}" for name in PRESET_FIELDS]
     keys += [f"learner.{f.name}" for f in dataclasses.fields(LearnerConfig)]
+    keys += [f"warm_start.{f.name}" for f in dataclasses.fields(WarmStartConfig)]
     return keys
 
 
@@ -356,7 +413,7 @@ def set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
     parts = key.split(".")
     if len(parts) == 2 and parts[0] == "env" and parts[1] in _SHORTHAND:
         parts = ["env", "overrides", parts[1]]  # shorthand env.w3 -> env.overrides.w3
-    free = parts[:2] == ["learner", "policy_kwargs"] and len(parts) == 3
+    free = parts[:2] in (["learner", "policy_kwargs"], ["warm_start", "controller_kwargs"]) and len(parts) == 3
     if ".".join(parts) not in valid_keys() and not free:
         raise ValueError(_unknown_key_message(key))
     node = data
@@ -378,13 +435,14 @@ def _unknown_key_message(key: str) -> str:
 def _check_keys(data: dict[str, Any], prefix: str) -> None:
     for key, value in data.items():
         dotted = f"{prefix}{key}"
-        if dotted in ("env.overrides", "learner.policy_kwargs") and isinstance(value, dict):
+        if dotted in ("env.overrides", "learner.policy_kwargs", "warm_start.controller_kwargs") \
+                and isinstance(value, dict):
             if dotted == "env.overrides":
                 for sub in value:
                     if sub not in PRESET_FIELDS:
                         raise ValueError(_unknown_key_message(f"env.overrides.{sub}"))
             continue
-        if dotted in ("env", "learner") and isinstance(value, dict):
+        if dotted in ("env", "learner", "warm_start") and isinstance(value, dict):
             _check_keys(value, dotted + ".")
             continue
         if dotted not in valid_keys():
@@ -396,7 +454,8 @@ def _check_keys(data: dict[str, Any], prefix: str) -> None:
 def _merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
     out = dict(base)
     for key, value in update.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict) and key not in ("policy_kwargs",):
+        if isinstance(value, dict) and isinstance(out.get(key), dict) and key not in ("policy_kwargs",
+                                                                                     "controller_kwargs"):
             out[key] = _merge(out[key], value)
         else:
             out[key] = value
@@ -424,7 +483,7 @@ def _build(cls: type, data: Any, prefix: str) -> Any:
     kwargs = {}
     for key, value in data.items():
         hint = hints[key]
-        if hint in (EnvSettings, LearnerConfig):
+        if hint in (EnvSettings, LearnerConfig, WarmStartConfig):
             kwargs[key] = _build(hint, value, f"{prefix}{key}.")
         else:
             kwargs[key] = _coerce(value, hint, prefix + key)
@@ -516,6 +575,6 @@ def config_to_yaml(cfg: TrainConfig) -> str:
 
 
 __all__ = [
-    "ALGOS", "EnvSettings", "LearnerConfig", "TrainConfig", "load_train_config", "default_config_path",
+    "ALGOS", "EnvSettings", "LearnerConfig", "WarmStartConfig", "TrainConfig", "load_train_config", "default_config_path",
     "parse_assignments", "parse_value", "apply_env_overrides", "valid_keys", "config_to_yaml", "read_yaml", "SCENARIOS", "PRESETS",
 ]

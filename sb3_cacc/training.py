@@ -16,6 +16,7 @@
       eval_log.csv        periodic evaluations: timesteps (platoon steps), mean_reward, collisions, ...
       train_log.csv       every finished training episode: timesteps, platoon, reward, length, collision
       final_eval.json     the final evaluation (sb3_cacc.evaluation.evaluate's metrics + settings)
+      warm_start.json     with a warm start: demonstration steps and return, cloning loss, seconds
 
 ``timesteps`` everywhere are platoon steps (:mod:`sb3_cacc.run_config`). SB3's learn loop moves
 ``n_platoons`` platoon steps at a time, so a run ends at the first multiple of ``n_platoons`` at
@@ -48,7 +49,7 @@ METADATA_MEMBER = "sb3_cacc.json"
 """Name of the JSON metadata entry inside a model zip."""
 
 RUN_ENTRIES = ("config.yml", "command.txt", "metadata.json", "model.zip", "best_model.zip", "checkpoints", "tb",
-               "eval_log.csv", "train_log.csv", "final_eval.json", "curves.png")
+               "eval_log.csv", "train_log.csv", "final_eval.json", "curves.png", "warm_start.json")
 """What a run folder may hold (``--force`` removes exactly these)."""
 
 
@@ -279,6 +280,19 @@ class RunFolder:
 
 # -- training -----------------------------------------------------------------------------
 
+def run_warm_start(model: Any, cfg: TrainConfig) -> dict[str, Any]:
+    """:func:`sb3_cacc.warm_start.warm_start` of ``model`` with ``cfg.warm_start``'s teacher and budget."""
+    from .controllers import make_controller
+    from .warm_start import warm_start
+
+    ws = cfg.warm_start
+    teacher = make_controller(ws.controller, **ws.controller_kwargs)
+    stats = warm_start(model, teacher, steps=ws.steps, noise_std=ws.noise_std, actor_steps=ws.actor_steps,
+                       critic_steps=ws.critic_steps, batch_size=cfg.learner.batch_size,
+                       learning_rate=ws.learning_rate, q_weight=ws.q_weight, seed=cfg.seed)
+    return dict(stats, teacher=repr(teacher))
+
+
 def evaluate_model(model: Any, cfg: TrainConfig, n_episodes: int, seed: int | None = None) -> dict[str, Any]:
     """:func:`sb3_cacc.evaluation.evaluate` of ``model`` on the training env settings (no shaping).
 
@@ -346,6 +360,11 @@ def train(cfg: TrainConfig, out_dir: str | Path | None = None, callbacks: list |
     env = make_train_env(cfg, seed=cfg.seed + start_steps)
     model = load_checkpoint(cfg, out_dir, env, verbose) if resume else build_model(cfg, env, verbose)
     start_steps = platoon_steps(model)
+    warm = None
+    if cfg.warm_start.enabled and not resume:
+        warm = run_warm_start(model, cfg)
+        if run is not None:
+            atomic_write_json(out_dir / "warm_start.json", warm)
     if run is not None:
         run.start(cfg, command, resume)
         if cfg.timesteps != read_run_config(out_dir).timesteps:
@@ -363,7 +382,8 @@ def train(cfg: TrainConfig, out_dir: str | Path | None = None, callbacks: list |
     if run is not None:
         if cfg.eval_freq:
             eval_cb = PeriodicEval(lambda m: evaluate_model(m, cfg, cfg.eval_episodes), cfg.eval_freq,
-                                   out_dir / "eval_log.csv", out_dir / "best_model.zip")
+                                   out_dir / "eval_log.csv", out_dir / "best_model.zip",
+                                   eval_at_start=warm is not None)  # the cloned policy is a candidate too
             cb_list.append(eval_cb)
         if cfg.checkpoint_freq:
             cb_list.append(Checkpointer(lambda: run.checkpoint(model, cfg, env, [episode_log]),

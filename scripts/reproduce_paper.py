@@ -4,6 +4,10 @@ classical controllers on the same held-out seeds, write tables, figures and the 
     python scripts/reproduce_paper.py --budget 1.0 --seeds 0 1 2          # the paper: 1M platoon steps, 3 seeds
     python scripts/reproduce_paper.py --budget 0.05 --seeds 0 --sizes 5    # a reduced budget
 
+Each learner trains with its recipe, ``scripts/recipes/{algo}.yaml`` merged over the package's
+default config: DAMARL warm-starts from the delay-compensating CACC controller with the gains
+``scripts/tune_teacher.py`` found for the setting (``scripts/teacher_gains.yaml``) and keeps it
+as a regulariser (:mod:`sb3_cacc.warm_start`); MADDPG trains from scratch, as in the paper.
 ``--budget`` scales the paper's 1M platoon steps per model. Runs go to ``--runs`` (one run folder
 per algorithm, scenario, size and seed); a finished run is reused and an interrupted one resumed,
 so the command can be re-run after a crash or with more seeds. Every model is evaluated on
@@ -28,15 +32,19 @@ from typing import Any
 
 import numpy as np
 
-from sb3_cacc.controllers import LinearController, OVMController
+import yaml
+
+from sb3_cacc.controllers import LinearController, OVMController, PredictiveController
 from sb3_cacc.evaluation import evaluate, record_episode
 from sb3_cacc.loading import load_model
 from sb3_cacc.plotting import _figure, _save, plot_episode
-from sb3_cacc.run_config import load_train_config
+from sb3_cacc.run_config import load_train_config, read_yaml
 from sb3_cacc.training import train
 
 PAPER_STEPS = 1_000_000
-LABELS = {"damarl": "DAMARL", "maddpg": "MADDPG", "ovm": "OVM (α=β=0.5)", "linear": "linear CACC"}
+LABELS = {"damarl": "DAMARL", "maddpg": "MADDPG", "maddpg_ws": "MADDPG (warm start)", "ovm": "OVM (α=β=0.5)",
+          "linear": "linear CACC", "linear_tuned": "linear CACC, tuned", "predictive": "predictive CACC (teacher)"}
+SCRIPTS = Path(__file__).resolve().parent
 # SPEC §10: the paper's DAMARL and MADDPG numbers (τ = 0.5 s).
 PAPER = {
     ("DAMARL", "catchup"): {"headway": 27.7, "velocity": 15.1, "collisions": 0, "R": {5: -16.0, 8: -36.6, 10: -43.4}},
@@ -54,13 +62,23 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds (default 0 1 2)")
     p.add_argument("--scenarios", nargs="+", default=["catchup", "slowdown"], help="(default catchup slowdown)")
     p.add_argument("--sizes", type=int, nargs="+", default=[5, 8, 10], help="platoon sizes (default 5 8 10)")
-    p.add_argument("--algos", nargs="+", default=["damarl", "maddpg"], help="learners (default damarl maddpg)")
+    p.add_argument("--algos", nargs="+", default=["damarl", "maddpg"],
+                   help="learners: recipe names in --recipes (default damarl maddpg; also maddpg_ws)")
     p.add_argument("--set", dest="overrides", nargs="*", default=[], metavar="KEY=VALUE",
                    help="train-config overrides for every run, e.g. learner.batch_size=64 (default: none)")
     p.add_argument("--episodes", type=int, default=50, help="evaluation episodes per model (default 50)")
     p.add_argument("--eval-seed", type=int, default=100_000, help="seed of evaluation episode 0 (default 100000)")
     p.add_argument("--runs", type=Path, default=Path("runs/reproduce"), help="run folders (default runs/reproduce)")
     p.add_argument("--out", type=Path, default=Path("docs/results"), help="tables and figures (default docs/results)")
+    p.add_argument("--recipes", type=Path, default=SCRIPTS / "recipes",
+                   help="folder of {algo}.yaml recipes (default scripts/recipes; a missing file: the package defaults)")
+    p.add_argument("--teacher-gains", type=Path, default=SCRIPTS / "teacher_gains.yaml",
+                   help="teacher gains per setting in DAMARL's env, from scripts/tune_teacher.py (default "
+                        "scripts/teacher_gains.yaml; for a delay-unaware recipe, the _unaware file beside it)")
+    p.add_argument("--ship-algos", nargs="+", default=["damarl", "maddpg"],
+                   help="which learners --ship copies (default damarl maddpg)")
+    p.add_argument("--readme", type=Path, default=None, metavar="FILE",
+                   help="also put the tables between the results markers of FILE, e.g. README.md (default: do not)")
     p.add_argument("--ship", type=Path, default=None, metavar="DIR",
                    help="copy each setting's best model to DIR, e.g. models (default: do not)")
     return p.parse_args()
@@ -69,10 +87,18 @@ def parse_args() -> argparse.Namespace:
 def run_one(algo: str, scenario: str, n: int, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     """Train (or reuse / resume) one run and evaluate its final model."""
     timesteps = max(int(round(args.budget * PAPER_STEPS)), 1)
-    overrides = dict(item.split("=", 1) for item in args.overrides)
-    overrides.update({"env.scenario": scenario, "env.n_vehicles": str(n), "seed": str(seed),
-                      "timesteps": str(timesteps)})
-    cfg = load_train_config(algo, overrides=overrides)
+    recipe = args.recipes / f"{algo}.yaml"
+    recipe_file = recipe if recipe.exists() else None
+    base = (read_yaml(recipe).get("algo") if recipe_file else None) or algo  # a recipe may name its learner
+    overrides: dict[str, Any] = {"env.scenario": scenario, "env.n_vehicles": n, "seed": seed, "timesteps": timesteps,
+                                 "eval_freq": max(timesteps // 5, 1)}
+    cfg = load_train_config(base, recipe_file, overrides)
+    if cfg.warm_start.enabled:
+        overrides["warm_start.controller_kwargs"] = teacher_gains(args, scenario, n, aware=cfg.env.delay_aware)
+    # A buffer that holds the whole run (demonstrations included): nothing is dropped, no memory wasted.
+    overrides["learner.buffer_size"] = timesteps + (cfg.warm_start.steps if cfg.warm_start.enabled else 0)
+    overrides.update(dict(item.split("=", 1) for item in args.overrides))
+    cfg = load_train_config(base, recipe_file, overrides)
     run_dir = args.runs / f"{algo}-{scenario}-n{n}-s{seed}"
     record = run_dir / "reproduce.json"
     status = json.loads((run_dir / "metadata.json").read_text()).get("status") if (run_dir / "metadata.json").exists() \
@@ -94,6 +120,15 @@ def run_one(algo: str, scenario: str, n: int, seed: int, args: argparse.Namespac
             "train_seconds": info["train_seconds"], "timesteps": info["timesteps"], **_summary(metrics)}
 
 
+def teacher_gains(args: argparse.Namespace, scenario: str, n: int, aware: bool = True) -> dict[str, float]:
+    """The teacher's gains for a setting: ``--teacher-gains`` for DAMARL's env, the ``_unaware`` file
+    beside it for a delay-unaware one; the class defaults where a file or setting is missing."""
+    path = args.teacher_gains if aware else args.teacher_gains.with_name(
+        args.teacher_gains.stem + "_unaware" + args.teacher_gains.suffix)
+    gains = yaml.safe_load(path.read_text()) if path.exists() else {}
+    return dict((gains or {}).get(f"{scenario}-n{n}", {}))
+
+
 def scoring_env(loaded: Any) -> dict[str, Any]:
     """The model's training env with the preset's own reward (the paper's weights)."""
     return loaded.default_settings().env_kwargs()
@@ -105,10 +140,16 @@ def _summary(metrics: dict[str, Any]) -> dict[str, Any]:
 
 
 def controllers(scenario: str, n: int, args: argparse.Namespace) -> list[dict[str, Any]]:
+    """On the delayed env: fixed-gain OVM, linear CACC with its default gains and with the gains
+    tuned for the delay-unaware env (MADDPG's warm-start teacher); on DAMARL's env: its teacher."""
     out = []
-    for name, ctrl in (("ovm", OVMController(0.5, 0.5)), ("linear", LinearController())):
-        metrics = evaluate(ctrl, n_episodes=args.episodes, seed=args.eval_seed, scenario=scenario, n_vehicles=n,
-                           delay=0.5)
+    plain = dict(scenario=scenario, n_vehicles=n, delay=0.5, delay_aware=False)
+    tuned = teacher_gains(args, scenario, n, aware=False)
+    for name, ctrl, env in (("ovm", OVMController(0.5, 0.5), plain), ("linear", LinearController(), plain),
+                            *((("linear_tuned", PredictiveController(**tuned), plain),) if tuned else ()),
+                            ("predictive", PredictiveController(**teacher_gains(args, scenario, n)),
+                             dict(plain, delay_aware=True, ovm_filter=True))):
+        metrics = evaluate(ctrl, n_episodes=args.episodes, seed=args.eval_seed, **env)
         out.append({"method": LABELS[name], "algo": name, "scenario": scenario, "n": n, "seed": None,
                     **_summary(metrics)})
     return out
@@ -132,7 +173,7 @@ def tables(rows: list[dict[str, Any]], args: argparse.Namespace) -> tuple[str, s
             f"{_cell([r['avg_headway'] for r in sel[m]])} / {_cell([r['avg_velocity'] for r in sel[m]])}"
             for m in methods) + " |")
         t1.append(f"| {scenario} collisions (of {args.episodes}) | " + " | ".join(
-            _cell([r["collisions"] for r in sel[m]]) for m in methods) + " |")
+            _cell([r["collisions"] for r in sel[m]], "{:g}") for m in methods) + " |")
     t2 = ["| R̄ | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
     for scenario in args.scenarios:
         cells = []
@@ -172,6 +213,25 @@ def curves(rows: list[dict[str, Any]], scenario: str, n: int, path: Path) -> Pat
     ax.grid(alpha=0.3)
     ax.legend()
     return _save(fig, path)
+
+
+def size_transfer(best: dict[tuple[str, str, int], dict[str, Any]], args: argparse.Namespace) -> tuple[str, list]:
+    """Each shipped DAMARL model (one shared policy) evaluated on every platoon size of the table."""
+    lines = ["| trained on → evaluated on | " + " | ".join(f"N = {n}" for n in args.sizes) + " |",
+             "|---|" + "---|" * len(args.sizes)]
+    records = []
+    for (algo, scenario, n), r in sorted(best.items()):
+        if algo != "damarl":
+            continue
+        loaded = load_model(r["model"])
+        cells = []
+        for m in args.sizes:
+            env = dict(scoring_env(loaded), n_vehicles=m)
+            metrics = evaluate(loaded.policy, n_episodes=args.episodes, seed=args.eval_seed, **env)
+            records.append({"scenario": scenario, "trained_n": n, "evaluated_n": m, **_summary(metrics)})
+            cells.append(f"{metrics['mean_reward']:.1f} ({metrics['collisions']})")
+        lines.append(f"| {scenario}, N = {n} | " + " | ".join(cells) + " |")
+    return "\n".join(lines), records
 
 
 def best_runs(rows: list[dict[str, Any]]) -> dict[tuple[str, str, int], dict[str, Any]]:
@@ -216,27 +276,62 @@ def main() -> None:
             name = f"episode_{algo}_{scenario}_n{n}.png"
             plot_episode(trace, args.out / name, title=f"{LABELS[algo]}, {scenario}, N = {n} (seed {args.eval_seed})")
             figures.append(name)
-        if args.ship:
+        if args.ship and algo in args.ship_algos:
             args.ship.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(r["model"], args.ship / f"{algo}-{scenario}-n{n}.zip")
             shutil.copyfile(Path(r["run"]) / "config.yml", args.ship / f"{algo}-{scenario}-n{n}.yml")
+    transfer, transfer_rows = size_transfer(best, args)
+    (args.out / "size_transfer.md").write_text(transfer + "\n")
     (args.out / "results.json").write_text(json.dumps({"budget": args.budget, "seeds": args.seeds,
                                                        "episodes": args.episodes, "eval_seed": args.eval_seed,
-                                                       "overrides": args.overrides, "rows": rows}, indent=1))
+                                                       "overrides": args.overrides, "rows": rows,
+                                                       "size_transfer": transfer_rows}, indent=1))
     hours = sum(r.get("train_seconds", 0.0) for r in rows) / 3600
-    (args.out / "README.md").write_text(results_page(args, table1, table2, figures, rows, hours))
+    (args.out / "README.md").write_text(results_page(args, table1, table2, figures, rows, hours, transfer))
+    if args.readme:
+        update_readme(args.readme, args, table1, table2)
     print("\n" + table1 + "\n\n" + table2)
     print(f"\ntraining wall clock: {hours:.2f} h in all; figures: {', '.join(figures)}")
 
 
+README_START, README_END = "<!-- reproduce_paper:start -->", "<!-- reproduce_paper:end -->"
+
+
+def readme_block(args: argparse.Namespace, table1: str, table2: str) -> str:
+    """What goes between the README's results markers: the two tables, as the script wrote them."""
+    return (f"{README_START}\n<!-- generated by scripts/reproduce_paper.py; do not edit by hand -->\n\n"
+            f"Budget {args.budget:g} × 1M platoon steps per model, seeds {' '.join(map(str, args.seeds))}; "
+            f"{args.episodes} held-out episodes (seeds {args.eval_seed}+), mean ± std over seeds.\n\n"
+            f"{table1}\n\n{table2}\n{README_END}")
+
+
+def discussion(args: argparse.Namespace) -> str:
+    """The hand-written part of the results page (``discussion.md`` beside it), if there is one."""
+    path = args.out / "discussion.md"
+    return "\n" + path.read_text().strip() + "\n" if path.exists() else ""
+
+
+def update_readme(path: Path, args: argparse.Namespace, table1: str, table2: str) -> None:
+    text = path.read_text()
+    start, end = text.find(README_START), text.find(README_END)
+    if start < 0 or end < start:
+        raise SystemExit(f"{path} has no {README_START} … {README_END} block to fill; add the two markers first")
+    path.write_text(text[:start] + readme_block(args, table1, table2) + text[end + len(README_END):])
+
+
 def results_page(args: argparse.Namespace, table1: str, table2: str, figures: list[str], rows: list[dict[str, Any]],
-                 hours: float) -> str:
+                 hours: float, transfer: str = "") -> str:
     """The generated part of the results page: command, budget, tables, times, figures."""
     command = " ".join(["python scripts/reproduce_paper.py", f"--budget {args.budget:g}",
                         "--seeds " + " ".join(map(str, args.seeds)), "--scenarios " + " ".join(args.scenarios),
                         "--sizes " + " ".join(map(str, args.sizes)), "--algos " + " ".join(args.algos),
                         *(["--set " + " ".join(args.overrides)] if args.overrides else []),
-                        f"--episodes {args.episodes}", f"--eval-seed {args.eval_seed}"])
+                        *([f"--recipes {args.recipes}"] if args.recipes != SCRIPTS / "recipes" else []),
+                        *([f"--teacher-gains {args.teacher_gains}"]
+                          if args.teacher_gains != SCRIPTS / "teacher_gains.yaml" else []),
+                        f"--episodes {args.episodes}", f"--eval-seed {args.eval_seed}",
+                        *([f"--ship {args.ship}"] if args.ship else []),
+                        *([f"--readme {args.readme}"] if args.readme else [])])
     times = "\n".join(f"| {r['method']} | {r['scenario']} | {r['n']} | {r['seed']} | {r['timesteps']:,} | "
                       f"{r['train_seconds'] / 60:.1f} |" for r in rows if r.get("run"))
     paper = "\n".join(f"| {m} | {sc} | {v['headway']} / {v['velocity']} | {v['collisions']} | "
@@ -258,12 +353,19 @@ controller evaluated on {args.episodes} episodes with seeds {args.eval_seed} …
 ## Table II
 
 {table2}
-
+{discussion(args)}
 ## The paper's numbers (SPEC §10)
 
 | method | scenario | avg headway / velocity | collisions | R̄, N = 5 / 8 / 10 |
 |---|---|---|---|---|
 {paper}
+
+## One shared policy on other platoon sizes
+
+The shipped DAMARL model of each setting (a policy shared by all agents) evaluated on every
+size, same {args.episodes} held-out episodes: R̄ (collisions).
+
+{transfer}
 
 ## Training wall clock on this machine ({hours:.2f} h in all)
 

@@ -20,3 +20,26 @@ def test_shipped_model_loads_and_evaluates(path, capsys):
     assert metrics["episodes"] == 2
     assert main(["evaluate", str(path), "--episodes", "2"]) == 0
     assert "avg headway" in capsys.readouterr().out
+
+
+# SPEC §10: the paper's DAMARL R̄ per setting; a shipped DAMARL model must do at least as well.
+PAPER_DAMARL = {("catchup", 5): -16.0, ("catchup", 8): -36.6, ("catchup", 10): -43.4,
+                ("slowdown", 5): -22.8, ("slowdown", 8): -60.3, ("slowdown", 10): -48.4}
+DAMARL_MODELS = [p for p in MODELS if p.stem.startswith("damarl-")]
+
+
+@pytest.mark.parametrize("path", DAMARL_MODELS, ids=[p.stem for p in DAMARL_MODELS])
+def test_shipped_damarl_model_meets_the_paper(path):
+    # The bar, on the results page's 50 held-out episodes (seeds 100000+, never trained on).
+    _, scenario, size = path.stem.split("-")
+    n = int(size[1:])
+    loaded = load_model(path)
+    metrics = evaluate(loaded.policy, n_episodes=50, seed=100_000, **loaded.default_settings().env_kwargs())
+    assert metrics["collisions"] == 0
+    assert metrics["mean_reward"] >= PAPER_DAMARL[(scenario, n)]
+
+
+def test_every_setting_has_a_shipped_damarl_model():
+    if not MODELS:
+        pytest.skip("no models shipped")
+    assert {p.stem for p in DAMARL_MODELS} == {f"damarl-{s}-n{n}" for s, n in PAPER_DAMARL}

@@ -44,3 +44,12 @@ learner:
   share_parameters: true
   policy_kwargs: {}
   device: auto
+warm_start:                     # optional start from a classical controller (sb3_cacc.warm_start)
+  controller: null              # null = off; predictive, linear or ovm (damarl/maddpg only)
+  controller_kwargs: {}         # the teacher's gains
+  steps: 20000                  # platoon steps of teacher demonstrations in the replay buffer
+  noise_std: 0.1                # noise on the teacher's actions while demonstrating ([-1, 1] units)
+  actor_steps: 2000             # behaviour-cloning gradient steps
+  critic_steps: 2000            # critic-only gradient steps with the cloned actor fixed
+  learning_rate: 1.0e-3         # Adam step size of behaviour cloning
+  q_weight: null                # keep the teacher in the actor loss: -q_weight Q/mean|Q| + |mu - teacher|^2

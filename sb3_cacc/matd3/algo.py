@@ -192,7 +192,21 @@ class MATD3(TD3):
         self._env_platoon = platoon_size(self.env, getattr(self, "_env_n_agents", None))
 
     def _excluded_save_params(self) -> list[str]:
-        return super()._excluded_save_params() + ["_platoon_episodes", "_filter_counts", "_env_platoon"]
+        return super()._excluded_save_params() + ["_platoon_episodes", "_filter_counts", "_env_platoon", "teacher"]
+
+    def set_teacher(self, teacher: Any, q_weight: float | None) -> None:
+        """Regularise the actor towards ``teacher`` (a bound :mod:`sb3_cacc.controllers` controller):
+        the actor loss becomes ``-q_weight · Q / mean|Q| + ‖μ(o) − teacher(o)‖²`` (TD3+BC's form).
+        ``q_weight=None`` removes the teacher (plain MATD3). Not saved with the model."""
+        self.teacher = None if q_weight is None else teacher
+        self.teacher_q_weight = None if q_weight is None else float(q_weight)
+
+    def teacher_actions(self, obs: th.Tensor) -> th.Tensor:
+        """The teacher's actions on platoon observations ``(B, N, D)``, scaled to [-1, 1] like the actor's."""
+        flat = obs.reshape(-1, obs.shape[-1]).detach().cpu().numpy()
+        action, _ = self.teacher.predict(flat, deterministic=True)
+        scaled = self.policy.scale_action(np.asarray(action, dtype=np.float32))
+        return th.as_tensor(scaled, device=obs.device).reshape(obs.shape[:-1] + (-1,))
 
     # -- rollouts ---------------------------------------------------------------------------
     def collect_rollouts(self, env: VecEnv, callback: BaseCallback, train_freq: TrainFreq,
@@ -347,15 +361,22 @@ class MATD3(TD3):
                 q_values.append(current_q[0].detach().mean(dim=0))
 
                 if self._n_updates % self.policy_delay == 0:  # delayed actor and target updates (TD3)
-                    # MADDPG gradient: ∇θ Q_1,i(x, a_1..μ_i(o_i)..a_N), the others' actions from the buffer
-                    actor_loss = -self.critic.q1_own(obs, actions, self.actor(obs)).mean()
-                    actor_losses.append(actor_loss.item())
-                    if self.check_finite:
-                        self._check_finite("the actor loss", actor_losses[-1])
-                    self.actor.optimizer.zero_grad()
-                    # Gradients for the actor only: the critic's weight gradients are never computed.
-                    actor_loss.backward(inputs=actor_params)
-                    self.actor.optimizer.step()
+                    if not getattr(self, "freeze_actor", False):  # frozen: the critic warm-up of sb3_cacc.warm_start
+                        # MADDPG gradient: ∇θ Q_1,i(x, a_1..μ_i(o_i)..a_N), the others' actions from the buffer
+                        pi = self.actor(obs)
+                        q_own = self.critic.q1_own(obs, actions, pi)
+                        if getattr(self, "teacher", None) is None:
+                            actor_loss = -q_own.mean()
+                        else:  # TD3+BC form (Fujimoto & Gu 2021): -λ Q / mean|Q| + ‖μ(o) − teacher(o)‖²
+                            lam = self.teacher_q_weight / q_own.abs().mean().detach().clamp_min(1e-6)
+                            actor_loss = -lam * q_own.mean() + F.mse_loss(pi, self.teacher_actions(obs))
+                        actor_losses.append(actor_loss.item())
+                        if self.check_finite:
+                            self._check_finite("the actor loss", actor_losses[-1])
+                        self.actor.optimizer.zero_grad()
+                        # Gradients for the actor only: the critic's weight gradients are never computed.
+                        actor_loss.backward(inputs=actor_params)
+                        self.actor.optimizer.step()
                     # Polyak averaging, SB3's polyak_update (mul_ then add) over all tensors at once.
                     with th.no_grad():
                         th._foreach_mul_(target_params, 1 - self.tau)
