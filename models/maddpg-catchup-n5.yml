@@ -1,0 +1,54 @@
+algo: maddpg
+env:
+  scenario: catchup
+  n_vehicles: 5
+  preset: liu2024
+  delay: null
+  sensor_delay: 0.0
+  comm_delay: 0.0
+  delay_aware: false
+  ovm_filter: false
+  alpha_range: [0.0, 1.0]
+  beta_range: [0.0, 1.0]
+  reward_shaping: null
+  comm_range: 1
+  overrides: {collision_cost_to_go: true}
+learner:
+  policy: MlpPolicy
+  learning_rate: 0.0005
+  critic_learning_rate: 0.00025
+  buffer_size: 20000
+  learning_starts: 2000
+  batch_size: 128
+  gamma: 0.99
+  tau: 0.005
+  noise_type: normal
+  noise_std: 0.1
+  policy_delay: 1
+  target_policy_noise: 0.0
+  target_noise_clip: 0.5
+  train_freq: 1
+  gradient_steps: -1
+  net_arch:
+    pi: [64, 64]
+    qf: [128, 128]
+  share_parameters: true
+  policy_kwargs: {}
+  device: auto
+warm_start:
+  controller: null
+  controller_kwargs: {}
+  steps: 20000
+  noise_std: 0.1
+  actor_steps: 2000
+  critic_steps: 2000
+  learning_rate: 0.001
+  q_weight: null
+timesteps: 20000
+seed: 1
+n_platoons: 8
+eval_freq: 4000
+eval_episodes: 10
+eval_seed: 1000000
+checkpoint_freq: 0
+final_eval_episodes: 50
