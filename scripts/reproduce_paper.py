@@ -353,7 +353,7 @@ controller evaluated on {args.episodes} episodes with seeds {args.eval_seed} …
 ## Table II
 
 {table2}
-{discussion(args)}
+
 ## The paper's numbers (SPEC §10)
 
 | method | scenario | avg headway / velocity | collisions | R̄, N = 5 / 8 / 10 |
@@ -372,7 +372,7 @@ size, same {args.episodes} held-out episodes: R̄ (collisions).
 | method | scenario | N | seed | platoon steps | minutes |
 |---|---|---|---|---|---|
 {times}
-
+{discussion(args)}
 ## Figures
 
 """ + "\n".join(f"![{f}]({f})" for f in figures) + "\n"
