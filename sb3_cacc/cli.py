@@ -17,7 +17,7 @@ from typing import Any, Sequence
 from . import __version__
 from .controllers import CONTROLLERS
 from .envs.config import PRESETS, SCENARIOS
-from .run_config import ALGOS, EnvSettings, apply_env_overrides, parse_assignments
+from .run_config import ALGOS, EnvSettings, apply_env_overrides, parse_assignments, parse_value
 
 PROG = "sb3_cacc"
 TABLE_METRICS = ("collisions", "avg_headway", "avg_velocity", "mean_reward")
@@ -132,6 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "all metrics.")
     e.add_argument("model", nargs="?", metavar="MODEL.zip", help="a saved model (safe loading, no unpickling)")
     e.add_argument("--controller", choices=tuple(CONTROLLERS), help="evaluate a classical controller instead of a model (default: none)")
+    _gains_flag(e)
     _env_flags(e, "the model's training setting; for controllers: catchup, 8 vehicles, liu2024, 0.5 s")
     e.add_argument("--episodes", type=int, default=50, help="episodes (default: 50)")
     e.add_argument("--seed", type=int, default=0, help="seed of the first episode (default: 0)")
@@ -172,6 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
                          description="Headway and velocity of each vehicle over one episode (the paper's Fig. 4).")
     pe.add_argument("model", nargs="?", metavar="MODEL.zip", help="a saved model")
     pe.add_argument("--controller", choices=tuple(CONTROLLERS), help="plot a classical controller instead of a model (default: none)")
+    _gains_flag(pe)
     _env_flags(pe, "the model's training setting; for controllers: catchup, 8 vehicles, liu2024, 0.5 s")
     pe.add_argument("--seed", type=int, default=0, help="episode seed (default: 0)")
     pe.add_argument("--out", required=True, metavar="PNG", help="output file (required)")
@@ -329,16 +331,36 @@ def format_table(rows: list[tuple[str, dict[str, Any]]], caption: str = "") -> s
     return "\n".join(lines)
 
 
+def _gains_flag(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--gains", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="the controller's gains, e.g. k_p=0.71 k_d=1.9 alpha=1.0 (default: the class defaults)")
+
+
+def _load_policy(args: argparse.Namespace) -> Any:
+    """The model or controller of ``evaluate`` / ``plot episode``, with ``--gains`` for a controller."""
+    from .loading import load_policy
+
+    if args.gains and args.controller is None:
+        raise UserError("--gains sets a controller's gains: use it with --controller")
+    bad = [item for item in args.gains if "=" not in item]
+    if bad:
+        raise UserError(f"--gains expects KEY=VALUE, got {bad[0]!r}")
+    gains = {key: parse_value(value) for key, value in parse_assignments(args.gains).items()}
+    try:
+        return load_policy(args.model, args.controller, trust_pickle=args.trust_pickle, controller_kwargs=gains)
+    except TypeError as exc:
+        raise UserError(f"--gains do not fit the {args.controller} controller: {exc}") from None
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from .evaluation import evaluate, record_episode
-    from .loading import load_policy
     from .utils import atomic_write_json
 
     if (args.model is None) == (args.controller is None):
         raise UserError("give either MODEL.zip or --controller {ovm,linear,predictive}")
     if args.episodes < 1:
         raise UserError(f"--episodes must be >= 1, got {args.episodes}")
-    loaded = load_policy(args.model, args.controller, trust_pickle=args.trust_pickle)
+    loaded = _load_policy(args)
     settings = _settings(args, loaded.default_settings(), loaded)
     _make_check_env(loaded, settings)
     kwargs = settings.env_kwargs()
@@ -468,11 +490,10 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
     if args.figure == "episode":
         from .evaluation import record_episode
-        from .loading import load_policy
 
         if (args.model is None) == (args.controller is None):
             raise UserError("give either MODEL.zip or --controller {ovm,linear,predictive}")
-        loaded = load_policy(args.model, args.controller, trust_pickle=args.trust_pickle)
+        loaded = _load_policy(args)
         settings = _settings(args, loaded.default_settings(), loaded)
         _make_check_env(loaded, settings)
         trace = record_episode(loaded.policy, seed=args.seed, **settings.env_kwargs())

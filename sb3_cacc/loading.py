@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .controllers import CONTROLLERS, make_controller
+from .controllers import CONTROLLERS, PredictiveController, make_controller
 from .envs.config import REWARD_FIELDS
 from .run_config import EnvSettings
 
@@ -42,12 +42,13 @@ class LoadedPolicy:
     def default_settings(self) -> EnvSettings:
         """The env the model was trained on, with the preset's own reward (R̄ is the paper's
         metric whatever weights, shaping or collision cost the model trained with); a controller's
-        default is the paper's setting without the action buffer or the filter."""
+        default is the paper's setting without the action buffer or the filter, except that the
+        predictive controller observes the queued commands it predicts with (delay-aware)."""
         if self.metadata:
             settings = EnvSettings.from_platoon_config(self.metadata["env_config"])
             settings.overrides = {k: v for k, v in settings.overrides.items() if k not in REWARD_FIELDS}
         else:
-            settings = EnvSettings(delay_aware=False, ovm_filter=False)
+            settings = EnvSettings(delay_aware=isinstance(self.policy, PredictiveController), ovm_filter=False)
         settings.reward_shaping = False
         return settings
 
@@ -101,10 +102,11 @@ def load_model(path: str | Path, trust_pickle: bool = False) -> LoadedPolicy:
 
 
 def load_policy(spec: str | None = None, controller: str | None = None, trust_pickle: bool = False,
-                label: str | None = None) -> LoadedPolicy:
-    """A model zip (``spec``) or a controller by name (``controller``: ``ovm`` / ``linear`` / ``predictive``)."""
+                label: str | None = None, controller_kwargs: dict[str, Any] | None = None) -> LoadedPolicy:
+    """A model zip (``spec``) or a controller by name (``controller``: ``ovm`` / ``linear`` /
+    ``predictive``, with its gains as ``controller_kwargs``)."""
     if controller is not None:
-        out = LoadedPolicy(make_controller(controller), label=controller)
+        out = LoadedPolicy(make_controller(controller, **(controller_kwargs or {})), label=controller)
     elif spec is not None:
         out = load_model(spec, trust_pickle)
     else:

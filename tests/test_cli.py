@@ -150,6 +150,19 @@ def test_evaluate_controller_without_model(tmp_path: Path, capsys) -> None:
     assert JSON_KEYS <= set(metrics) and metrics["controller"] == "ovm"
 
 
+def test_evaluate_controller_with_gains(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "pred.json"
+    assert run_cli("evaluate", "--controller", "predictive", "--gains", "k_p=0.5", "k_v=0.2", "--n-vehicles", "3",
+                   "--set", "horizon=50", *EVAL_TINY, "--json", out) == 0
+    metrics = json.loads(out.read_text())
+    assert metrics["settings"]["delay_aware"] is True  # it predicts with the queued commands
+    assert run_cli("evaluate", "--controller", "predictive", "--gains", "k_z=1", *EVAL_TINY) == 2
+    assert "do not fit the predictive controller" in capsys.readouterr().err
+    assert run_cli("evaluate", "--controller", "ovm", "--gains", "nonsense", *EVAL_TINY) == 2
+    assert "--gains expects KEY=VALUE" in capsys.readouterr().err
+    assert run_cli("evaluate", "--gains", "k_p=1") == 2
+
+
 # -- compare and plots ------------------------------------------------------------------------
 
 def test_compare_table_csv_markdown_and_bars(run_dir: Path, tmp_path: Path, capsys) -> None:
