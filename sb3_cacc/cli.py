@@ -342,14 +342,8 @@ def _load_policy(args: argparse.Namespace) -> Any:
 
     if args.gains and args.controller is None:
         raise UserError("--gains sets a controller's gains: use it with --controller")
-    bad = [item for item in args.gains if "=" not in item]
-    if bad:
-        raise UserError(f"--gains expects KEY=VALUE, got {bad[0]!r}")
-    gains = {key: parse_value(value) for key, value in parse_assignments(args.gains).items()}
-    try:
-        return load_policy(args.model, args.controller, trust_pickle=args.trust_pickle, controller_kwargs=gains)
-    except TypeError as exc:
-        raise UserError(f"--gains do not fit the {args.controller} controller: {exc}") from None
+    gains = {key: parse_value(value) for key, value in parse_assignments(args.gains, flag="--gains").items()}
+    return load_policy(args.model, args.controller, trust_pickle=args.trust_pickle, controller_kwargs=gains)
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:

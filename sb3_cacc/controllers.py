@@ -185,7 +185,11 @@ CONTROLLERS = {"ovm": OVMController, "linear": LinearController, "predictive": P
 
 
 def make_controller(name: str, **kwargs: Any) -> Controller:
-    """``"ovm"``, ``"linear"`` or ``"predictive"`` with their gains as keywords."""
+    """``"ovm"``, ``"linear"`` or ``"predictive"`` with their gains as keywords; ValueError for an
+    unknown name or a gain the controller does not have."""
     if name not in CONTROLLERS:
         raise ValueError(f"controller={name!r} is not known; allowed values: {', '.join(map(repr, CONTROLLERS))}")
-    return CONTROLLERS[name](**kwargs)
+    try:
+        return CONTROLLERS[name](**kwargs)
+    except TypeError as exc:
+        raise ValueError(f"gains do not fit the {name} controller: {exc}") from None

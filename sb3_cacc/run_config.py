@@ -43,6 +43,7 @@ from typing import Any, Union
 
 import yaml
 
+from .controllers import CONTROLLERS, make_controller
 from .envs.config import PRESETS, SCENARIOS, Preset, resolve_config
 
 ALGOS: tuple[str, ...] = ("damarl", "maddpg", "td3")
@@ -178,10 +179,6 @@ class LearnerConfig:
     """Torch device: ``auto``, ``cpu``, ``cuda``."""
 
 
-CONTROLLER_NAMES: tuple[str, ...] = ("ovm", "linear", "predictive")
-"""Teachers :class:`WarmStartConfig` accepts (:data:`sb3_cacc.controllers.CONTROLLERS`)."""
-
-
 @dataclass
 class WarmStartConfig:
     """Optional warm start from a classical controller before learning (:mod:`sb3_cacc.warm_start`):
@@ -189,7 +186,8 @@ class WarmStartConfig:
     Off unless ``controller`` is set; damarl/maddpg only. Step counts are platoon steps."""
 
     controller: Union[str, None] = None
-    """Teacher: ``predictive`` (delay-compensating CACC), ``linear`` or ``ovm``; ``None`` = no warm start."""
+    """Teacher (a name of :data:`sb3_cacc.controllers.CONTROLLERS`): ``predictive`` (delay-compensating
+    CACC), ``linear`` or ``ovm``; ``None`` = no warm start."""
     controller_kwargs: dict[str, Any] = field(default_factory=dict)
     """The teacher's gains (``k_p``, ``k_d``, ``k_a``, ``k_v``, ``alpha``, ``beta``, ...)."""
     steps: int = 20_000
@@ -283,23 +281,27 @@ class TrainConfig:
                 raise ValueError("td3 always shares one policy across agents: learner.share_parameters must be true")
         ws = self.warm_start
         if ws.enabled:
-            if ws.controller not in CONTROLLER_NAMES:
+            if ws.controller not in CONTROLLERS:
                 raise ValueError(f"warm_start.controller={ws.controller!r} is not known; allowed values: "
-                                 f"{', '.join(CONTROLLER_NAMES)} (or null for no warm start)")
+                                 f"{', '.join(CONTROLLERS)} (or null for no warm start)")
             if self.algo == "td3":
                 raise ValueError("warm_start needs a multi-agent learner: use algo damarl or maddpg, or "
                                  "set warm_start.controller=null")
-            if ws.steps < 1 or ws.actor_steps < 0 or ws.critic_steps < 0 or ws.noise_std < 0 or ws.learning_rate <= 0 \
-                    or (ws.q_weight is not None and ws.q_weight < 0):
-                raise ValueError("warm_start needs steps >= 1, actor_steps, critic_steps, noise_std >= 0, "
-                                 "learning_rate > 0 and q_weight >= 0 or null")
+            check_warm_start_budget(ws.steps, ws.actor_steps, ws.critic_steps, ws.noise_std, ws.learning_rate,
+                                    ws.q_weight)
             try:
-                from .controllers import make_controller
-
                 make_controller(ws.controller, **ws.controller_kwargs)
-            except TypeError as exc:
-                raise ValueError(f"warm_start.controller_kwargs do not fit the {ws.controller} controller: {exc}") \
-                    from None
+            except ValueError as exc:
+                raise ValueError(f"warm_start.controller_kwargs: {exc}") from None
+
+
+def check_warm_start_budget(steps: int, actor_steps: int, critic_steps: int, noise_std: float,
+                            learning_rate: float, q_weight: float | None) -> None:
+    """ValueError unless the warm start's budget is usable (the config's and :func:`sb3_cacc.warm_start.warm_start`'s check)."""
+    if steps < 1 or actor_steps < 0 or critic_steps < 0 or noise_std < 0 or learning_rate <= 0 \
+            or (q_weight is not None and q_weight < 0):
+        raise ValueError("warm_start needs steps >= 1, actor_steps, critic_steps, noise_std >= 0, "
+                         "learning_rate > 0 and q_weight >= 0 or null")
 
 
 _SHORTHAND = frozenset(PRESET_FIELDS) - {f.name for f in dataclasses.fields(EnvSettings)}
@@ -387,13 +389,13 @@ def parse_value(value: Any) -> Any:
     return parsed
 
 
-def parse_assignments(items: list[str] | None) -> dict[str, str]:
-    """``["a.b=1", "c=x"]`` → ``{"a.b": "1", "c": "x"}``; ValueError for an item without ``=``."""
+def parse_assignments(items: list[str] | None, flag: str = "--set") -> dict[str, str]:
+    """``["a.b=1", "c=x"]`` → ``{"a.b": "1", "c": "x"}``; ValueError naming ``flag`` for an item without ``=``."""
     out: dict[str, str] = {}
     for item in items or []:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
+            raise ValueError(f"{flag} expects KEY=VALUE, got {item!r}")
         out[key.strip()] = value.strip()
     return out
 

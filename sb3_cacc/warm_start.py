@@ -29,6 +29,7 @@ import torch as th
 import torch.nn.functional as F
 
 from .controllers import Controller
+from .run_config import check_warm_start_budget
 
 
 def _null_logger_if_unset(model: Any) -> bool:
@@ -45,12 +46,13 @@ def collect_demonstrations(model: Any, teacher: Controller, steps: int, noise_st
                            rng: np.random.Generator) -> dict[str, float]:
     """Phase 1: ``steps`` platoon steps (rounded up to whole VecEnv steps) of the teacher."""
     env = model.get_env()
-    n_platoons, _ = model._env_platoon
+    n_platoons, n_agents = model._env_platoon
+    vec_steps = -(-steps // n_platoons)
     policy = model.policy
     obs = env.reset()
     model._last_obs = obs
     returns, episodes = 0.0, 0
-    for _ in range(-(-steps // n_platoons)):
+    for _ in range(vec_steps):
         action, _ = teacher.predict(obs, deterministic=True)
         scaled = policy.scale_action(np.asarray(action, dtype=np.float32))
         if noise_std > 0:
@@ -61,8 +63,7 @@ def collect_demonstrations(model: Any, teacher: Controller, steps: int, noise_st
         for info in infos:
             if "episode" in info:
                 returns, episodes = returns + float(info["episode"]["r"]), episodes + 1
-    n_agents = model._env_platoon[1]
-    return {"demonstration_steps": -(-steps // n_platoons) * n_platoons,
+    return {"demonstration_steps": vec_steps * n_platoons,
             "demonstration_episodes": episodes // n_agents,
             "demonstration_return": returns / max(episodes, 1) * n_agents}
 
@@ -74,16 +75,13 @@ def clone_teacher(model: Any, teacher: Controller, gradient_steps: int, batch_si
     optimizer = th.optim.Adam(actor.parameters(), lr=learning_rate)
     policy.set_training_mode(True)
     loss_value = float("nan")
-    previous = getattr(model, "teacher", None), getattr(model, "teacher_q_weight", None)
-    model.teacher = teacher  # teacher_actions reads it
     for _ in range(gradient_steps):
         obs = model.replay_buffer.sample(batch_size).observations  # (B, N, D)
-        loss = F.mse_loss(actor(obs), model.teacher_actions(obs))
+        loss = F.mse_loss(actor(obs), model.teacher_actions(obs, teacher))
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
         loss_value = loss.item()
-    model.teacher, model.teacher_q_weight = previous
     policy.set_training_mode(False)
     model.actor_target.load_state_dict(actor.state_dict())
     return loss_value
@@ -120,8 +118,7 @@ def warm_start(model: Any, teacher: Controller, steps: int = 20_000, noise_std: 
     """
     if getattr(model, "_env_platoon", None) is None:
         raise ValueError("warm_start needs a multi-agent learner (MATD3/MADDPG) built with its training env")
-    if steps < 1 or actor_steps < 0 or critic_steps < 0 or noise_std < 0:
-        raise ValueError("warm_start needs steps >= 1 and actor_steps, critic_steps, noise_std >= 0")
+    check_warm_start_budget(steps, actor_steps, critic_steps, noise_std, learning_rate, q_weight)
     start = time.time()
     teacher.bind(model.get_env())
     batch_size = batch_size or model.batch_size

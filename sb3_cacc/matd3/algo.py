@@ -200,10 +200,11 @@ class MATD3(TD3):
         self.teacher = None if q_weight is None else teacher
         self.teacher_q_weight = None if q_weight is None else float(q_weight)
 
-    def teacher_actions(self, obs: th.Tensor) -> th.Tensor:
-        """The teacher's actions on platoon observations ``(B, N, D)``, scaled to [-1, 1] like the actor's."""
+    def teacher_actions(self, obs: th.Tensor, teacher: Any = None) -> th.Tensor:
+        """``teacher``'s (default: the :meth:`set_teacher` one's) actions on platoon observations
+        ``(B, N, D)``, scaled to [-1, 1] like the actor's."""
         flat = obs.reshape(-1, obs.shape[-1]).detach().cpu().numpy()
-        action, _ = self.teacher.predict(flat, deterministic=True)
+        action, _ = (teacher or self.teacher).predict(flat, deterministic=True)
         scaled = self.policy.scale_action(np.asarray(action, dtype=np.float32))
         return th.as_tensor(scaled, device=obs.device).reshape(obs.shape[:-1] + (-1,))
 
