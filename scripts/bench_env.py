@@ -2,7 +2,7 @@
 
 Prints a markdown table of platoon-steps per second (one platoon-step = every vehicle of one
 platoon advancing by ``dt``) for the PettingZoo env and the batched VecEnv, each next to
-``loop_env.platoon_steps_per_second()`` of ``shared/bench/loop_env.py`` measured in the same
+``loop_env.platoon_steps_per_second()`` of ``scripts/loop_env.py`` (a copy of the workplace yardstick ``shared/bench/loop_env.py``) measured in the same
 run, as a ratio. Required (issue 2): PettingZoo env >= 1x, VecEnv at 256 platoons >= 50x,
 VecEnv at 256 platoons with delay 0.5 s and the OVM filter >= 30x.
 
@@ -22,8 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-sys.path.insert(0, str(SHARED / "bench"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # loop_env.py, the yardstick, sits beside this script
 
 import loop_env  # noqa: E402
 

@@ -1,8 +1,7 @@
-"""Shared fixtures: the shared folder beside the repository and the recorded reference episodes.
+"""Shared fixtures: the recorded reference episodes (``tests/data/``, in the repository).
 
-CI clones the repository elsewhere with a copy of ``shared/`` beside it, so the folder is found
-relative to this file, never by an absolute path. It must exist: a missing reference is a
-failure, not a skip.
+The reference is a copy of Chu et al.'s recorded episodes (SPEC §11) kept in ``tests/data`` so a
+fresh clone tests on its own. It must exist: a missing reference is a failure, not a skip.
 """
 
 from __future__ import annotations
@@ -15,14 +14,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-REFERENCE_FILE = SHARED / "reference" / "chu2020_trajectories.jsonl.gz"
-LOOP_ENV_FILE = SHARED / "bench" / "loop_env.py"
+DATA = Path(__file__).resolve().parent / "data"
+REFERENCE_FILE = DATA / "chu2020_trajectories.jsonl.gz"
 
 
 def load_reference() -> list[dict[str, Any]]:
     """The recorded episodes of Chu et al.'s environment (SPEC §11), one dict per episode."""
-    assert REFERENCE_FILE.is_file(), f"reference data missing: {REFERENCE_FILE} (shared/ must sit beside the repo)"
+    assert REFERENCE_FILE.is_file(), f"reference data missing: {REFERENCE_FILE} (it ships with the repository in tests/data/)"
     with gzip.open(REFERENCE_FILE, "rt") as f:
         return [json.loads(line) for line in f if line.strip()]
 
