@@ -148,6 +148,72 @@ class PeriodicEval(_PlatoonCallback):
         return metrics
 
 
+class DiagnosticsLog(_PlatoonCallback):
+    """Every ``log_freq`` platoon steps: the learner's scalars to its SB3 logger (TensorBoard,
+    step = platoon steps) and one row of ``diagnostics.csv``.
+
+    The row holds what the learner last recorded — for MATD3 ``train/critic_loss``,
+    ``train/actor_loss``, ``train/agent_{i}_q_mean``, ``train/actor_saturation_{d}`` (share of
+    actor outputs with ``|tanh| > 0.99`` per action dimension), ``rollout/collision_rate`` and
+    ``rollout/platoon_ep_rew_mean`` (the last 100 training episodes), ``rollout/filter_override_rate``
+    (agent steps where the OVM branch ran, since the last row) — plus ``timesteps`` (platoon
+    steps) and ``wall_time`` (s). Columns appear as the learner first records them (the file is
+    rewritten with the wider header then, as SB3's CSV logger does).
+    """
+
+    def __init__(self, log_freq: int, path: Path | None = None) -> None:
+        super().__init__()
+        self.log_freq, self.path = log_freq, path
+        self._last = 0
+        self._start = time.time()
+        self._columns: list[str] = []
+
+    def _on_training_start(self) -> None:
+        self._last = self.steps
+        rows = read_csv(self.path) if self.path is not None else []
+        if rows:
+            self._columns = list(rows[0])
+            self._start = time.time() - float(rows[-1].get("wall_time") or 0.0)
+
+    def _on_step(self) -> bool:
+        if self._crossed(self.log_freq, self._last):
+            self._last = self.steps
+            self.dump()
+        return True
+
+    def dump(self) -> None:
+        """Record the rollout metrics, write the CSV row, then dump the logger (which clears it)."""
+        record = getattr(self.model, "record_rollout_stats", None)
+        if record is not None:
+            record()
+        values = {k: float(v) for k, v in self.model.logger.name_to_value.items()
+                  if isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)}
+        if self.path is not None:
+            self._write({"timesteps": self.steps, "wall_time": round(time.time() - self._start, 3), **values})
+        self.model.dump_logs()
+
+    def _write(self, row: dict[str, Any]) -> None:
+        new = [k for k in row if k not in self._columns]
+        if new or not self.path.exists():
+            rows = read_csv(self.path)
+            self._columns = self._columns + sorted(new, key=lambda k: (k not in ("timesteps", "wall_time"), k))
+            from .utils import atomic_write_with
+
+            def write(tmp: Path) -> None:
+                with open(tmp, "w", newline="") as f:
+                    writer = csv.DictWriter(f, fieldnames=self._columns)
+                    writer.writeheader()
+                    writer.writerows(rows)
+
+            atomic_write_with(self.path, write)
+        with open(self.path, "a", newline="") as f:
+            csv.DictWriter(f, fieldnames=self._columns).writerow({k: _fmt(v) for k, v in row.items()})
+
+
+def _fmt(value: float) -> str:
+    return f"{value:.6g}" if isinstance(value, float) else str(value)
+
+
 class Checkpointer(_PlatoonCallback):
     """Every ``checkpoint_freq`` platoon steps call ``save_fn()`` (model + replay buffer)."""
 

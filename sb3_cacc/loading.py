@@ -50,6 +50,7 @@ class LoadedPolicy:
         else:
             settings = EnvSettings(delay_aware=isinstance(self.policy, PredictiveController), ovm_filter=False)
         settings.reward_shaping = False
+        settings.collision_cost_to_go = False
         return settings
 
 

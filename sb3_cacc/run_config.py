@@ -45,6 +45,7 @@ import yaml
 
 from .controllers import CONTROLLERS, make_controller
 from .envs.config import PRESETS, SCENARIOS, Preset, resolve_config
+from .matd3.algo import CRITIC_ACTIONS
 
 ALGOS: tuple[str, ...] = ("damarl", "maddpg", "td3")
 """``damarl`` = MATD3 + attention policy + delay-aware observations + OVM filter;
@@ -83,6 +84,10 @@ class EnvSettings:
     """Range of the OVM gain β the filter's action maps to."""
     reward_shaping: Union[bool, None] = None
     """Training-only safety shaping; ``None`` = the preset's (off for liu2024)."""
+    collision_cost_to_go: bool = True
+    """Training only: a collision costs the discounted value of the frozen platoon until the
+    horizon (``-G/C`` per step, discounted by the learner's γ), so crashing never pays; off, a
+    crash costs ``-G/C`` once and an early crash can be the best return. Evaluations never use it."""
     comm_range: int = 1
     """Neighbours on each side whose tokens an agent receives."""
     overrides: dict[str, Any] = field(default_factory=dict)
@@ -130,7 +135,7 @@ class EnvSettings:
             alpha_range=tuple(config.get("alpha_range", (0.0, 1.0))),
             beta_range=tuple(config.get("beta_range", (0.0, 1.0))),
             reward_shaping=config.get("reward_shaping"), comm_range=int(config.get("comm_range", 1)),
-            overrides=overrides,
+            collision_cost_to_go=bool(overrides.pop("collision_cost_to_go", False)), overrides=overrides,
         )
 
 
@@ -173,6 +178,15 @@ class LearnerConfig:
     ``pi`` is the head after the attention extractor. ``None`` = the policy's default."""
     share_parameters: bool = True
     """One actor for every agent (the shared policy); false = one set per agent (multi-agent only)."""
+    critic_action: str = "proposal"
+    """What the centralized critics value (damarl/maddpg): ``proposal`` (the policy's action) or
+    ``executed`` (the command the env executes, through a differentiable OVM filter)."""
+    n_steps: Union[int, str] = 1
+    """n-step returns; ``auto`` = the largest action delay in steps + 1 (1 without a delay)."""
+    reward_scale: float = 1.0
+    """Factor on the rewards the learner trains on (damarl/maddpg; no metric changes)."""
+    actor_reg: float = 0.0
+    """Weight of the L2 penalty on the actor's pre-tanh output (anti-saturation; damarl/maddpg)."""
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
     """Extra keywords for the policy class (plain YAML values only)."""
     device: str = "auto"
@@ -235,6 +249,8 @@ class TrainConfig:
     """Seed of the evaluation episodes (episode e uses eval_seed + e; disjoint from training)."""
     checkpoint_freq: int = 100_000
     """Save a checkpoint (model + replay buffer) every this many platoon steps (0 = only at the end)."""
+    log_freq: int = 1_000
+    """Write the learner's scalars (TensorBoard, ``diagnostics.csv``) every this many platoon steps (0 = never)."""
     final_eval_episodes: int = 50
     """Episodes of the final evaluation written to ``final_eval.json`` (0 = skip)."""
 
@@ -257,7 +273,7 @@ class TrainConfig:
         for name in ("timesteps", "n_platoons"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("eval_freq", "eval_episodes", "checkpoint_freq", "final_eval_episodes"):
+        for name in ("eval_freq", "eval_episodes", "checkpoint_freq", "final_eval_episodes", "log_freq"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.eval_freq and not self.eval_episodes:
@@ -274,7 +290,18 @@ class TrainConfig:
             raise ValueError(f"need 0 <= learner.gamma <= 1 and 0 < learner.tau <= 1, got {lr.gamma}, {lr.tau}")
         if lr.learning_starts < 0 or lr.noise_std < 0 or lr.gradient_steps < -1 or lr.gradient_steps == 0:
             raise ValueError("learner.learning_starts and noise_std must be >= 0, gradient_steps >= 1 or -1")
+        if lr.critic_action not in CRITIC_ACTIONS:
+            raise ValueError(f"learner.critic_action={lr.critic_action!r} is not known; allowed: "
+                             f"{', '.join(CRITIC_ACTIONS)}")
+        if lr.n_steps != "auto" and (isinstance(lr.n_steps, str) or lr.n_steps < 1):
+            raise ValueError(f"learner.n_steps must be an integer >= 1 or auto, got {lr.n_steps!r}")
+        if not lr.reward_scale > 0 or lr.actor_reg < 0:
+            raise ValueError(f"need learner.reward_scale > 0 and learner.actor_reg >= 0, got {lr.reward_scale}, "
+                             f"{lr.actor_reg}")
         if self.algo == "td3":
+            if (lr.critic_action, lr.reward_scale, lr.actor_reg) != ("proposal", 1.0, 0.0):
+                raise ValueError("td3 (SB3's TD3) has no critic_action, reward_scale or actor_reg: set "
+                                 "learner.critic_action=proposal, reward_scale=1, actor_reg=0")
             if lr.critic_learning_rate not in (None, lr.learning_rate):
                 raise ValueError("td3 has one learning rate for actor and critic: set learner.critic_learning_rate=null")
             if not lr.share_parameters:

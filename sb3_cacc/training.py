@@ -12,9 +12,11 @@
       best_model.zip      the model of the best periodic evaluation
       checkpoints/        model_<steps>_steps.zip (every checkpoint), replay_buffer_<steps>_steps.pkl (the latest) and
                           latest.json (the checkpoint --resume continues from); all atomic writes
-      tb/                 TensorBoard logs (SB3's scalars and eval/*)
+      tb/                 TensorBoard logs: SB3's and the learner's scalars every log_freq platoon steps, eval/*
       eval_log.csv        periodic evaluations: timesteps (platoon steps), mean_reward, collisions, ...
       train_log.csv       every finished training episode: timesteps, platoon, reward, length, collision
+      diagnostics.csv     every log_freq platoon steps: critic/actor loss, Q mean per agent, actor
+                          saturation per action dimension, filter override rate, training collision rate
       final_eval.json     the final evaluation (sb3_cacc.evaluation.evaluate's metrics + settings)
       warm_start.json     with a warm start: demonstration steps and return, cloning loss, seconds
 
@@ -38,9 +40,10 @@ from typing import Any
 import numpy as np
 
 from . import __version__
-from .callbacks import (Checkpointer, EpisodeLog, FiniteGuard, PeriodicEval, ProgressBar, TrainingDivergedError,
-                        check_parameters, platoon_steps, truncate_csv)
+from .callbacks import (Checkpointer, DiagnosticsLog, EpisodeLog, FiniteGuard, PeriodicEval, ProgressBar,
+                        TrainingDivergedError, check_parameters, platoon_steps, truncate_csv)
 from .envs import CACCVecEnv, make_vec_env
+from .envs.config import scoring_env_kwargs
 from .evaluation import evaluate
 from .run_config import TrainConfig, config_to_yaml, read_yaml
 from .utils import atomic_save_replay_buffer, atomic_write_json, atomic_write_text, atomic_write_with
@@ -49,7 +52,7 @@ METADATA_MEMBER = "sb3_cacc.json"
 """Name of the JSON metadata entry inside a model zip."""
 
 RUN_ENTRIES = ("config.yml", "command.txt", "metadata.json", "model.zip", "best_model.zip", "checkpoints", "tb",
-               "eval_log.csv", "train_log.csv", "final_eval.json", "curves.png", "warm_start.json")
+               "eval_log.csv", "train_log.csv", "diagnostics.csv", "final_eval.json", "curves.png", "warm_start.json")
 """What a run folder may hold (``--force`` removes exactly these)."""
 
 
@@ -59,9 +62,23 @@ class RunFolderError(ValueError):
 
 # -- environment and model ----------------------------------------------------------------
 
+def train_env_kwargs(cfg: TrainConfig) -> dict[str, Any]:
+    """The training env's keywords: ``cfg.env``'s, with the collision cost-to-go discounted by the
+    learner's γ unless ``env.overrides.cost_to_go_discount`` says otherwise."""
+    kwargs = cfg.env.env_kwargs()
+    kwargs.setdefault("cost_to_go_discount", cfg.learner.gamma)
+    return kwargs
+
+
 def make_train_env(cfg: TrainConfig, seed: int | None = None) -> CACCVecEnv:
-    """The training VecEnv: ``make_vec_env(n_platoons=cfg.n_platoons, seed=..., **cfg.env.env_kwargs())``."""
-    return make_vec_env(n_platoons=cfg.n_platoons, seed=cfg.seed if seed is None else seed, **cfg.env.env_kwargs())
+    """The training VecEnv: ``make_vec_env(n_platoons=cfg.n_platoons, seed=..., **train_env_kwargs(cfg))``."""
+    return make_vec_env(n_platoons=cfg.n_platoons, seed=cfg.seed if seed is None else seed, **train_env_kwargs(cfg))
+
+
+def resolve_n_steps(n_steps: int | str, env: CACCVecEnv) -> int:
+    """``learner.n_steps``: ``auto`` is the env's largest action delay in steps + 1, so the TD
+    target of an action reaches past its execution; an integer is used as it is."""
+    return int(env.config.delays.max_action) + 1 if n_steps == "auto" else int(n_steps)
 
 
 def algo_class(algo: str) -> type:
@@ -113,9 +130,11 @@ def build_model(cfg: TrainConfig, env: CACCVecEnv, verbose: int = 0) -> Any:
         action_noise=_action_noise(cfg, env.action_space.shape[0]), policy_delay=lr.policy_delay,
         target_policy_noise=lr.target_policy_noise, target_noise_clip=lr.target_noise_clip,
         policy_kwargs=policy_kwargs, seed=cfg.seed, device=lr.device, verbose=verbose,
+        n_steps=resolve_n_steps(lr.n_steps, env),
     )
     if cfg.algo != "td3":
-        kwargs.update(critic_learning_rate=lr.critic_learning_rate, share_parameters=lr.share_parameters)
+        kwargs.update(critic_learning_rate=lr.critic_learning_rate, share_parameters=lr.share_parameters,
+                      critic_action=lr.critic_action, reward_scale=lr.reward_scale, actor_reg=lr.actor_reg)
     model = cls(lr.policy, env, **kwargs)
     model._sb3_cacc_slot_factor = factor
     return model
@@ -294,12 +313,13 @@ def run_warm_start(model: Any, cfg: TrainConfig) -> dict[str, Any]:
 
 
 def evaluate_model(model: Any, cfg: TrainConfig, n_episodes: int, seed: int | None = None) -> dict[str, Any]:
-    """:func:`sb3_cacc.evaluation.evaluate` of ``model`` on the training env settings (no shaping).
-
-    The tuner's pruning callback can call this with ``self.model``.
+    """:func:`sb3_cacc.evaluation.evaluate` of ``model`` on the training env with the preset's own
+    reward (:func:`~sb3_cacc.envs.config.scoring_env_kwargs`: no reward overrides, shaping or
+    collision cost-to-go), as ``sb3_cacc evaluate`` scores it. The periodic evaluation (and so
+    ``best_model.zip``) and ``final_eval.json`` use it; the tuner's pruning callback can too.
     """
     return evaluate(model, n_episodes=n_episodes, seed=cfg.eval_seed if seed is None else seed,
-                    n_platoons=min(n_episodes, 50), **cfg.env.env_kwargs())
+                    n_platoons=min(n_episodes, 50), **scoring_env_kwargs(cfg.env.env_kwargs()))
 
 
 @contextlib.contextmanager
@@ -369,7 +389,7 @@ def train(cfg: TrainConfig, out_dir: str | Path | None = None, callbacks: list |
         run.start(cfg, command, resume)
         if cfg.timesteps != read_run_config(out_dir).timesteps:
             atomic_write_text(out_dir / "config.yml", config_to_yaml(cfg))
-        for log in ("eval_log.csv", "train_log.csv"):
+        for log in ("eval_log.csv", "train_log.csv", "diagnostics.csv"):
             truncate_csv(out_dir / log, start_steps)
         from stable_baselines3.common.logger import configure
 
@@ -388,6 +408,8 @@ def train(cfg: TrainConfig, out_dir: str | Path | None = None, callbacks: list |
         if cfg.checkpoint_freq:
             cb_list.append(Checkpointer(lambda: run.checkpoint(model, cfg, env, [episode_log]),
                                         cfg.checkpoint_freq))
+        if cfg.log_freq:
+            cb_list.append(DiagnosticsLog(cfg.log_freq, out_dir / "diagnostics.csv"))
     cb_list += list(callbacks or [])
     bar = ProgressBar(cfg.timesteps, episode_log, eval_cb) if progress_bar else None
     if bar is not None:
@@ -397,8 +419,10 @@ def train(cfg: TrainConfig, out_dir: str | Path | None = None, callbacks: list |
     try:
         if remaining > 0:
             factor = model._sb3_cacc_slot_factor
+            # The logger is dumped by DiagnosticsLog every log_freq platoon steps (SB3's log_interval
+            # counts episodes, which are 600 steps long here).
             model.learn(total_timesteps=remaining * factor, callback=cb_list, reset_num_timesteps=not resume,
-                        log_interval=None if not verbose else 4)
+                        log_interval=None if run is not None and cfg.log_freq else (4 if verbose else None))
     except KeyboardInterrupt:
         if bar is not None:
             bar.close()
@@ -427,7 +451,7 @@ def train(cfg: TrainConfig, out_dir: str | Path | None = None, callbacks: list |
             run.checkpoint(model, cfg, env, [episode_log])
         if cfg.final_eval_episodes:
             metrics = evaluate_model(model, cfg, cfg.final_eval_episodes)
-            metrics["settings"] = _jsonable(dict(cfg.env.env_kwargs(), reward_shaping=False))
+            metrics["settings"] = _jsonable(dict(scoring_env_kwargs(cfg.env.env_kwargs()), reward_shaping=False))
             metrics["num_timesteps"] = platoon_steps(model)
             atomic_write_json(out_dir / "final_eval.json", metrics)
         run.write_metadata("finished", model, cfg)

@@ -59,7 +59,7 @@ def collect_demonstrations(model: Any, teacher: Controller, steps: int, noise_st
             scaled = scaled + rng.normal(0.0, noise_std, size=scaled.shape)
         scaled = np.clip(scaled, -1.0, 1.0).astype(np.float32)
         obs, rewards, dones, infos = env.step(policy.unscale_action(scaled))
-        model._store_transition(model.replay_buffer, scaled, obs, rewards, dones, infos)
+        model.store_platoon_transition(env, model.replay_buffer, scaled, obs, rewards, dones, infos)
         for info in infos:
             if "episode" in info:
                 returns, episodes = returns + float(info["episode"]["r"]), episodes + 1

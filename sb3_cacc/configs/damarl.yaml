@@ -1,6 +1,8 @@
 # DAMARL (Liu et al.): MATD3 with the attention policy, delay-aware observations and the OVM
-# action filter. Hyperparameters from the paper where it gives them (gamma, learning rates,
-# 1M steps); the rest are TD3 defaults. Every step count is in platoon steps.
+# action filter, trained from scratch. The paper gives gamma, the learning rates' ratio and 1M
+# steps; the rest is the from-scratch recipe of docs/learner.md ("Learning from scratch"): the
+# critics value the executed command, n-step returns past the action delay, scaled rewards, an
+# anti-saturation penalty and a collision cost-to-go. Every step count is in platoon steps.
 algo: damarl
 timesteps: 1000000        # platoon steps (paper: 1M)
 seed: 0
@@ -9,6 +11,7 @@ eval_freq: 50000          # platoon steps between evaluations (0 = off)
 eval_episodes: 10
 eval_seed: 1000000
 checkpoint_freq: 100000   # platoon steps between checkpoints (0 = only at the end)
+log_freq: 1000            # platoon steps between TensorBoard / diagnostics.csv rows (0 = off)
 final_eval_episodes: 50
 env:
   scenario: catchup
@@ -22,15 +25,16 @@ env:
   alpha_range: [0.0, 1.0]
   beta_range: [0.0, 1.0]
   reward_shaping: null    # null = the preset's (off for liu2024)
+  collision_cost_to_go: true  # training only: a crash costs the frozen platoon's discounted tail
   comm_range: 1
   overrides: {}           # Preset fields: w1, w2, w3, reward_scale, horizon, ...
 learner:
   policy: AttentionPolicy
-  learning_rate: 5.0e-4         # actor (paper)
-  critic_learning_rate: 2.5e-4  # critic (paper)
+  learning_rate: 1.0e-4         # actor (paper 5e-4: the actor outran the critic and saturated)
+  critic_learning_rate: 5.0e-4  # critic (paper 2.5e-4)
   buffer_size: 200000          # platoon transitions
-  learning_starts: 10000        # platoon steps
-  batch_size: 256
+  learning_starts: 5000         # platoon steps
+  batch_size: 128
   gamma: 0.99
   tau: 0.005
   noise_type: normal
@@ -39,9 +43,13 @@ learner:
   target_policy_noise: 0.2
   target_noise_clip: 0.5
   train_freq: 1
-  gradient_steps: -1            # one gradient step per platoon step
+  gradient_steps: 2             # per VecEnv step of n_platoons (8) platoons: 1 per 4 platoon steps
   net_arch: {pi: [], qf: [128, 128]}
   share_parameters: true
+  critic_action: executed       # critics value u* (the filter's output), not (alpha, beta, u_hat)
+  n_steps: auto                 # action delay k + 1 = 6 at tau = 0.5 s
+  reward_scale: 0.1             # rewards seen by the learner (R-bar is unchanged)
+  actor_reg: 0.01               # L2 on the actor's pre-tanh output
   policy_kwargs: {}
   device: auto
 warm_start:                     # optional start from a classical controller (sb3_cacc.warm_start)

@@ -9,6 +9,7 @@ eval_freq: 50000          # platoon steps between evaluations (0 = off)
 eval_episodes: 10
 eval_seed: 1000000
 checkpoint_freq: 100000   # platoon steps between checkpoints (0 = only at the end)
+log_freq: 1000            # platoon steps between TensorBoard / diagnostics.csv rows (0 = off)
 final_eval_episodes: 50
 env:
   scenario: catchup
@@ -22,6 +23,7 @@ env:
   alpha_range: [0.0, 1.0]
   beta_range: [0.0, 1.0]
   reward_shaping: null    # null = the preset's (off for liu2024)
+  collision_cost_to_go: true  # training only: a crash costs the frozen platoon's discounted tail
   comm_range: 1
   overrides: {}           # Preset fields: w1, w2, w3, reward_scale, horizon, ...
 learner:
@@ -42,6 +44,10 @@ learner:
   gradient_steps: 1             # per VecEnv step (n_platoons platoon steps)
   net_arch: [400, 300]
   share_parameters: true
+  critic_action: proposal       # td3: SB3's TD3 has no other
+  n_steps: 1                    # SB3's n-step buffer works too (per agent slot)
+  reward_scale: 1.0             # td3: not available (SB3's TD3)
+  actor_reg: 0.0                # td3: not available (SB3's TD3)
   policy_kwargs: {}
   device: auto
 warm_start:                     # optional start from a classical controller (sb3_cacc.warm_start)

@@ -101,6 +101,13 @@ REWARD_FIELDS: tuple[str, ...] = ("w1", "w2", "w3", "reward_scale", "collision_r
 them (tuning, shaping); evaluations of R̄ (SPEC §10) put the preset's own back."""
 
 
+def scoring_env_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """``env_kwargs`` with the preset's own reward: every :data:`REWARD_FIELDS` entry dropped, so
+    R̄ (SPEC §10) is the paper's metric whatever reward a model trained with (the one rule of
+    ``evaluate``, the tuner and the periodic evaluation inside ``train``)."""
+    return {k: v for k, v in env_kwargs.items() if k not in REWARD_FIELDS}
+
+
 @dataclass(frozen=True)
 class DelayConfig:
     """Per-vehicle delays in steps (SPEC §7): ``floor(τ / dt)`` of the seconds the user gave."""

@@ -304,7 +304,9 @@ class OVMFilterStage(Stage):
     """The OVM action filter (SPEC §8, paper eq. 14): action ``(α, β, û)`` → command ``u*``.
 
     ``α, β`` are clipped to their ranges and ``û`` to ``[u_min, u_max]``; the filter runs on the
-    current (true) state and ``u*`` goes down the stack (into the delay queue, if any).
+    current (true) state and ``u*``, clipped to ``[u_min, u_max]``, goes down the stack (into the
+    delay queue, if any). ``info`` gains ``filter_ovm`` (the branch taken) and ``filter_state`` /
+    ``filter_next_state``: ``(h, v, v_lead)`` per vehicle before and after the step, ``(P, N, 3)``.
     """
 
     def __init__(self, inner: Stage, alpha_range=(0.0, 1.0), beta_range=(0.0, 1.0)) -> None:
@@ -322,13 +324,18 @@ class OVMFilterStage(Stage):
     action_high = property(lambda self: self._high)  # type: ignore[assignment]
 
     def step(self, actions: np.ndarray) -> StepResult:
-        base = self.base
+        base, p = self.base, self.base.preset
         a = np.clip(actions, self._low, self._high)
-        u_star, use_ovm = core.ovm_filter(base.h, base.v, base.predecessor_speeds(), a[..., 0], a[..., 1], a[..., 2],
-                                          base.preset)
+        h, v, v_lead = base.h, base.v, base.predecessor_speeds()
+        u_star, use_ovm = core.ovm_filter(h, v, v_lead, a[..., 0], a[..., 1], a[..., 2], p)
+        # SPEC §8: u* enters the queue clipped (execution clips anyway; the pending features stay in ±1).
+        u_star = np.minimum(np.maximum(u_star, p.u_min), p.u_max)
         result = self.inner.step(u_star[..., None])
         result.info["command"] = u_star
         result.info["filter_ovm"] = use_ovm
+        # The filter's inputs before and after the step, for a critic of the executed command.
+        result.info["filter_state"] = np.stack([h, v, v_lead], axis=-1)
+        result.info["filter_next_state"] = np.stack([base.h, base.v, base.predecessor_speeds()], axis=-1)
         return result
 
 

@@ -5,7 +5,15 @@ Double Centralized Critics", arXiv:1910.01465) is MADDPG (Lowe et al. 2017, arXi
 with TD3's three changes (Fujimoto et al. 2018, arXiv:1802.09477): clipped double Q, target
 policy smoothing and delayed actor updates. Subclassed from SB3's :class:`TD3`; only
 ``_setup_model``, ``collect_rollouts`` (platoon counters and metrics), ``train`` (the
-update rule) and ``save`` (the JSON description) change.
+update rule) and ``save`` (the JSON description) change, plus the smaller overrides around them.
+
+Learning from scratch needs four options beyond the paper's update rule (docs/learner.md has
+the evidence): the critic of the *executed* command (``critic_action="executed"``: the OVM
+filter's output ``u*``, with the actor's gradient through a differentiable copy of the filter,
+:class:`~sb3_cacc.matd3.executed.ExecutedCommand`), ``n_steps``-step returns (an action
+delay of ``k`` steps needs ``n > k`` before the reward of an action reaches its own TD target),
+``reward_scale`` on the learner's rewards, and ``actor_reg``, an L2 penalty on the actor's
+pre-``tanh`` output that keeps it out of the saturated corners of the action box.
 
 Counting: ``num_timesteps``, ``total_timesteps`` and ``learning_starts`` count *platoon
 steps* (one step of one platoon, the paper's "environment steps"); ``buffer_size`` counts
@@ -19,6 +27,7 @@ import io
 import math
 import os
 import pathlib
+import warnings
 from collections import deque
 from typing import Any, ClassVar, Iterator, TypeVar
 
@@ -38,7 +47,14 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
 from .buffers import PlatoonReplayBuffer
+from .executed import ExecutedCommand
 from .policies import AttentionPolicy, MATD3Policy, MlpPolicy
+
+CRITIC_ACTIONS = ("proposal", "executed")
+"""What the centralized critics take as each agent's action: the policy's proposal (the paper's
+Algorithm 1 read literally) or the command the env executes (the OVM filter's ``u*``)."""
+SATURATION = 0.99
+"""An action component counts as saturated when ``|tanh(x)| > SATURATION`` (``train/actor_saturation_*``)."""
 
 SelfMATD3 = TypeVar("SelfMATD3", bound="MATD3")
 
@@ -92,6 +108,12 @@ class MATD3(TD3):
     :param share_parameters: one actor and one critic set for all agents (default), or one per agent
     :param n_agents: platoon size, when the env has no ``n_agents`` attribute
     :param check_finite: stop with a ``FloatingPointError`` on NaN/inf observations, rewards or losses
+    :param critic_action: ``"proposal"`` (the critics see the policy's action) or ``"executed"``
+        (they see the executed command ``u*/u_max``; the actor's gradient flows through the
+        filter). ``"executed"`` needs an env with ``config`` and ``last_info`` (``make_vec_env``)
+    :param n_steps: n-step returns (1 = TD(0)); with an action delay of ``k`` steps use ``n > k``
+    :param reward_scale: factor on the rewards the learner sees (not on any metric)
+    :param actor_reg: weight of the penalty ``mean(x²)`` on the actor's pre-``tanh`` output
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy,
@@ -123,6 +145,10 @@ class MATD3(TD3):
         share_parameters: bool = True,
         n_agents: int | None = None,
         check_finite: bool = True,
+        critic_action: str = "proposal",
+        n_steps: int = 1,
+        reward_scale: float = 1.0,
+        actor_reg: float = 0.0,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -132,13 +158,20 @@ class MATD3(TD3):
         _init_setup_model: bool = True,
     ) -> None:
         super().__init__(policy, env, learning_rate, buffer_size, learning_starts, batch_size, tau, gamma,
-                         train_freq, gradient_steps, action_noise=action_noise,
+                         train_freq, gradient_steps, action_noise=action_noise, n_steps=int(n_steps),
                          replay_buffer_class=replay_buffer_class, replay_buffer_kwargs=replay_buffer_kwargs,
                          optimize_memory_usage=optimize_memory_usage, policy_delay=policy_delay,
                          target_policy_noise=target_policy_noise, target_noise_clip=target_noise_clip,
                          stats_window_size=stats_window_size, tensorboard_log=tensorboard_log,
                          policy_kwargs=policy_kwargs, verbose=verbose, seed=seed, device=device,
                          _init_setup_model=False)
+        if critic_action not in CRITIC_ACTIONS:
+            raise ValueError(f"critic_action={critic_action!r} is not known; allowed: {', '.join(CRITIC_ACTIONS)}")
+        if int(n_steps) < 1 or not reward_scale > 0 or actor_reg < 0:
+            raise ValueError(f"need n_steps >= 1, reward_scale > 0 and actor_reg >= 0; got {n_steps}, "
+                             f"{reward_scale}, {actor_reg}")
+        self.critic_action = critic_action
+        self.reward_scale, self.actor_reg = float(reward_scale), float(actor_reg)
         self.critic_learning_rate = critic_learning_rate
         self.exploration_noise = exploration_noise
         self.check_finite = check_finite
@@ -148,6 +181,8 @@ class MATD3(TD3):
         self.n_agents = size[1] if size else int(n_agents or 1)  # on load, the saved value replaces it
         self.policy_kwargs = {**self.policy_kwargs, "n_agents": self.n_agents,
                               "share_parameters": self.share_parameters}
+        if critic_action == "executed":
+            self.policy_kwargs["critic_action_dim"] = 1
         if _init_setup_model:
             self._setup_model()
 
@@ -162,8 +197,15 @@ class MATD3(TD3):
         if self.replay_buffer_class is None:
             self.replay_buffer_class = PlatoonReplayBuffer
         if issubclass(self.replay_buffer_class, PlatoonReplayBuffer):
-            self.replay_buffer_kwargs = {**self.replay_buffer_kwargs, "n_agents": env_agents}
-        super()._setup_model()
+            self.replay_buffer_kwargs = {**self.replay_buffer_kwargs, "n_agents": env_agents,
+                                         "n_steps": self.n_steps, "gamma": self.gamma,
+                                         "extras": self.critic_action == "executed"}
+        elif self.critic_action == "executed" or self.n_steps > 1:
+            raise ValueError("critic_action='executed' and n_steps > 1 need a PlatoonReplayBuffer")
+        self._executed = self._executed_command(self.env)
+        with warnings.catch_warnings():  # SB3 warns that n_steps is "ignored" with a custom buffer: ours takes it
+            warnings.filterwarnings("ignore", message=".*n_steps.*is ignored because a custom")
+            super()._setup_model()
         self.critic_lr_schedule = FloatSchedule(self.critic_learning_rate)
         update_learning_rate(self.critic.optimizer, self.critic_lr_schedule(1.0))
         if self.action_noise is None and self.exploration_noise > 0:
@@ -189,9 +231,25 @@ class MATD3(TD3):
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         super().set_env(env, force_reset)
         self._env_platoon = platoon_size(self.env, getattr(self, "_env_n_agents", None))
+        self._executed = self._executed_command(self.env)
+
+    def _executed_command(self, env: VecEnv | None) -> ExecutedCommand | None:
+        """The differentiable filter of ``env`` for ``critic_action="executed"`` (``None`` otherwise)."""
+        if getattr(self, "critic_action", "proposal") != "executed" or env is None:
+            return None
+        config = getattr(env, "config", None)
+        if config is None or not hasattr(env, "last_info"):
+            raise ValueError("critic_action='executed' needs the env's settings and executed commands: use "
+                             "sb3_cacc.envs.make_vec_env (or critic_action='proposal')")
+        command = ExecutedCommand(config)
+        if command.needs_state and not hasattr(env, "pipeline"):
+            raise ValueError("critic_action='executed' with the OVM filter needs the filter's state from "
+                             "sb3_cacc.envs.make_vec_env; this env does not report it (use critic_action='proposal')")
+        return command
 
     def _excluded_save_params(self) -> list[str]:
-        return super()._excluded_save_params() + ["_platoon_episodes", "_filter_counts", "_env_platoon", "teacher"]
+        return super()._excluded_save_params() + ["_platoon_episodes", "_filter_counts", "_env_platoon", "teacher",
+                                                  "_executed", "_saturation"]
 
     def set_teacher(self, teacher: Any, q_weight: float | None) -> None:
         """Regularise the actor towards ``teacher`` (a bound :mod:`sb3_cacc.controllers` controller):
@@ -231,7 +289,7 @@ class MATD3(TD3):
                 return RolloutReturn(steps * n_platoons, episodes, continue_training=False)
             self._update_info_buffer(infos, dones)
             self._record_platoon_stats(env, dones, infos)
-            self._store_transition(replay_buffer, buffer_actions, new_obs, rewards, dones, infos)
+            self.store_platoon_transition(env, replay_buffer, buffer_actions, new_obs, rewards, dones, infos)
             self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
             self._on_step()
             for p in np.flatnonzero(np.asarray(dones).reshape(n_platoons, n).any(axis=1)):
@@ -243,6 +301,18 @@ class MATD3(TD3):
                     self.dump_logs()
         callback.on_rollout_end()
         return RolloutReturn(steps * n_platoons, episodes, continue_training=True)
+
+    def store_platoon_transition(self, env: VecEnv, replay_buffer: ReplayBuffer, buffer_actions: np.ndarray,
+                                 new_obs: np.ndarray, rewards: np.ndarray, dones: np.ndarray,
+                                 infos: list[dict[str, Any]]) -> None:
+        """SB3's ``_store_transition``, after staging the executed commands and filter states of
+        ``env.last_info`` when the buffer keeps them (``critic_action="executed"``)."""
+        if isinstance(replay_buffer, PlatoonReplayBuffer) and replay_buffer.extras:
+            info = env.last_info
+            u_max = env.config.preset.u_max
+            replay_buffer.stage_extras(np.asarray(info["command"]) / u_max, info.get("filter_state"),
+                                       info.get("filter_next_state"))
+        self._store_transition(replay_buffer, buffer_actions, new_obs, rewards, dones, infos)
 
     def _record_platoon_stats(self, env: VecEnv, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
         """Platoon episode returns per agent, collisions (termination), OVM filter branch counts."""
@@ -264,17 +334,23 @@ class MATD3(TD3):
                 f"MATD3 stopped: NaN or inf in {what} at platoon step {self.num_timesteps} (update "
                 f"{self._n_updates}); the parameters and any saved checkpoint are from before this step")
 
-    def dump_logs(self) -> None:
-        episodes = list(self._platoon_episodes)
+    def record_rollout_stats(self) -> None:
+        """Record the rollout metrics (platoon returns, collision rate, filter override rate) in
+        the logger; :meth:`dump_logs` calls it, a fixed-interval logging callback may too."""
+        episodes = list(getattr(self, "_platoon_episodes", None) or [])
         if episodes:
             returns = np.array([e["r"] for e in episodes], dtype=np.float64)  # (episodes, N)
             self.logger.record("rollout/platoon_ep_rew_mean", float(np.nanmean(returns.sum(axis=1))))
             for i, r in enumerate(np.nanmean(returns, axis=0)):
                 self.logger.record(f"rollout/agent_{i}_ep_rew_mean", float(r))
             self.logger.record("rollout/collision_rate", safe_mean([e["collision"] for e in episodes]))
-        if self._filter_counts[1] > 0:
-            self.logger.record("rollout/filter_override_rate", self._filter_counts[0] / self._filter_counts[1])
-            self._filter_counts[:] = 0
+        counts = getattr(self, "_filter_counts", None)
+        if counts is not None and counts[1] > 0:
+            self.logger.record("rollout/filter_override_rate", counts[0] / counts[1])
+            counts[:] = 0
+
+    def dump_logs(self) -> None:
+        self.record_rollout_stats()
         super().dump_logs()
 
     # -- the update rule ----------------------------------------------------------------------
@@ -317,14 +393,36 @@ class MATD3(TD3):
             data, start = self.replay_buffer.sample(rows, env=self._vec_normalize_env), 0
             for size in groups[i:j]:
                 stop = start + size * batch_size
-                yield ReplayBufferSamples(*(None if t is None else t[start:stop] for t in data))
+                yield type(data)(*(None if t is None else t[start:stop] for t in data))
                 start = stop
             i = j
+
+    def _critic_actions(self, actions: th.Tensor, states: th.Tensor | None) -> th.Tensor:
+        """What the critics take as the agents' actions: ``actions`` (scaled proposals) themselves,
+        or the executed command they lead to (``critic_action="executed"``), differentiably."""
+        return actions if self._executed is None else self._executed(actions, states)
+
+    @th.no_grad()
+    def td_targets(self, samples: Any) -> th.Tensor:
+        """Clipped double-Q targets per agent, ``(B, N)``:
+        ``y_i = s·r_i + γ^L (1 - d) min_k Q'_k,i(x', ã')`` with ``s = reward_scale``, ``γ^L`` the
+        buffer's ``discounts`` (n-step windows; ``γ`` without them) and ``ã'`` the smoothed target
+        actions (TD3, Fujimoto et al. eq. 14), as executed commands when the critics value those."""
+        next_actions = self.actor_target(samples.next_observations)
+        if self.target_policy_noise > 0:
+            noise = th.randn_like(next_actions) * self.target_policy_noise
+            next_actions = (next_actions + noise.clamp(-self.target_noise_clip, self.target_noise_clip)).clamp(-1, 1)
+        next_actions = self._critic_actions(next_actions, getattr(samples, "next_states", None))
+        next_q = th.stack(self.critic_target(samples.next_observations, next_actions)).min(dim=0).values
+        discount = self.gamma if samples.discounts is None else samples.discounts
+        return self.reward_scale * samples.rewards + (1 - samples.dones) * discount * next_q
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rate()
-        actor_losses, critic_losses, q_values = [], [], []
+        if self.critic_action == "executed" and self._executed is None:
+            raise ValueError("critic_action='executed' needs the env to train on: pass env= to the constructor or load()")
+        actor_losses, critic_losses, q_values, saturation = [], [], [], []
         actor_params = list(self.actor.parameters())
         online_params = list(self.critic.parameters()) + actor_params
         target_params = list(self.critic_target.parameters()) + list(self.actor_target.parameters())
@@ -332,21 +430,14 @@ class MATD3(TD3):
             raise ValueError("the target networks do not match the online networks")
         groups = self._target_groups(gradient_steps)
         for size, group in zip(groups, self._group_batches(groups, batch_size)):
-            with th.no_grad():  # the TD targets of the group's steps: fixed target networks, one call
-                next_actions = self.actor_target(group.next_observations)
-                if self.target_policy_noise > 0:  # target policy smoothing (TD3, Fujimoto et al. eq. 14)
-                    noise = th.randn_like(next_actions) * self.target_policy_noise
-                    next_actions = (next_actions + noise.clamp(-self.target_noise_clip, self.target_noise_clip))
-                    next_actions = next_actions.clamp(-1, 1)
-                # Clipped double Q per agent: y_i = r_i + γ (1 - d) min_k Q'_k,i(x', a'_1..a'_N)
-                next_q = th.min(*self.critic_target(group.next_observations, next_actions)) \
-                    if self.critic_target.n_critics == 2 else \
-                    th.stack(self.critic_target(group.next_observations, next_actions)).min(dim=0).values
-                group_targets = group.rewards + (1 - group.dones) * self.gamma * next_q  # (size * B, N)
+            executed = getattr(group, "executed", None)
+            group_targets = self.td_targets(group)  # (size * B, N): fixed target networks, one call
             for k in range(size):
                 self._n_updates += 1
                 rows = slice(k * batch_size, (k + 1) * batch_size)
-                obs, actions = group.observations[rows], group.actions[rows]  # (B, N, D), (B, N, A): platoons
+                obs = group.observations[rows]  # (B, N, D): platoons
+                # (B, N, A) proposals or (B, N, 1) executed commands
+                actions = group.actions[rows] if self.critic_action == "proposal" else executed[rows]
                 target_q = group_targets[rows]
                 current_q = self.critic(obs, actions)
                 critic_loss = F.mse_loss(current_q[0], target_q)
@@ -363,14 +454,20 @@ class MATD3(TD3):
                 if self._n_updates % self.policy_delay == 0:  # delayed actor and target updates (TD3)
                     if not getattr(self, "freeze_actor", False):  # frozen: the critic warm-up of sb3_cacc.warm_start
                         # MADDPG gradient: ∇θ Q_1,i(x, a_1..μ_i(o_i)..a_N), the others' actions from the buffer
-                        pi = self.actor(obs)
-                        q_own = self.critic.q1_own(obs, actions, pi)
+                        pre = self.actor.pre_tanh(obs)
+                        pi = th.tanh(pre)
+                        states = getattr(group, "states", None)
+                        states = None if states is None else states[rows]
+                        q_own = self.critic.q1_own(obs, actions, self._critic_actions(pi, states))
                         if getattr(self, "teacher", None) is None:
                             actor_loss = -q_own.mean()
                         else:  # TD3+BC form (Fujimoto & Gu 2021): -λ Q / mean|Q| + ‖μ(o) − teacher(o)‖²
                             lam = self.teacher_q_weight / q_own.abs().mean().detach().clamp_min(1e-6)
                             actor_loss = -lam * q_own.mean() + F.mse_loss(pi, self.teacher_actions(obs))
+                        if self.actor_reg > 0:  # keeps the actor off tanh's flat tails
+                            actor_loss = actor_loss + self.actor_reg * pre.pow(2).mean()
                         actor_losses.append(actor_loss.item())
+                        saturation.append((pi.detach().abs() > SATURATION).float().mean(dim=(0, 1)))
                         if self.check_finite:
                             self._check_finite("the actor loss", actor_losses[-1])
                         self.actor.optimizer.zero_grad()
@@ -385,6 +482,8 @@ class MATD3(TD3):
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if actor_losses:
             self.logger.record("train/actor_loss", np.mean(actor_losses))
+            for d, frac in enumerate(th.stack(saturation).mean(dim=0).tolist()):
+                self.logger.record(f"train/actor_saturation_{d}", frac)
         self.logger.record("train/critic_loss", np.mean(critic_losses))
         for i, q in enumerate(th.stack(q_values).mean(dim=0).tolist()):
             self.logger.record(f"train/agent_{i}_q_mean", q)

@@ -59,7 +59,8 @@ class AgentStack(nn.Module):
 
 
 class AgentActor(nn.Module):
-    """One agent's deterministic actor: features extractor, then an MLP with ``tanh`` output."""
+    """One agent's deterministic actor: features extractor, then an MLP; ``forward`` returns the
+    pre-activation of the ``tanh`` output (:class:`MultiAgentActor` squashes it)."""
 
     def __init__(self, observation_space: spaces.Box, action_dim: int, net_arch: list[int],
                  features_extractor_class: type[BaseFeaturesExtractor], features_extractor_kwargs: dict[str, Any],
@@ -67,7 +68,9 @@ class AgentActor(nn.Module):
         super().__init__()
         self.features_extractor = features_extractor_class(observation_space, **features_extractor_kwargs)
         dim = self.features_extractor.features_dim
-        self.mu = nn.Sequential(*create_mlp(dim, action_dim, net_arch, activation_fn, squash_output=True))
+        # No Tanh module at the end (it has no parameters, so state dicts are unchanged): the
+        # pre-activation is what an anti-saturation penalty needs.
+        self.mu = nn.Sequential(*create_mlp(dim, action_dim, net_arch, activation_fn, squash_output=False))
 
     def forward(self, obs: th.Tensor) -> th.Tensor:
         lead = obs.shape[:-1]
@@ -106,6 +109,10 @@ class MultiAgentActor(BasePolicy):
         return data
 
     def forward(self, obs: th.Tensor) -> th.Tensor:
+        return th.tanh(self.pre_tanh(obs))
+
+    def pre_tanh(self, obs: th.Tensor) -> th.Tensor:
+        """The actions before the ``tanh`` squashing (``forward`` is ``tanh`` of this)."""
         obs = obs.float()
         if self.share_parameters:
             return self.net(obs)
@@ -128,16 +135,19 @@ class CentralizedCritic(BaseModel):
     """Twin centralized critics ``Q_k,i(x, a_1..a_N)``, one value per agent (SPEC §9).
 
     ``x`` is the concatenation of the ``N`` agents' observations. ``forward(obs, actions)``
-    returns ``n_critics`` tensors of shape ``(B, N)``.
+    returns ``n_critics`` tensors of shape ``(B, N)``. ``action_dim`` is the width of each
+    agent's action input (default: the action space's; 1 for a critic of the executed command).
     """
 
     def __init__(self, observation_space: spaces.Box, action_space: spaces.Box, net_arch: list[int],
                  n_agents: int = 1, share_parameters: bool = True, n_critics: int = 2,
-                 activation_fn: type[nn.Module] = nn.ReLU, normalize_images: bool = False) -> None:
+                 activation_fn: type[nn.Module] = nn.ReLU, normalize_images: bool = False,
+                 action_dim: int | None = None) -> None:
         super().__init__(observation_space, action_space, normalize_images=normalize_images)
         self.net_arch, self.activation_fn = net_arch, activation_fn
         self.n_agents, self.share_parameters, self.n_critics = n_agents, share_parameters, n_critics
-        in_dim = n_agents * (get_flattened_obs_dim(observation_space) + get_action_dim(action_space))
+        self.action_dim = get_action_dim(action_space) if action_dim is None else int(action_dim)
+        in_dim = n_agents * (get_flattened_obs_dim(observation_space) + self.action_dim)
         out_dim = n_agents if share_parameters else 1
 
         def make() -> nn.Module:
@@ -150,7 +160,7 @@ class CentralizedCritic(BaseModel):
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(net_arch=self.net_arch, n_agents=self.n_agents, share_parameters=self.share_parameters,
-                    n_critics=self.n_critics, activation_fn=self.activation_fn)
+                    n_critics=self.n_critics, activation_fn=self.activation_fn, action_dim=self.action_dim)
         return data
 
     def _q(self, net: nn.Module, x: th.Tensor) -> th.Tensor:
@@ -218,6 +228,8 @@ class MATD3Policy(BasePolicy):
     :param n_critics: 2 for TD3's clipped double Q, 1 for MADDPG
     :param n_agents: platoon size ``N`` (the critics' input width depends on it)
     :param share_parameters: one actor and one critic set for all agents (default), or one per agent
+    :param critic_action_dim: width of each agent's action input to the critics (default: the
+        action space's; 1 when the critics value the executed command, ``critic_action="executed"``)
     """
 
     actor: MultiAgentActor
@@ -232,7 +244,7 @@ class MATD3Policy(BasePolicy):
                  features_extractor_kwargs: dict[str, Any] | None = None, normalize_images: bool = False,
                  optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
                  optimizer_kwargs: dict[str, Any] | None = None, n_critics: int = 2, n_agents: int = 1,
-                 share_parameters: bool = True) -> None:
+                 share_parameters: bool = True, critic_action_dim: int | None = None) -> None:
         super().__init__(observation_space, action_space, features_extractor_class, features_extractor_kwargs,
                          optimizer_class=optimizer_class, optimizer_kwargs=optimizer_kwargs, squash_output=True,
                          normalize_images=normalize_images)
@@ -240,6 +252,7 @@ class MATD3Policy(BasePolicy):
         self.actor_arch, self.critic_arch = get_actor_critic_arch(self.net_arch)
         self.activation_fn, self.n_critics = activation_fn, n_critics
         self.n_agents, self.share_parameters = int(n_agents), bool(share_parameters)
+        self.critic_action_dim = critic_action_dim
         self._build(lr_schedule)
 
     def _build(self, lr_schedule: Schedule) -> None:
@@ -274,7 +287,7 @@ class MATD3Policy(BasePolicy):
     def make_critic(self) -> CentralizedCritic:
         return CentralizedCritic(self.observation_space, self.action_space, self.critic_arch, self.n_agents,
                                  self.share_parameters, self.n_critics, self.activation_fn,
-                                 self.normalize_images).to(self.device)
+                                 self.normalize_images, self.critic_action_dim).to(self.device)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -282,7 +295,7 @@ class MATD3Policy(BasePolicy):
                     lr_schedule=self._dummy_schedule, optimizer_class=self.optimizer_class,
                     optimizer_kwargs=self.optimizer_kwargs, features_extractor_class=self.features_extractor_class,
                     features_extractor_kwargs=self.features_extractor_kwargs, n_agents=self.n_agents,
-                    share_parameters=self.share_parameters)
+                    share_parameters=self.share_parameters, critic_action_dim=self.critic_action_dim)
         return data
 
     def forward(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
@@ -313,10 +326,10 @@ class AttentionPolicy(MATD3Policy):
                  features_extractor_kwargs: dict[str, Any] | None = None, normalize_images: bool = False,
                  optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
                  optimizer_kwargs: dict[str, Any] | None = None, n_critics: int = 2, n_agents: int = 1,
-                 share_parameters: bool = True) -> None:
+                 share_parameters: bool = True, critic_action_dim: int | None = None) -> None:
         super().__init__(observation_space, action_space, lr_schedule, net_arch, activation_fn,
                          features_extractor_class, features_extractor_kwargs, normalize_images, optimizer_class,
-                         optimizer_kwargs, n_critics, n_agents, share_parameters)
+                         optimizer_kwargs, n_critics, n_agents, share_parameters, critic_action_dim)
 
 
 __all__ = ["AgentStack", "AgentActor", "MultiAgentActor", "CentralizedCritic", "MATD3Policy", "MlpPolicy",

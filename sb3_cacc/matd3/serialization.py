@@ -117,11 +117,12 @@ def decode_space(data: dict[str, Any]) -> spaces.Box:
 
 def _hyperparameters(model: Any) -> dict[str, Any]:
     keys = ("learning_rate", "critic_learning_rate", "buffer_size", "learning_starts", "batch_size", "tau", "gamma",
-            "gradient_steps", "policy_delay", "target_policy_noise", "target_noise_clip", "exploration_noise")
+            "gradient_steps", "policy_delay", "target_policy_noise", "target_noise_clip", "exploration_noise",
+            "critic_action", "n_steps", "reward_scale", "actor_reg")
     out = {}
     for key in keys:
         value = getattr(model, key, None)
-        out[key] = value if isinstance(value, (int, float)) else (None if value is None else repr(value))
+        out[key] = value if isinstance(value, (int, float, str)) else (None if value is None else repr(value))
     return out
 
 

@@ -28,7 +28,7 @@ import numpy as np
 import optuna
 from stable_baselines3.common.callbacks import BaseCallback
 
-from ..envs.config import REWARD_FIELDS, resolve_config
+from ..envs.config import resolve_config, scoring_env_kwargs
 from ..evaluation import evaluate
 from .space import SearchSpace
 
@@ -67,7 +67,7 @@ class ObjectiveSettings:
 
 def eval_env_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
     """The scoring environment of a trial: its training env with the preset's own reward."""
-    return {k: v for k, v in env_kwargs.items() if k not in REWARD_FIELDS}
+    return scoring_env_kwargs(env_kwargs)
 
 
 def scored_metrics(metrics: dict[str, Any], env_kwargs: dict[str, Any]) -> dict[str, float]:
