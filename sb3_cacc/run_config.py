@@ -53,6 +53,7 @@ ALGOS: tuple[str, ...] = ("damarl", "maddpg", "td3")
 buffer or the filter; ``td3`` = plain SB3 TD3 with one policy for every agent slot."""
 
 NOISE_TYPES: tuple[str, ...] = ("normal", "ornstein-uhlenbeck", "none")
+LR_SCHEDULES: tuple[str, ...] = ("constant", "linear")
 PRESET_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Preset) if f.name != "name")
 
 Delay = Union[float, list[float], None]
@@ -149,6 +150,8 @@ class LearnerConfig:
     """Actor learning rate (paper: 5e-4). For ``td3`` the one rate of both networks."""
     critic_learning_rate: Union[float, None] = 2.5e-4
     """Critic learning rate (paper: 2.5e-4); ``None`` = ``learning_rate``. ``td3`` needs ``None``."""
+    lr_schedule: str = "constant"
+    """``constant``, or ``linear``: both learning rates fall linearly to 0 over the run (SB3 zoo's ``lin_``)."""
     buffer_size: int = 200_000
     """Replay buffer capacity in platoon steps (each holds every agent's transition)."""
     learning_starts: int = 10_000
@@ -290,6 +293,8 @@ class TrainConfig:
             raise ValueError(f"need 0 <= learner.gamma <= 1 and 0 < learner.tau <= 1, got {lr.gamma}, {lr.tau}")
         if lr.learning_starts < 0 or lr.noise_std < 0 or lr.gradient_steps < -1 or lr.gradient_steps == 0:
             raise ValueError("learner.learning_starts and noise_std must be >= 0, gradient_steps >= 1 or -1")
+        if lr.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"learner.lr_schedule={lr.lr_schedule!r} is not known; allowed: {', '.join(LR_SCHEDULES)}")
         if lr.critic_action not in CRITIC_ACTIONS:
             raise ValueError(f"learner.critic_action={lr.critic_action!r} is not known; allowed: "
                              f"{', '.join(CRITIC_ACTIONS)}")

@@ -115,6 +115,15 @@ def _action_noise(cfg: TrainConfig, action_dim: int) -> Any:
     return OrnsteinUhlenbeckActionNoise(mean, sigma)
 
 
+def _schedule(rate: float | None, kind: str) -> Any:
+    """A learning rate for SB3: the float, or ``rate · progress_remaining`` (``linear``)."""
+    if rate is None or kind == "constant":
+        return rate
+    from stable_baselines3.common.utils import LinearSchedule
+
+    return LinearSchedule(rate, 0.0, 1.0)
+
+
 def build_model(cfg: TrainConfig, env: CACCVecEnv, verbose: int = 0) -> Any:
     """A fresh learner for ``cfg`` on ``env`` (step counts converted from platoon steps)."""
     lr = cfg.learner
@@ -124,7 +133,7 @@ def build_model(cfg: TrainConfig, env: CACCVecEnv, verbose: int = 0) -> Any:
     if lr.net_arch is not None:
         policy_kwargs.setdefault("net_arch", lr.net_arch)
     kwargs: dict[str, Any] = dict(
-        learning_rate=lr.learning_rate, buffer_size=lr.buffer_size * factor,
+        learning_rate=_schedule(lr.learning_rate, lr.lr_schedule), buffer_size=lr.buffer_size * factor,
         learning_starts=lr.learning_starts * factor, batch_size=lr.batch_size, tau=lr.tau, gamma=lr.gamma,
         train_freq=lr.train_freq, gradient_steps=lr.gradient_steps,
         action_noise=_action_noise(cfg, env.action_space.shape[0]), policy_delay=lr.policy_delay,
@@ -133,7 +142,7 @@ def build_model(cfg: TrainConfig, env: CACCVecEnv, verbose: int = 0) -> Any:
         n_steps=resolve_n_steps(lr.n_steps, env),
     )
     if cfg.algo != "td3":
-        kwargs.update(critic_learning_rate=lr.critic_learning_rate, share_parameters=lr.share_parameters,
+        kwargs.update(critic_learning_rate=_schedule(lr.critic_learning_rate, lr.lr_schedule), share_parameters=lr.share_parameters,
                       critic_action=lr.critic_action, reward_scale=lr.reward_scale, actor_reg=lr.actor_reg)
     model = cls(lr.policy, env, **kwargs)
     model._sb3_cacc_slot_factor = factor

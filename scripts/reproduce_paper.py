@@ -5,9 +5,12 @@ classical controllers on the same held-out seeds, write tables, figures and the 
     python scripts/reproduce_paper.py --budget 0.05 --seeds 0 --sizes 5    # a reduced budget
 
 Each learner trains with its recipe, ``scripts/recipes/{algo}.yaml`` merged over the package's
-default config: DAMARL warm-starts from the delay-compensating CACC controller with the gains
-``scripts/tune_teacher.py`` found for the setting (``scripts/teacher_gains.yaml``) and keeps it
-as a regulariser (:mod:`sb3_cacc.warm_start`); MADDPG trains from scratch, as in the paper.
+default config: DAMARL and MADDPG train from scratch with the package's defaults (docs/learner.md,
+"Learning from scratch"); ``damarl_ws`` / ``maddpg_ws`` warm-start from the delay-compensating
+CACC controller with the gains ``scripts/tune_teacher.py`` found for the setting
+(``scripts/teacher_gains.yaml``) and keep it as a regulariser (:mod:`sb3_cacc.warm_start`).
+``--previous results.json`` takes the rows of learners not trained in this invocation from an
+earlier page (same held-out seeds), so one learner can be regenerated without retraining the others.
 ``--budget`` scales the paper's 1M platoon steps per model. Runs go to ``--runs`` (one run folder
 per algorithm, scenario, size and seed); a finished run is reused and an interrupted one resumed,
 so the command can be re-run after a crash or with more seeds. Every model is evaluated on
@@ -42,7 +45,8 @@ from sb3_cacc.run_config import load_train_config, read_yaml
 from sb3_cacc.training import train
 
 PAPER_STEPS = 1_000_000
-LABELS = {"damarl": "DAMARL", "maddpg": "MADDPG", "maddpg_ws": "MADDPG (warm start)", "ovm": "OVM (α=β=0.5)",
+LABELS = {"damarl": "DAMARL", "maddpg": "MADDPG", "maddpg_ws": "MADDPG (warm start)",
+          "damarl_ws": "DAMARL (warm start)", "ovm": "OVM (α=β=0.5)",
           "linear": "linear CACC", "linear_tuned": "linear CACC, tuned", "predictive": "predictive CACC (teacher)"}
 SCRIPTS = Path(__file__).resolve().parent
 # SPEC §10: the paper's DAMARL and MADDPG numbers (τ = 0.5 s).
@@ -66,6 +70,10 @@ def parse_args() -> argparse.Namespace:
                    help="learners: recipe names in --recipes (default damarl maddpg; also maddpg_ws)")
     p.add_argument("--set", dest="overrides", nargs="*", default=[], metavar="KEY=VALUE",
                    help="train-config overrides for every run, e.g. learner.batch_size=64 (default: none)")
+    p.add_argument("--eval-freq", type=int, default=10_000,
+                   help="platoon steps between periodic evaluations, the learning curves' points (default 10000)")
+    p.add_argument("--previous", type=Path, default=None, metavar="RESULTS_JSON",
+                   help="rows of learners not in --algos from an earlier results.json (default: none)")
     p.add_argument("--episodes", type=int, default=50, help="evaluation episodes per model (default 50)")
     p.add_argument("--eval-seed", type=int, default=100_000, help="seed of evaluation episode 0 (default 100000)")
     p.add_argument("--runs", type=Path, default=Path("runs/reproduce"), help="run folders (default runs/reproduce)")
@@ -91,7 +99,7 @@ def run_one(algo: str, scenario: str, n: int, seed: int, args: argparse.Namespac
     recipe_file = recipe if recipe.exists() else None
     base = (read_yaml(recipe).get("algo") if recipe_file else None) or algo  # a recipe may name its learner
     overrides: dict[str, Any] = {"env.scenario": scenario, "env.n_vehicles": n, "seed": seed, "timesteps": timesteps,
-                                 "eval_freq": max(timesteps // 5, 1)}
+                                 "eval_freq": max(min(args.eval_freq, timesteps), 1)}
     cfg = load_train_config(base, recipe_file, overrides)
     if cfg.warm_start.enabled:
         overrides["warm_start.controller_kwargs"] = teacher_gains(args, scenario, n, aware=cfg.env.delay_aware)
@@ -118,6 +126,18 @@ def run_one(algo: str, scenario: str, n: int, seed: int, args: argparse.Namespac
     return {"method": LABELS[algo], "algo": algo, "scenario": scenario, "n": n, "seed": seed, "run": str(run_dir),
             "model": str(model),
             "train_seconds": info["train_seconds"], "timesteps": info["timesteps"], **_summary(metrics)}
+
+
+def previous_rows(args: argparse.Namespace, scenario: str, n: int) -> list[dict[str, Any]]:
+    """The learner rows of ``--previous`` for a setting, for learners this invocation does not train
+    (their numbers were measured on the same held-out seeds; marked ``"previous": true``)."""
+    if args.previous is None:
+        return []
+    old = json.loads(args.previous.read_text())
+    if (old.get("episodes"), old.get("eval_seed")) != (args.episodes, args.eval_seed):
+        raise SystemExit(f"{args.previous} was evaluated on other episodes; use the same --episodes / --eval-seed")
+    return [dict(r, previous=True) for r in old["rows"] if r.get("run") and r["algo"] not in args.algos
+            and r["scenario"] == scenario and r["n"] == n]
 
 
 def teacher_gains(args: argparse.Namespace, scenario: str, n: int, aware: bool = True) -> dict[str, float]:
@@ -238,7 +258,7 @@ def best_runs(rows: list[dict[str, Any]]) -> dict[tuple[str, str, int], dict[str
     """Per (algo, scenario, N): the seed with the fewest collisions, then the best R̄."""
     best: dict[tuple[str, str, int], dict[str, Any]] = {}
     for r in rows:
-        if not r.get("run"):
+        if not r.get("run") or r.get("previous"):  # rows of --previous have no model here
             continue
         key = (r["algo"], r["scenario"], r["n"])
         if key not in best or (r["collisions"], -r["mean_reward"]) < (best[key]["collisions"], -best[key]["mean_reward"]):
@@ -258,6 +278,7 @@ def main() -> None:
                     r = rows[-1]
                     print(f"{r['method']} {scenario} N={n} seed {seed}: R̄ {r['mean_reward']:.1f}, "
                           f"collisions {r['collisions']}/{r['episodes']} ({r['train_seconds'] / 60:.1f} min)", flush=True)
+            rows += previous_rows(args, scenario, n)
             rows += controllers(scenario, n, args)
     table1, table2 = tables(rows, args)
     (args.out / "table1.md").write_text(table1 + "\n")
@@ -332,8 +353,9 @@ def results_page(args: argparse.Namespace, table1: str, table2: str, figures: li
                         f"--episodes {args.episodes}", f"--eval-seed {args.eval_seed}",
                         *([f"--ship {args.ship}"] if args.ship else []),
                         *([f"--readme {args.readme}"] if args.readme else [])])
-    times = "\n".join(f"| {r['method']} | {r['scenario']} | {r['n']} | {r['seed']} | {r['timesteps']:,} | "
-                      f"{r['train_seconds'] / 60:.1f} |" for r in rows if r.get("run"))
+    times = "\n".join(f"| {r['method']}{' (previous page)' if r.get('previous') else ''} | {r['scenario']} | "
+                      f"{r['n']} | {r['seed']} | {r['timesteps']:,} | {r['train_seconds'] / 60:.1f} |"
+                      for r in rows if r.get("run"))
     paper = "\n".join(f"| {m} | {sc} | {v['headway']} / {v['velocity']} | {v['collisions']} | "
                       + " / ".join(str(v["R"][n]) for n in (5, 8, 10)) + " |" for (m, sc), v in PAPER.items())
     return f"""# Results (generated by scripts/reproduce_paper.py)

@@ -102,8 +102,7 @@ def test_n_step_target_uses_the_window_discount():
 
 # -- the critic of the executed command -----------------------------------------------------
 
-def _random_filter_inputs(rng, m, config):
-    p = config.preset
+def _random_filter_inputs(rng, m):
     state = np.stack([rng.uniform(0.5, 60, m), rng.uniform(0, 30, m), rng.uniform(0, 30, m)], axis=1)
     scaled = rng.uniform(-1, 1, (m, 3))
     return state, scaled
@@ -113,7 +112,7 @@ def test_differentiable_filter_equals_the_env_filter():
     config = resolve_config("catchup", 4, "liu2024", ovm_filter=True, alpha_range=(0.1, 0.9), beta_range=(0.0, 0.6))
     f = ExecutedCommand(config)
     rng = np.random.default_rng(0)
-    state, scaled = _random_filter_inputs(rng, 5000, config)
+    state, scaled = _random_filter_inputs(rng, 5000)
     a = f.low + 0.5 * (scaled + 1) * (f.high - f.low)
     u_env, ovm_env = core.ovm_filter(state[:, 0], state[:, 1], state[:, 2], a[:, 0], a[:, 1], a[:, 2], config.preset)
     u_env = np.clip(u_env, config.preset.u_min, config.preset.u_max)
@@ -127,7 +126,7 @@ def test_differentiable_filter_gradients_follow_the_branch():
     config = resolve_config("catchup", 2, "liu2024", ovm_filter=True)
     f = ExecutedCommand(config)
     rng = np.random.default_rng(1)
-    state, scaled = _random_filter_inputs(rng, 400, config)
+    state, scaled = _random_filter_inputs(rng, 400)
     x = th.tensor(scaled, requires_grad=True)
     u_star, use_ovm = f.branch(x, th.as_tensor(state))
     u_star.sum().backward()
@@ -248,3 +247,10 @@ def test_train_scores_with_the_presets_reward(tmp_path):
     trained = evaluate(model, n_episodes=3, seed=cfg.eval_seed, n_vehicles=2, horizon=40, delay=0.5,
                        ovm_filter=True, delay_aware=True, reward_scale=150.0, w3=-5.0)
     assert trained["mean_reward"] != pytest.approx(paper["mean_reward"], rel=1e-3)
+    # best_model.zip was chosen on R̄ with the preset's reward: its eval_log value is that R̄
+    from sb3_cacc.callbacks import read_csv
+
+    logged = max(float(r["mean_reward"]) for r in read_csv(tmp_path / "run" / "eval_log.csv"))
+    best = evaluate(safe_load(tmp_path / "run" / "best_model.zip"), n_episodes=2, seed=cfg.eval_seed, n_vehicles=2,
+                    horizon=40, delay=0.5, ovm_filter=True, delay_aware=True)
+    assert logged == pytest.approx(best["mean_reward"], rel=1e-9)

@@ -1,19 +1,7 @@
-# DAMARL recipe of scripts/reproduce_paper.py, merged over sb3_cacc/configs/damarl.yaml.
-# The script sets scenario, size, seed, timesteps, eval_freq (timesteps / 5) and buffer_size,
-# and warm_start.controller_kwargs from scripts/teacher_gains.yaml for the setting.
+# DAMARL recipe of scripts/reproduce_paper.py, merged over sb3_cacc/configs/damarl.yaml: the
+# package's from-scratch defaults (no warm start, no teacher). The script sets scenario, size,
+# seed, timesteps, eval_freq and buffer_size.
 n_platoons: 8
 eval_episodes: 10
-checkpoint_freq: 0                # a checkpoint at the end only
-env:
-  overrides:
-    collision_cost_to_go: true    # training only: a crash costs the rest of the episode (docs/learner.md)
-learner:
-  learning_starts: 0              # the replay buffer starts with the teacher's demonstrations
-  batch_size: 128
-warm_start:
-  controller: predictive          # delay-compensating CACC (sb3_cacc.controllers.PredictiveController)
-  steps: 10000
-  noise_std: 0.1
-  actor_steps: 3000
-  critic_steps: 2000
-  q_weight: 2.5                   # TD3+BC's weight: the teacher stays in the actor loss
+checkpoint_freq: 20000            # resumable every 20k platoon steps
+final_eval_episodes: 0            # the script evaluates on its own held-out seeds

@@ -1,5 +1,5 @@
 # MADDPG with DAMARL's warm start, for a like-for-like comparison (not in the paper): the same
-# demonstrations / cloning / teacher-regularised recipe as scripts/recipes/damarl.yaml, with a
+# demonstrations / cloning / teacher-regularised recipe as scripts/recipes/damarl_ws.yaml, with a
 # teacher that can act on MADDPG's observation (no queued commands: the linear law plus k_v,
 # gains from scripts/teacher_gains_unaware.yaml). Merged over sb3_cacc/configs/maddpg.yaml.
 algo: maddpg
@@ -12,6 +12,13 @@ env:
 learner:
   learning_starts: 0
   batch_size: 128
+  # the learner these models were trained with (before the from-scratch defaults)
+  learning_rate: 5.0e-4
+  critic_learning_rate: 2.5e-4
+  gradient_steps: -1
+  n_steps: 1
+  reward_scale: 1.0
+  actor_reg: 0.0
 warm_start:
   controller: predictive
   steps: 10000
