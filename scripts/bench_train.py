@@ -7,8 +7,12 @@ call), a Pendulum step for TD3 (``MlpPolicy``, net_arch [64, 64], batch 256).
 The default MATD3 batch is the comparable one: **batch 256 agent transitions = 32 platoon
 transitions** (each platoon transition holds 8 agents' transitions, so every gradient step sees
 256 agent samples, as TD3's batch 256 does). The ratio MATD3 / TD3 of that row is the
-requirement (>= 0.5). A second row, batch 256 *platoon* transitions (2048 agent samples per
+requirement (>= 1.0, issue 12). A second row, batch 256 *platoon* transitions (2048 agent samples per
 gradient step, 8x the compute), is printed for information; ``--info-batch 0`` skips it.
+
+The last row times **the default ``damarl`` config** as ``sb3_cacc train`` builds it (N = 8,
+τ = 0.5 s, filter, its batch and update-to-data ratio) and gives the minutes to 1M platoon
+steps (requirement <= 45); ``--recipe-steps 0`` skips it.
 
 The learners are timed in alternation over ``--rounds`` rounds (a shared machine slows them
 alike); the table gives each one's median steps/s. Both run with the same torch thread count.
@@ -53,6 +57,18 @@ def make_matd3(warmup: int, n_platoons: int, n_vehicles: int, batch_size: int):
     return model
 
 
+def make_recipe(warmup: int, n_vehicles: int, steps: int):
+    """The model ``sb3_cacc train --algo damarl --n-vehicles N`` builds, its buffer filled."""
+    from sb3_cacc.run_config import load_train_config
+    from sb3_cacc.training import build_model, make_train_env
+
+    cfg = load_train_config("damarl", overrides={"env.n_vehicles": n_vehicles, "learner.learning_starts": warmup,
+                                                 "learner.buffer_size": 50_000, "learner.device": "cpu"})
+    model = build_model(cfg, make_train_env(cfg))
+    model.learn(warmup + 10 * cfg.n_platoons)
+    return model, -(-steps // cfg.n_platoons) * cfg.n_platoons
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=2000, help="timed env steps (= gradient steps) per learner "
@@ -66,6 +82,8 @@ def main() -> None:
     parser.add_argument("--info-batch", type=int, default=256,
                         help="MATD3 batch (platoon transitions) of the information row; 0 skips it")
     parser.add_argument("--info-steps", type=int, default=320, help="timed platoon steps of the information row")
+    parser.add_argument("--recipe-steps", type=int, default=4000,
+                        help="timed platoon steps of the default damarl config (0 skips that row)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (same for both)")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
@@ -83,6 +101,7 @@ def main() -> None:
         info_model = make_matd3(args.warmup, args.n_platoons, args.n_vehicles, args.info_batch)
         info_steps = -(-args.info_steps // args.n_platoons) * args.n_platoons
         info = timed_learn(info_model, info_steps)
+    recipe = timed_learn(*make_recipe(args.warmup, args.n_vehicles, args.recipe_steps)) if args.recipe_steps else None
     td3_rate, matd3_rate = statistics.median(td3_rates), statistics.median(matd3_rates)
     ratio = matd3_rate / td3_rate
     n = args.n_vehicles
@@ -101,7 +120,11 @@ def main() -> None:
     print(f"per round: TD3 {', '.join(f'{r:.0f}' for r in td3_rates)}; MATD3 "
           f"{', '.join(f'{r:.0f}' for r in matd3_rates)}")
     print(f"ratio MATD3 / TD3 at batch {batch * n} agent transitions = {batch} platoon transitions: {ratio:.2f} "
-          f"(required >= 0.5): {'PASS' if ratio >= 0.5 else 'FAIL'}")
+          f"(required >= 1.0): {'PASS' if ratio >= 1.0 else 'FAIL'}")
+    if recipe is not None:
+        minutes = 1e6 / recipe / 60
+        print(f"default damarl config (N={n}, sb3_cacc train's settings): {recipe:.1f} platoon steps/s, "
+              f"1M platoon steps in {minutes:.0f} min (required <= 45): {'PASS' if minutes <= 45 else 'FAIL'}")
     print(f"time to 1M platoon steps: {1e6 / matd3_rate / 3600:.1f} h at batch {batch} platoon transitions"
           + (f", {1e6 / info / 3600:.1f} h at batch {args.info_batch}" if info is not None else ""))
 

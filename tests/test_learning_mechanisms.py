@@ -254,3 +254,26 @@ def test_train_scores_with_the_presets_reward(tmp_path):
     best = evaluate(safe_load(tmp_path / "run" / "best_model.zip"), n_episodes=2, seed=cfg.eval_seed, n_vehicles=2,
                     horizon=40, delay=0.5, ovm_filter=True, delay_aware=True)
     assert logged == pytest.approx(best["mean_reward"], rel=1e-9)
+
+
+def test_cli_run_writes_tensorboard_scalars_and_diagnostics(tmp_path):
+    """Without -v, `sb3_cacc train` writes the learner's scalars every log_freq platoon steps."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from sb3_cacc.callbacks import read_csv
+    from sb3_cacc.cli import main
+
+    out = tmp_path / "run"
+    assert main(["train", "--n-vehicles", "2", "--timesteps", "160", "--n-platoons", "2", "--out", str(out),
+                 "--no-progress", "--no-plot", "--threads", "1", "--set", "eval_freq=0", "final_eval_episodes=0",
+                 "checkpoint_freq=0", "log_freq=40", "learner.learning_starts=40", "learner.batch_size=8",
+                 "learner.buffer_size=500", "env.overrides.horizon=30"]) == 0
+    rows = read_csv(out / "diagnostics.csv")
+    assert [int(r["timesteps"]) for r in rows] == [40, 80, 120, 160]
+    for key in ("train/critic_loss", "train/actor_saturation_2", "train/agent_1_q_mean", "rollout/collision_rate",
+                "rollout/filter_override_rate"):
+        assert rows[-1][key] != "", key
+    events = EventAccumulator(str(out / "tb")).Reload()
+    tags = set(events.Tags()["scalars"])
+    assert {"train/critic_loss", "train/actor_loss", "rollout/collision_rate", "rollout/platoon_ep_rew_mean"} <= tags
+    assert [e.step for e in events.Scalars("train/critic_loss")][-1] == 160, "TensorBoard steps are platoon steps"
