@@ -101,8 +101,10 @@ class PlatoonBatch(Stage):
         self.h, self.v, self.u = np.zeros(shape), np.zeros(shape), np.zeros(shape)
         self.leader = np.full((n_platoons, preset.horizon + 1), preset.v_star)
         self.t = np.zeros(n_platoons, dtype=np.intp)
+        self._v0 = self.leader[:, 0].copy()  # leader[p, t[p]], kept up to date by step and reset
         self.rngs = [np.random.default_rng() for _ in range(n_platoons)]
         self._rows: np.ndarray | None = None
+        self._ahead: tuple | None = None  # scenario draws made ahead (see _next_initial_states)
         self._platoons = np.arange(n_platoons)
         self._low = np.array([preset.u_min])
         self._high = np.array([preset.u_max])
@@ -124,20 +126,52 @@ class PlatoonBatch(Stage):
         # New arrays: the last step's info arrays must keep the terminal state.
         # (The leader profile is in no info, so it is overwritten in place: no 2.4 MB copy per reset at P = 256.)
         self.h, self.v, self.u = self.h.copy(), self.v.copy(), self.u.copy()
-        for k in np.flatnonzero(mask):
-            h, v, leader = core.sample_initial_state(self.scenario, self.n_vehicles, self.rngs[k], p)
-            if options:
-                h, v, leader = self._apply_options(options, h, v, leader)
-            self.h[k], self.v[k], self.leader[k] = h, v, leader
-        self.u[mask] = 0.0  # SPEC §6: the applied acceleration is 0 at reset
-        self.t[mask] = 0
-        if self._rows is None or mask.all():
+        index = np.flatnonzero(mask)
+        if not len(index):
+            return
+        h, v, leader, rows = self._next_initial_states(index)
+        if options:
+            drawn = []
+            for x in zip(h, v, leader):  # a loop, not a comprehension: the warning's stacklevel counts frames
+                drawn.append(self._apply_options(options, *x))
+            h, v, leader = (np.stack(x) for x in zip(*drawn))
+            rows = None
+        self.h[index], self.v[index], self.leader[index] = h, v, leader
+        self.u[index] = 0.0  # SPEC §6: the applied acceleration is 0 at reset
+        self.t[index] = 0
+        self._v0 = self._v0.copy()
+        self._v0[index] = leader[:, 0]
+        if self._rows is None or len(index) == self.n_platoons:
             self._rows = None
-        else:  # recompute the features of the reset platoons only (new array: the old may be referenced)
-            rows = self._rows.copy()
-            rows[mask] = core.vehicle_features(self.h[mask], self.v[mask], self.u[mask],
-                                               core.predecessor_speeds(self.v[mask], self.leader[mask, 0]), p)
-            self._rows = rows
+        else:  # the features of the reset platoons only (new array: the old may be referenced)
+            if rows is None:
+                rows = core.vehicle_features(h, v, np.zeros_like(h), core.predecessor_speeds(v, leader[:, 0]), p)
+            self._rows = self._rows.copy()
+            self._rows[index] = rows
+
+    def _next_initial_states(self, index: np.ndarray):
+        """The next scenario draw of the platoons in ``index``: ``(h, v, leader, rows)``.
+
+        Each platoon's generator is used in the same order as one draw per reset, but the draws
+        and their features are made ahead, for every platoon at once: a VecEnv resetting one or
+        two platoons a step then copies rows instead of running ~30 numpy calls on 16 numbers.
+        A new set of generators (``seed``) discards what was drawn ahead.
+        """
+        if self._ahead is None or self._ahead[0] is not self.rngs:
+            ready = np.zeros(self.n_platoons, dtype=bool)
+            self._ahead = (self.rngs, ready, np.empty((self.n_platoons, self.n_vehicles)),
+                           np.empty((self.n_platoons, self.n_vehicles)), np.empty_like(self.leader),
+                           np.empty((self.n_platoons, self.n_vehicles, core.N_FEATURES)))
+        rngs, ready, h, v, leader, rows = self._ahead
+        if not ready[index].all():  # draw for every platoon that has nothing drawn ahead
+            todo = np.flatnonzero(~ready)
+            h[todo], v[todo], leader[todo] = core.sample_initial_states(
+                self.scenario, self.n_vehicles, [rngs[k] for k in todo], self.preset)
+            rows[todo] = core.vehicle_features(h[todo], v[todo], np.zeros((len(todo), self.n_vehicles)),
+                                               core.predecessor_speeds(v[todo], leader[todo, 0]), self.preset)
+            ready[todo] = True
+        ready[index] = False
+        return h[index], v[index], leader[index], rows[index]
 
     def _apply_options(self, options: dict[str, Any], h, v, leader):
         allowed = {"headways": self.n_vehicles, "velocities": self.n_vehicles, "leader_velocities": len(leader)}
@@ -157,6 +191,9 @@ class PlatoonBatch(Stage):
         return out["headways"], out["velocities"], out["leader_velocities"]
 
     def leader_speed(self, offset: int = 0) -> np.ndarray:
+        """``(P,)``: every leader's speed ``offset`` steps from now (the current one is kept, not looked up)."""
+        if offset == 0:
+            return self._v0
         return self.leader[self._platoons, self.t + offset]
 
     def predecessor_speeds(self) -> np.ndarray:
@@ -166,10 +203,10 @@ class PlatoonBatch(Stage):
     def step(self, actions: np.ndarray) -> StepResult:
         p = self.preset
         command = actions[..., 0]
-        self.h, self.v, self.u, v_pred_next = core.platoon_step(
-            self.h, self.v, self.leader_speed(), self.leader_speed(1), command, p
-        )
+        v0_next = self.leader_speed(1)
+        self.h, self.v, self.u, v_pred_next = core.platoon_step(self.h, self.v, self._v0, v0_next, command, p)
         self.t = self.t + 1
+        self._v0 = v0_next
         rewards, collision = core.platoon_rewards(self.h, self.v, self.u, p, self.shaping, self.t)
         self._rows = core.vehicle_features(self.h, self.v, self.u, v_pred_next, p)
         truncated = (self.t >= p.horizon) & ~collision
@@ -332,6 +369,71 @@ class OVMFilterStage(Stage):
         return result
 
 
+class TokenAssembler:
+    """:func:`~sb3_cacc.envs.core.assemble_tokens` for a fixed ``(P, N, W)``, as one gather.
+
+    The rows (cast to float32, the presence flag already in place) go into a scratch table
+    whose last row is the zero token; every observation is then one ``np.take`` of table rows
+    by a precomputed index (token ``j`` of vehicle ``i`` is row ``i + offset_j``, or the zero
+    row beyond either end of the platoon). The same numbers as ``assemble_tokens``, in a
+    fraction of its calls.
+    """
+
+    def __init__(self, n_platoons: int, n_vehicles: int, width: int, comm_range: int) -> None:
+        m = n_platoons * n_vehicles
+        self.n_platoons, self.n_vehicles, self.width = n_platoons, n_vehicles, width
+        self._table = np.zeros((2 * m + 1, width + 1), dtype=np.float32)  # own rows, published rows, zero
+        self._table[: 2 * m, core.PRESENCE_INDEX] = 1.0
+        self._views()
+        offsets = core.neighbour_offsets(comm_range)
+        i = np.arange(n_vehicles)[:, None] + offsets[None, :]  # (N, tokens): the neighbour's vehicle index
+        inside = (i >= 0) & (i < n_vehicles)
+        rows = np.arange(n_platoons)[:, None, None] * n_vehicles + np.where(inside, i, 0)[None]
+        published = np.broadcast_to(offsets != 0, rows.shape)
+        zero = np.broadcast_to(~inside, rows.shape)
+        # One index when the own and published rows are one array (no delays), one when they differ.
+        self._index_same = np.where(zero, 2 * m, rows).reshape(n_platoons, -1)
+        self._index_split = np.where(zero, 2 * m, rows + m * published).reshape(n_platoons, -1)
+
+    def _views(self) -> None:
+        m, shape = self.n_platoons * self.n_vehicles, (self.n_platoons, self.n_vehicles, self.width + 1)
+        self._own, self._pub = self._table[:m].reshape(shape), self._table[m : 2 * m].reshape(shape)
+
+    def __getstate__(self) -> dict[str, Any]:  # views do not survive pickling: rebuilt on load
+        return {k: v for k, v in self.__dict__.items() if k not in ("_own", "_pub")}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._views()
+
+    def _fill(self, dst: np.ndarray, rows: np.ndarray, platoons: np.ndarray | None = None) -> None:
+        """Copy ``rows`` into the table around the presence column (of ``platoons`` only, if given)."""
+        if platoons is not None:
+            dst[platoons, :, : core.N_FEATURES] = rows[platoons, :, : core.N_FEATURES]
+            if self.width > core.N_FEATURES:
+                dst[platoons, :, core.N_FEATURES + 1 :] = rows[platoons, :, core.N_FEATURES :]
+            return
+        dst[..., : core.N_FEATURES] = rows[..., : core.N_FEATURES]
+        if self.width > core.N_FEATURES:
+            dst[..., core.N_FEATURES + 1 :] = rows[..., core.N_FEATURES :]
+
+    def __call__(self, own: np.ndarray, published: np.ndarray, platoons: np.ndarray | None = None) -> np.ndarray:
+        """``(P', N, tokens * (W + 1))`` float32 tokens of the platoons selected (all by default)."""
+        same = published is own
+        index = self._index_same if same else self._index_split
+        if platoons is None:
+            self._fill(self._own, own)
+            if not same:
+                self._fill(self._pub, published)
+        else:  # only the selected platoons' rows: their tokens read no other platoon
+            platoons = np.flatnonzero(platoons) if np.asarray(platoons).dtype == np.bool_ else platoons
+            index = index[platoons]
+            self._fill(self._own, own, platoons)
+            if not same:
+                self._fill(self._pub, published, platoons)
+        return np.take(self._table, index, axis=0).reshape(len(index), self.n_vehicles, -1)
+
+
 class Pipeline:
     """The outermost stage plus token assembly: what the env views call (SPEC §6)."""
 
@@ -344,6 +446,7 @@ class Pipeline:
         self.obs_dim = self.n_tokens * self.token_dim
         self.action_dim = len(top.action_low)
         self._all = np.ones(self.n_platoons, dtype=bool)
+        self._tokens = TokenAssembler(self.n_platoons, self.n_vehicles, self.token_dim - 1, comm_range)
 
     @property
     def token_columns(self) -> tuple[str, ...]:
@@ -355,11 +458,7 @@ class Pipeline:
 
     def observations(self, platoons: np.ndarray | None = None) -> np.ndarray:
         """``(P, N, obs_dim)`` float32 observations of every agent (of the ``platoons`` mask/index only, if given)."""
-        own, published = self.top.own_rows(), self.top.published_rows()
-        if platoons is not None:
-            own, published = own[platoons], published[platoons]
-        tokens = core.assemble_tokens(own, published, self.comm_range, np.float32)
-        return tokens.reshape(own.shape[0], self.n_vehicles, self.obs_dim)
+        return self._tokens(self.top.own_rows(), self.top.published_rows(), platoons)
 
     def global_state(self) -> np.ndarray:
         """``(P, N * W)``: every vehicle's own row, for centralized critics."""

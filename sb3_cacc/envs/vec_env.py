@@ -47,6 +47,46 @@ class WholeEnvAttributes:
         return [None for _ in range(self.num_envs)]
 
 
+class _PooledInfo(dict):
+    """An empty per-step info dict that notes when somebody writes into it (see ``_InfoPool``)."""
+
+    __slots__ = ("_dirty",)
+
+    def __init__(self, dirty: list[bool]) -> None:
+        super().__init__()
+        self._dirty = dirty
+
+    def __setitem__(self, key, value) -> None:
+        self._dirty[0] = True
+        super().__setitem__(key, value)
+
+    def update(self, *args, **kwargs) -> None:
+        self._dirty[0] = True
+        super().update(*args, **kwargs)
+
+    def setdefault(self, key, default=None):
+        self._dirty[0] = True
+        return super().setdefault(key, default)
+
+    def __ior__(self, other):
+        self._dirty[0] = True
+        return super().__ior__(other)
+
+    def __reduce__(self):  # pickles (and deep-copies) as the plain dict it is
+        return dict, (dict(self),)
+
+
+class _InfoPool:
+    """``n`` empty info dicts shared by the steps until one is written into."""
+
+    def __init__(self, n: int) -> None:
+        self.dirty = [False]
+        self.dicts = tuple(_PooledInfo(self.dirty) for _ in range(n))
+
+    def __reduce__(self):  # a fresh pool on load (the dicts pickle as plain dicts)
+        return _InfoPool, (len(self.dicts),)
+
+
 class CACCVecEnv(WholeEnvAttributes, VecEnv):
     """``n_platoons`` CACC platoons with the delays and filter of ``config`` (SPEC §2-8).
 
@@ -74,6 +114,7 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
         self._returns = np.zeros(self.num_envs)
         self._lengths = np.zeros(self.n_platoons, dtype=np.int64)
         self.last_info: dict[str, np.ndarray] = {}
+        self._blank = _InfoPool(self.num_envs)
 
     # -- seeding and reset --------------------------------------------------------------
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
@@ -120,7 +161,7 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
         self._lengths += 1
         done = result.terminated | result.truncated
         obs = pipe.observations().reshape(self.num_envs, -1)
-        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        infos = self._blank_infos()
         if done.any():
             self._finish_episodes(done, result.truncated, obs, infos)
             pipe.reset(done)
@@ -128,19 +169,32 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
             obs.reshape(self.n_platoons, n, -1)[done] = pipe.observations(done)
         return obs, rewards.astype(np.float32), np.repeat(done, n), infos
 
+    def _blank_infos(self) -> list[dict[str, Any]]:
+        """A new list of the slots' empty info dicts (SB3 wants one dict per slot).
+
+        Building 2,048 fresh dicts every step costs more than the physics, so the empty dicts
+        are pooled and handed out again; one that a consumer writes into marks the pool, and
+        the next step builds a fresh one.
+        """
+        if self._blank.dirty[0]:
+            self._blank = _InfoPool(self.num_envs)
+        return list(self._blank.dicts)
+
     def _finish_episodes(self, done, truncated, obs, infos) -> None:
         n = self.n_agents
-        final = obs.reshape(self.n_platoons, n, -1)[done]  # one copy for all finished platoons
-        for j, p in enumerate(np.flatnonzero(done)):
-            length, trunc = int(self._lengths[p]), bool(truncated[p])
-            for i, slot in enumerate(range(p * n, (p + 1) * n)):
-                infos[slot] = {
-                    "terminal_observation": final[j, i],
-                    "TimeLimit.truncated": trunc,
-                    "episode": {"r": float(self._returns[slot]), "l": length},
-                }
-            self._returns[p * n : (p + 1) * n] = 0.0
-            self._lengths[p] = 0
+        finished = np.flatnonzero(done)
+        # One copy for all finished platoons; each slot's terminal observation is a row of it.
+        final = list(obs.reshape(self.n_platoons, n, -1)[finished].reshape(len(finished) * n, -1))
+        returns = self._returns.reshape(self.n_platoons, n)[finished].ravel().tolist()
+        lengths, truncs = self._lengths[finished].tolist(), truncated[finished].tolist()
+        k = 0
+        for p, length, trunc in zip(finished.tolist(), lengths, truncs):
+            for slot in range(p * n, (p + 1) * n):
+                infos[slot] = {"terminal_observation": final[k], "TimeLimit.truncated": trunc,
+                               "episode": {"r": returns[k], "l": length}}
+                k += 1
+        self._returns.reshape(self.n_platoons, n)[finished] = 0.0
+        self._lengths[finished] = 0
 
     # -- the rest of the VecEnv interface -------------------------------------------------
     def close(self) -> None:
