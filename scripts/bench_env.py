@@ -11,6 +11,11 @@ VecEnv at 256 platoons with delay 0.5 s and the OVM filter >= 30x.
 Fixed seeds; the best of ``--repeats`` timings is reported for every row. The yardstick is
 timed at the start and again at the end and its best is used, so a busy machine during one
 yardstick timing cannot inflate the ratios.
+
+``--clock cpu`` (the default) times with this process's CPU time (``time.process_time``), the
+yardstick included: on a machine shared with other jobs (this project's 2 cores run training
+beside the benchmarks), wall time counts the moments the scheduler gives the core to someone
+else, and those fall on the rows unevenly. ``--clock wall`` uses ``time.perf_counter``.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import types
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +35,16 @@ import loop_env  # noqa: E402
 from sb3_cacc.envs import make_vec_env, parallel_env  # noqa: E402
 
 N_VEHICLES = 8
+clock = time.process_time
+"""The timer of every row (``--clock``)."""
+
+
+def use_clock(name: str) -> None:
+    """Time every row, the yardstick included, with ``name``: ``cpu`` or ``wall``."""
+    global clock
+    clock = time.process_time if name == "cpu" else time.perf_counter
+    # loop_env.py is a verbatim copy of the workplace yardstick: give it the same clock without editing it.
+    loop_env.time = types.SimpleNamespace(perf_counter=clock)
 
 
 def yardstick(repeats: int) -> float:
@@ -44,9 +60,9 @@ def pz_steps_per_second(steps: int, repeats: int) -> float:
         env.reset(seed=r)
         elapsed = 0.0
         for _ in range(steps):
-            t0 = time.perf_counter()
+            t0 = clock()
             _, _, term, trunc, _ = env.step(actions)
-            elapsed += time.perf_counter() - t0
+            elapsed += clock() - t0
             if term["cav_0"] or trunc["cav_0"]:
                 env.reset()
         best = max(best, steps / elapsed)
@@ -63,10 +79,10 @@ def vec_steps_per_second(n_platoons: int, steps: int, repeats: int, **kwargs) ->
         env.step(action)
     best = 0.0
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         for _ in range(steps):
             env.step(action)
-        best = max(best, steps * n_platoons / (time.perf_counter() - t0))
+        best = max(best, steps * n_platoons / (clock() - t0))
     return best
 
 
@@ -74,7 +90,10 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=2000, help="env steps per timing")
     parser.add_argument("--repeats", type=int, default=3, help="timings per row (best is kept)")
+    parser.add_argument("--clock", choices=("cpu", "wall"), default="cpu",
+                        help="cpu: this process's CPU time (robust on a shared machine, default); wall: perf_counter")
     args = parser.parse_args(argv)
+    use_clock(args.clock)
     first = yardstick(args.repeats)
     plain = dict(preset="chu2020", scenario="catchup", delay=0.0)
     rows: list[tuple[str, float, float | None]] = [
@@ -93,7 +112,8 @@ def main(argv: list[str] | None = None) -> None:
                                       ovm_filter=True), 30.0))
     base = max(first, yardstick(args.repeats))
     rows[0] = (rows[0][0], base, None)
-    print(f"N = {N_VEHICLES} vehicles per platoon; numpy {np.__version__}; best of {args.repeats}\n")
+    print(f"N = {N_VEHICLES} vehicles per platoon; numpy {np.__version__}; best of {args.repeats}; "
+          f"{args.clock} clock\n")
     print("| setting | platoon-steps/s | × yardstick | required |")
     print("|---|---:|---:|---:|")
     failed = []

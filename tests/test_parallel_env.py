@@ -274,3 +274,14 @@ def test_constant_action_helper_covers_all_agents():
     env = parallel_env(preset="chu2020", n_vehicles=2)
     trace = rollout(env, constant_actions(env, 0.1), 5, seed=0)
     assert len(trace) == 6
+
+
+@pytest.mark.parametrize("kwargs", [dict(preset="chu2020", delay=0.0), dict(preset="liu2024", ovm_filter=True)])
+def test_reset_infos_carry_the_initial_state(kwargs):
+    """reset() infos: each agent's initial headway, velocity and acceleration (0), to draw from t = 0."""
+    env = parallel_env(scenario="slowdown", n_vehicles=3, **kwargs)
+    _, infos = env.reset(seed=4, options={"headways": [21.0, 22.0, 23.0]})
+    base = env.unwrapped.pipeline.base
+    assert [infos[a]["headway"] for a in env.agents] == [21.0, 22.0, 23.0]
+    assert [infos[a]["velocity"] for a in env.agents] == base.v[0].tolist()
+    assert all(infos[a]["acceleration"] == 0.0 for a in env.agents)

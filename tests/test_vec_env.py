@@ -157,3 +157,19 @@ def test_sb3_wrappers_run():
 def test_bad_n_platoons(bad):
     with pytest.raises(ValueError, match="n_platoons"):
         make_vec_env(n_platoons=bad, preset="liu2024")
+
+
+def test_reset_infos_carry_the_initial_state_also_after_an_auto_reset():
+    """SB3's reset_infos: every slot's initial headway/velocity/acceleration, as parallel_env's reset infos."""
+    kwargs = dict(preset="liu2024", scenario="slowdown", n_vehicles=3, horizon=8, delay=0.2)
+    vec = make_vec_env(n_platoons=2, seed=7, **kwargs)
+    vec.reset()
+    for p in range(2):
+        _, pz_infos = parallel_env(**kwargs).reset(seed=7 + p)
+        assert vec.reset_infos[p * 3 : p * 3 + 3] == [pz_infos[f"cav_{i}"] for i in range(3)]
+    first = list(vec.reset_infos)
+    for _ in range(8):  # the horizon: both platoons reset and draw their next episode
+        vec.step(np.zeros((6, 1)))
+    assert vec.reset_infos != first
+    np.testing.assert_array_equal([i["velocity"] for i in vec.reset_infos], vec.pipeline.base.v.reshape(-1))
+    assert all(i["acceleration"] == 0.0 for i in vec.reset_infos)

@@ -61,7 +61,10 @@ class PipelineParallelMixin:
         self.pipeline.reset(options=options)
         env.agents = list(env.possible_agents)
         obs = self.pipeline.observations()[0]
-        return dict(zip(env.agents, obs)), {a: {} for a in env.agents}
+        base = self.pipeline.base
+        infos = {a: {"headway": h, "velocity": v, "acceleration": u}  # the initial state, to draw from t = 0
+                 for a, h, v, u in zip(env.agents, base.h[0].tolist(), base.v[0].tolist(), base.u[0].tolist())}
+        return dict(zip(env.agents, obs)), infos
 
     def step(self, actions: dict[str, Any]):
         env = self.unwrapped

@@ -95,7 +95,8 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
     ``velocity``, ``acceleration``, ``command``, ``reward`` (float64) and, with the filter,
     ``filter_ovm``) and ``(P,)``
     (``collision``). Per-step ``infos`` dicts stay empty except at episode ends, so the hot
-    path builds no per-vehicle Python objects.
+    path builds no per-vehicle Python objects. ``reset_infos[slot]`` (SB3's attribute) holds the
+    agent's initial ``headway``, ``velocity`` and ``acceleration`` of its current episode.
     """
 
     def __init__(self, config: PlatoonConfig, n_platoons: int = 16) -> None:
@@ -143,7 +144,20 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
         self._reset_seeds()
         self._returns[:] = 0.0
         self._lengths[:] = 0
+        self._set_reset_infos(np.arange(self.n_platoons))
         return self.pipeline.observations().reshape(self.num_envs, -1)
+
+    def _set_reset_infos(self, platoons: np.ndarray) -> None:
+        """``reset_infos[slot]``: the agent's initial ``headway``, ``velocity`` and ``acceleration`` (0).
+
+        Set by ``reset()`` for every slot and by an auto-reset for its platoon's slots, as SB3's
+        ``DummyVecEnv`` does, so a trajectory can be drawn from t = 0.
+        """
+        base, n = self.pipeline.base, self.n_agents
+        h, v, u = base.h[platoons].tolist(), base.v[platoons].tolist(), base.u[platoons].tolist()
+        for p, hp, vp, up in zip(platoons.tolist(), h, v, u):
+            for i in range(n):
+                self.reset_infos[p * n + i] = {"headway": hp[i], "velocity": vp[i], "acceleration": up[i]}
 
     # -- stepping -----------------------------------------------------------------------
     def step_async(self, actions: np.ndarray) -> None:
@@ -165,6 +179,7 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
         if done.any():
             self._finish_episodes(done, result.truncated, obs, infos)
             pipe.reset(done)
+            self._set_reset_infos(np.flatnonzero(done))
             # Only the platoons that reset get new observations.
             obs.reshape(self.n_platoons, n, -1)[done] = pipe.observations(done)
         return obs, rewards.astype(np.float32), np.repeat(done, n), infos
