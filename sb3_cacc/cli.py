@@ -2,7 +2,8 @@
 
 ``main(argv) -> int`` is the entry point (console script ``sb3_cacc``). Exit codes: 0 success,
 1 a failed run (training diverged, an I/O error), 2 bad input (one line on stderr, no
-traceback), 130 interrupted by Ctrl-C (after saving the model and a checkpoint).
+traceback), 130 interrupted by Ctrl-C and 143 by SIGTERM (``train``: after saving the model
+and a checkpoint).
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import shlex
+import signal
 import sys
 from pathlib import Path
 from typing import Any, Sequence
@@ -91,8 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "metadata.json, model.zip,\ncheckpoints/, tb/, eval_log.csv, train_log.csv, "
                                    "final_eval.json, curves.png).\n\nConfig precedence: the algo's shipped "
                                    "YAML < --config FILE < the shortcut flags < --set.\n"
-                                   "Ctrl-C saves model.zip and a checkpoint and exits with 130; "
-                                   "--resume DIR continues from the last checkpoint.")
+                                   "Ctrl-C (exit 130) or SIGTERM (exit 143) saves model.zip and a checkpoint; "
+                                   "--resume DIR continues\nfrom the last checkpoint (a finished run: nothing "
+                                   "to do, no file changes).")
     t.add_argument("--algo", choices=ALGOS, default=None,
                    help="damarl = MATD3 + attention + delay-aware obs + OVM filter; maddpg; td3 = plain SB3 TD3 "
                         "(default: damarl)")
@@ -120,7 +123,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="progress bar with live reward and collision rate (default: on when stderr is a terminal)")
     t.add_argument("--plot", action=argparse.BooleanOptionalAction, default=True,
                    help="write curves.png (Fig. 3) into the run folder at the end (default: on)")
-    t.add_argument("--threads", type=int, metavar="N", help="torch CPU threads (default: torch's choice)")
+    t.add_argument("--threads", type=int, metavar="N",
+                   help="torch CPU threads of this process (default: 1, so that several runs or tuning workers "
+                        "side by side do not oversubscribe the cores; torch's own default uses every core "
+                        "in every process)")
     t.add_argument("--show-config", action="store_true",
                    help="print the resolved config (every key --set accepts) and exit (default: off)")
     t.add_argument("-v", "--verbose", action="count", default=0, help="print SB3's training tables (default: off)")
@@ -211,12 +217,10 @@ def _default_out(cfg: Any) -> Path:
 
 def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
     from .run_config import config_to_yaml, load_train_config
-    from .training import prepare_run_dir, read_run_config, train
+    from .training import finished_steps, prepare_run_dir, read_run_config, train
+    from .utils import set_torch_threads
 
-    if args.threads:
-        import torch
-
-        torch.set_num_threads(args.threads)
+    set_torch_threads(args.threads)
     overrides: dict[str, Any] = {}
     for name, key in _TRAIN_SHORTCUTS.items():
         value = getattr(args, name)
@@ -244,6 +248,13 @@ def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
         return 0
     if not args.resume and not args.force:
         prepare_run_dir(out, cfg)  # refuse a folder holding another run before saying anything
+    if args.resume:
+        done = finished_steps(out, cfg.timesteps)
+        if done is not None:
+            print(f"{out} already finished at {done} platoon steps (of {cfg.timesteps}); nothing to do, no file "
+                  f"changed. To train further: {PROG} train --resume {shlex.quote(str(out))} --timesteps N",
+                  file=sys.stderr)
+            return 0
     progress = sys.stderr.isatty() if args.progress is None else args.progress
     command = shlex.join([PROG, *argv])
     print(f"{'resuming' if args.resume else 'training'} {cfg.algo} for {cfg.timesteps} platoon steps "
@@ -251,13 +262,15 @@ def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
     try:
         model = train(cfg, out, progress_bar=progress, verbose=args.verbose, resume=bool(args.resume),
                       force=args.force, command=command)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
+        signum = getattr(exc, "signum", signal.SIGINT)
+        why = "interrupted" if signum == signal.SIGINT else f"stopped by {signal.Signals(signum).name}"
         if (out / "checkpoints" / "latest.json").is_file():
-            print(f"\n{PROG}: interrupted; model saved to {out / 'model.zip'}; continue with: "
+            print(f"\n{PROG}: {why}; model saved to {out / 'model.zip'}; continue with: "
                   f"{PROG} train --resume {shlex.quote(str(out))}", file=sys.stderr)
         else:
-            print(f"\n{PROG}: interrupted before training started; nothing saved", file=sys.stderr)
-        return 130
+            print(f"\n{PROG}: {why} before training started; nothing saved", file=sys.stderr)
+        return 128 + signum
     from .callbacks import platoon_steps
 
     if args.plot:

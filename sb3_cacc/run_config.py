@@ -235,6 +235,8 @@ class TrainConfig:
     """Seed of the evaluation episodes (episode e uses eval_seed + e; disjoint from training)."""
     checkpoint_freq: int = 100_000
     """Save a checkpoint (model + replay buffer) every this many platoon steps (0 = only at the end)."""
+    checkpoint_keep: int = 3
+    """Model checkpoints kept in ``checkpoints/`` (the newest; 0 = keep all). The replay buffer is kept for the latest only."""
     final_eval_episodes: int = 50
     """Episodes of the final evaluation written to ``final_eval.json`` (0 = skip)."""
 
@@ -257,7 +259,7 @@ class TrainConfig:
         for name in ("timesteps", "n_platoons"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("eval_freq", "eval_episodes", "checkpoint_freq", "final_eval_episodes"):
+        for name in ("eval_freq", "eval_episodes", "checkpoint_freq", "checkpoint_keep", "final_eval_episodes"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.eval_freq and not self.eval_episodes:

@@ -10,8 +10,9 @@
                           package, python, torch, SB3, numpy versions, start / end times
       model.zip           the final model (or the model at the interruption), with sb3_cacc metadata
       best_model.zip      the model of the best periodic evaluation
-      checkpoints/        model_<steps>_steps.zip (every checkpoint), replay_buffer_<steps>_steps.pkl (the latest) and
-                          latest.json (the checkpoint --resume continues from); all atomic writes
+      checkpoints/        model_<steps>_steps.zip (the last ``checkpoint_keep``), replay_buffer_<steps>_steps.pkl
+                          (the latest; filled rows only, gzip) and latest.json (the checkpoint --resume
+                          continues from); all atomic writes
       tb/                 TensorBoard logs (SB3's scalars and eval/*)
       eval_log.csv        periodic evaluations: timesteps (platoon steps), mean_reward, collisions, ...
       train_log.csv       every finished training episode: timesteps, platoon, reward, length, collision
@@ -43,7 +44,8 @@ from .callbacks import (Checkpointer, EpisodeLog, FiniteGuard, PeriodicEval, Pro
 from .envs import CACCVecEnv, make_vec_env
 from .evaluation import evaluate
 from .run_config import TrainConfig, config_to_yaml, read_yaml
-from .utils import atomic_save_replay_buffer, atomic_write_json, atomic_write_text, atomic_write_with
+from .utils import (atomic_save_replay_buffer, atomic_write_json, atomic_write_text, atomic_write_with,
+                    load_replay_buffer, remove_stale_temporaries)
 
 METADATA_MEMBER = "sb3_cacc.json"
 """Name of the JSON metadata entry inside a model zip."""
@@ -55,6 +57,15 @@ RUN_ENTRIES = ("config.yml", "command.txt", "metadata.json", "model.zip", "best_
 
 class RunFolderError(ValueError):
     """The output folder cannot take this run (holds another run, or no run to resume)."""
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Training stopped by a signal (SIGINT = Ctrl-C, or SIGTERM from a scheduler or ``timeout``),
+    after the model and a checkpoint were saved. ``signum`` is the signal's number."""
+
+    def __init__(self, signum: int = signal.SIGINT) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
 
 
 # -- environment and model ----------------------------------------------------------------
@@ -164,7 +175,7 @@ def load_checkpoint(cfg: TrainConfig, run_dir: Path, env: CACCVecEnv, verbose: i
                                       device=cfg.learner.device)
     buffer = run_dir / "checkpoints" / info["replay_buffer"]
     if buffer.is_file():
-        model.load_replay_buffer(buffer)
+        load_replay_buffer(model, buffer)  # the compact format, or an older full pickle
     model._sb3_cacc_slot_factor = slot_factor(cfg.algo, env)
     return model
 
@@ -276,6 +287,33 @@ class RunFolder:
         for old in self.checkpoints.glob("replay_buffer_*_steps.pkl"):
             if old.name != latest["replay_buffer"]:
                 old.unlink()
+        if cfg.checkpoint_keep:
+            models = sorted(self.checkpoints.glob("model_*_steps.zip"), key=_checkpoint_steps)
+            for old in models[: -cfg.checkpoint_keep]:
+                if old.name != name:
+                    old.unlink()
+
+
+def _checkpoint_steps(path: Path) -> int:
+    """The platoon steps in a checkpoint's name (``model_<steps>_steps.zip``)."""
+    try:
+        return int(path.name.split("_")[1])
+    except (IndexError, ValueError):
+        return -1
+
+
+def finished_steps(run_dir: str | Path, timesteps: int) -> int | None:
+    """The platoon steps of ``run_dir`` if it finished at or beyond ``timesteps``, else ``None``."""
+    run_dir = Path(run_dir)
+    try:
+        meta = json.loads((run_dir / "metadata.json").read_text())
+    except (OSError, ValueError):
+        return None
+    steps = meta.get("num_timesteps")
+    if meta.get("status") == "finished" and isinstance(steps, int) and steps >= timesteps \
+            and (run_dir / "model.zip").is_file():
+        return steps
+    return None
 
 
 # -- training -----------------------------------------------------------------------------
@@ -304,16 +342,35 @@ def evaluate_model(model: Any, cfg: TrainConfig, n_episodes: int, seed: int | No
 
 @contextlib.contextmanager
 def _no_sigint() -> Any:
-    """Let a save finish even if Ctrl-C is pressed again (main thread only)."""
+    """Let a save finish even if Ctrl-C is pressed again or SIGTERM arrives (main thread only)."""
     try:
-        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        old = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
     except ValueError:  # not the main thread
         yield
         return
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, old)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+
+def _raise_interrupted(signum: int, frame: Any) -> None:
+    raise TrainingInterrupted(signum)
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Any:
+    """SIGTERM (what schedulers and ``timeout`` send) stops training as Ctrl-C does (main thread only)."""
+    try:
+        old = signal.signal(signal.SIGTERM, _raise_interrupted)
+    except ValueError:  # not the main thread: SIGTERM keeps its handler
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 def train(cfg: TrainConfig, out_dir: str | Path | None = None, callbacks: list | None = None,
@@ -334,11 +391,21 @@ def train(cfg: TrainConfig, out_dir: str | Path | None = None, callbacks: list |
         counters) up to ``cfg.timesteps``; ``cfg`` must equal the run's config except ``timesteps``.
     :param force: start over in an ``out_dir`` that holds another run.
     :param command: the command line to record in ``command.txt``.
-    :raises KeyboardInterrupt: after saving ``model.zip`` and a checkpoint (status ``interrupted``).
+    :raises KeyboardInterrupt: Ctrl-C, or :class:`TrainingInterrupted` for SIGTERM, after saving
+        ``model.zip`` and a checkpoint (status ``interrupted``).
     :raises TrainingDivergedError: a NaN/inf appeared; the last checkpoint is left as it was.
     :raises RunFolderError: ``out_dir`` holds another run, or there is nothing to resume.
+
+    Resuming a run that already finished at ``cfg.timesteps`` or beyond changes no file and
+    returns its ``model.zip``.
     """
     cfg.validate()
+    with _sigterm_as_interrupt():
+        return _train(cfg, out_dir, callbacks, progress_bar, verbose, resume, force, command)
+
+
+def _train(cfg: TrainConfig, out_dir: str | Path | None, callbacks: list | None, progress_bar: bool, verbose: int,
+           resume: bool, force: bool, command: str | None) -> Any:
     run = None
     if out_dir is not None:
         out_dir = Path(out_dir)
@@ -353,6 +420,15 @@ def train(cfg: TrainConfig, out_dir: str | Path | None = None, callbacks: list |
     elif resume:
         raise ValueError("resume=True needs the run folder (out_dir)")
 
+    if resume and finished_steps(out_dir, cfg.timesteps) is not None:  # nothing to do, nothing written
+        env = make_train_env(cfg)
+        model = algo_class(cfg.algo).load(out_dir / "model.zip", env=env, device=cfg.learner.device)
+        model._sb3_cacc_slot_factor = slot_factor(cfg.algo, env)
+        return model
+    if resume:  # a write killed half-way leaves its temporary file behind
+        for folder in (out_dir, out_dir / "checkpoints"):
+            if folder.is_dir():
+                remove_stale_temporaries(folder)
     start_steps = 0
     if resume:
         start_steps = json.loads((out_dir / "checkpoints" / "latest.json").read_text())["num_timesteps"] \
@@ -445,4 +521,5 @@ def _jsonable(value: Any) -> Any:
 
 
 __all__ = ["train", "build_model", "make_train_env", "evaluate_model", "save_model", "model_metadata",
-           "read_run_config", "RunFolderError", "TrainingDivergedError", "METADATA_MEMBER", "platoon_steps"]
+           "read_run_config", "finished_steps", "RunFolderError", "TrainingDivergedError", "TrainingInterrupted",
+           "METADATA_MEMBER", "platoon_steps"]

@@ -7,11 +7,15 @@ Each helper writes to a temporary file in the destination's folder, flushes it t
 from __future__ import annotations
 
 import contextlib
+import gzip
 import json
 import os
+import pickle
 import tempfile
 from pathlib import Path
 from typing import Any, Callable, Iterator
+
+import numpy as np
 
 
 @contextlib.contextmanager
@@ -64,10 +68,85 @@ def atomic_save_model(model: Any, path: str | Path) -> None:
     atomic_write_with(path, lambda tmp: model.save(tmp), suffix=".zip")
 
 
+COMPACT_BUFFER_FORMAT = "sb3_cacc-compact-replay-buffer-1"
+"""Marks a replay buffer saved by :func:`atomic_save_replay_buffer` (filled rows, gzip)."""
+
+
 def atomic_save_replay_buffer(model: Any, path: str | Path) -> None:
-    """``model.save_replay_buffer(path)`` atomically (``path`` should end in ``.pkl``)."""
-    atomic_write_with(path, lambda tmp: model.save_replay_buffer(tmp), suffix=".pkl")
+    """Save ``model.replay_buffer`` to ``path`` atomically: only its filled rows, gzip-compressed.
+
+    SB3's ``save_replay_buffer`` pickles the whole preallocated buffer (173 MB for a 3-vehicle
+    run of 3,000 steps); here every array whose first axis is the buffer's capacity is cut to
+    the rows written so far, and :func:`load_replay_buffer` pads it back.
+    """
+    buffer = model.replay_buffer
+    rows = buffer.buffer_size if buffer.full else buffer.pos
+    state = dict(buffer.__dict__)
+    cut = [k for k, v in state.items() if isinstance(v, np.ndarray) and v.ndim and len(v) == buffer.buffer_size]
+    for key in cut:
+        state[key] = state[key][:rows]  # a view: pickle writes only these rows
+    payload = {"format": COMPACT_BUFFER_FORMAT, "class": type(buffer), "rows": rows, "cut": cut, "state": state}
+
+    def write(tmp: Path) -> None:
+        with gzip.open(tmp, "wb", compresslevel=1) as f:  # level 1: most of the gain, a fraction of the time
+            pickle.dump(payload, f, protocol=pickle.HIGHEST_PROTOCOL)
+
+    atomic_write_with(path, write, suffix=".pkl")
 
 
-__all__ = ["atomic_write_bytes", "atomic_write_text", "atomic_write_json", "atomic_write_with",
-           "atomic_save_model", "atomic_save_replay_buffer"]
+def load_replay_buffer(model: Any, path: str | Path) -> None:
+    """Load a replay buffer into ``model``: the compact format of :func:`atomic_save_replay_buffer`,
+    or an older full pickle of SB3's ``save_replay_buffer`` (our own files only: this unpickles)."""
+    path = Path(path)
+    with open(path, "rb") as f:
+        compressed = f.read(2) == b"\x1f\x8b"
+    if not compressed:
+        model.load_replay_buffer(path)
+        return
+    with gzip.open(path, "rb") as f:
+        payload = pickle.load(f)
+    if not isinstance(payload, dict) or payload.get("format") != COMPACT_BUFFER_FORMAT:
+        raise ValueError(f"{path} is not a replay buffer saved by sb3_cacc")
+    state, rows = payload["state"], payload["rows"]
+    buffer = payload["class"].__new__(payload["class"])
+    for key in payload["cut"]:
+        part = state[key]
+        full = np.zeros((state["buffer_size"],) + part.shape[1:], dtype=part.dtype)
+        full[:rows] = part
+        state[key] = full
+    buffer.__dict__.update(state)
+    buffer.device = model.device
+    model.replay_buffer = buffer
+
+
+def remove_stale_temporaries(folder: str | Path) -> list[Path]:
+    """Delete the temporary files a killed atomic write left in ``folder`` (``.NAME.*.tmp*``).
+
+    Returns what was removed. Call it only when no other process writes into ``folder``
+    (e.g. when resuming a run).
+    """
+    removed = []
+    for tmp in Path(folder).glob(".*.tmp*"):
+        if tmp.is_file() and ".tmp" in tmp.name:
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+                removed.append(tmp)
+    return removed
+
+
+def set_torch_threads(threads: int | None = None) -> None:
+    """torch's CPU threads for this process: ``threads``, or 1 by default (``train``, ``tune``).
+
+    torch's own default is one thread per core in every process; two runs on two cores then
+    fight over them (the quick-start ``train`` took 314 s instead of 17 s beside another run).
+    """
+    if threads is not None and threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {threads}")
+    import torch
+
+    torch.set_num_threads(threads or 1)
+
+
+__all__ = ["set_torch_threads", "atomic_write_bytes", "atomic_write_text", "atomic_write_json", "atomic_write_with",
+           "atomic_save_model", "atomic_save_replay_buffer", "load_replay_buffer", "remove_stale_temporaries",
+           "COMPACT_BUFFER_FORMAT"]

@@ -47,6 +47,9 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
                             f"${STORAGE_ENV}, else OUT/study.journal")
     study.add_argument("--seed", type=int, help="sampler seed (trial k uses seed + k) and training seed (default 0)")
     study.add_argument("--out", metavar="DIR", help="best config and report folder (default runs/tune/STUDY)")
+    study.add_argument("--threads", type=int, metavar="N",
+                       help="torch CPU threads of this worker (default 1: several workers side by side do not "
+                            "oversubscribe the cores)")
     study.add_argument("--multi-objective", action="store_true", default=None,
                        help="Pareto front of collisions, tracking reward and RMS acceleration (default: off, "
                             "single objective R̄ with collisions as a constraint)")
@@ -108,6 +111,9 @@ def _report(args: argparse.Namespace, explicit: dict[str, Any]) -> int:
 
 def run_tune(args: argparse.Namespace) -> int:
     """Handle ``sb3_cacc tune``; returns the exit status (2 with one ``sb3_cacc: error:`` line on bad input)."""
+    from ..utils import set_torch_threads
+
+    set_torch_threads(getattr(args, "threads", None))
     optuna_logging(args.verbose)
     explicit: dict[str, Any] = {}
     try:

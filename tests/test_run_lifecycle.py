@@ -1,0 +1,129 @@
+"""A run folder's life: SIGTERM stops a run as Ctrl-C does, checkpoints stay small and few,
+resuming a finished run changes nothing, a killed write's temporary file goes on resume.
+Tiny runs (2-3 vehicles, 50-step episodes, ``net_arch=[16]``, a few hundred platoon steps)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from sb3_cacc.cli import main
+from sb3_cacc.run_config import load_train_config
+from sb3_cacc.training import train
+
+TINY = ["--n-vehicles", "2", "--n-platoons", "2", "--set", "learner.net_arch=[16]", "learner.learning_starts=100",
+        "learner.batch_size=32", "env.horizon=50", "eval_freq=0", "checkpoint_freq=100", "final_eval_episodes=0"]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def snapshot(folder: Path) -> dict[str, tuple[int, str]]:
+    """Every file under ``folder``: modification time and content hash."""
+    return {str(p.relative_to(folder)): (p.stat().st_mtime_ns, hashlib.sha256(p.read_bytes()).hexdigest())
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("runs") / "td3_run"
+    assert main(["train", "--algo", "td3", "--timesteps", "300", *TINY, "--set", "checkpoint_keep=2",
+                 "--out", str(out), "--no-plot"]) == 0
+    return out
+
+
+def test_sigterm_saves_and_marks_the_run_interrupted(tmp_path: Path) -> None:
+    """What a scheduler or `timeout` sends: saved like Ctrl-C, exit 143, a resume hint, no traceback."""
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "sb3_cacc.cli", "train", "--algo", "td3", "--timesteps", "1000000", *TINY,
+           "--out", str(out)]
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True)
+    started = out / "train_log.csv"  # opened when learn() starts
+    deadline = time.monotonic() + 90
+    while not started.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert started.exists(), proc.communicate(timeout=30)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert "Traceback" not in err and "SIGTERM" in err and "--resume" in err
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["status"] == "interrupted" and meta["num_timesteps"] > 0
+    assert (out / "model.zip").is_file() and (out / "checkpoints" / "latest.json").is_file()
+
+
+def test_resuming_a_finished_run_changes_no_file(finished_run: Path, capsys) -> None:
+    before = snapshot(finished_run)
+    assert main(["train", "--resume", str(finished_run)]) == 0
+    assert "already finished at 300 platoon steps" in capsys.readouterr().err
+    from sb3_cacc.training import read_run_config
+
+    model = train(read_run_config(finished_run), finished_run, resume=True)  # the Python API too
+    assert model.num_timesteps == 300 * 2  # SB3's TD3 counts agent slots
+    assert snapshot(finished_run) == before
+
+
+def test_checkpoints_keep_the_last_k_models(finished_run: Path) -> None:
+    models = sorted(p.name for p in (finished_run / "checkpoints").glob("model_*_steps.zip"))
+    assert models == ["model_200_steps.zip", "model_300_steps.zip"]  # checkpoint_keep=2 of 100, 200, 300
+    assert [p.name for p in (finished_run / "checkpoints").glob("replay_buffer_*")] == ["replay_buffer_300_steps.pkl"]
+
+
+def test_resume_removes_a_killed_writes_temporaries(finished_run: Path, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    shutil.copytree(finished_run, run)
+    stale = [run / ".model.zip.k2j3h4.tmp.zip", run / "checkpoints" / ".replay_buffer_400_steps.pkl.x1.tmp.pkl"]
+    for path in stale:
+        path.write_bytes(b"half a file")
+    assert main(["train", "--resume", str(run), "--timesteps", "400"]) == 0
+    assert not any(p.exists() for p in stale)
+    assert json.loads((run / "metadata.json").read_text())["num_timesteps"] == 400
+
+
+def test_replay_checkpoint_holds_only_the_filled_rows(tmp_path: Path) -> None:
+    """The default buffer preallocates 1M rows; its checkpoint after 300 steps stays small, and
+    loads back equal; an old full pickle (SB3's save_replay_buffer) still loads."""
+    from sb3_cacc.training import build_model, make_train_env
+    from sb3_cacc.utils import atomic_save_replay_buffer, load_replay_buffer
+
+    cfg = load_train_config("damarl", overrides={
+        "env.n_vehicles": 3, "env.horizon": 50, "n_platoons": 2, "timesteps": 300, "learner.net_arch": [16],
+        "learner.learning_starts": 300, "eval_freq": 0, "final_eval_episodes": 0})
+    model = train(cfg)  # no run folder; learning_starts = timesteps: collection only
+    buffer = model.replay_buffer
+    assert buffer.buffer_size >= 100_000 and buffer.pos == 150
+    path = tmp_path / "buffer.pkl"
+    atomic_save_replay_buffer(model, path)
+    assert path.stat().st_size < 1_000_000, path.stat().st_size
+    fresh = build_model(cfg, make_train_env(cfg))
+    load_replay_buffer(fresh, path)
+    for key in ("observations", "next_observations", "actions", "rewards", "dones"):
+        np.testing.assert_array_equal(getattr(fresh.replay_buffer, key), getattr(buffer, key))
+    assert fresh.replay_buffer.pos == buffer.pos and not fresh.replay_buffer.full
+
+    small = load_train_config("damarl", overrides={  # an old-format checkpoint: SB3's full pickle
+        "env.n_vehicles": 3, "env.horizon": 50, "n_platoons": 2, "timesteps": 100, "learner.buffer_size": 500,
+        "learner.learning_starts": 100, "learner.net_arch": [16], "eval_freq": 0, "final_eval_episodes": 0})
+    old = train(small)
+    old.save_replay_buffer(tmp_path / "old.pkl")
+    again = build_model(small, make_train_env(small))
+    load_replay_buffer(again, tmp_path / "old.pkl")
+    np.testing.assert_array_equal(again.replay_buffer.observations, old.replay_buffer.observations)
