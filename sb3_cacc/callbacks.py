@@ -242,6 +242,43 @@ class ProgressBar(_PlatoonCallback):
             self.bar = None
 
 
+class PlatoonProgressBarCallback(_PlatoonCallback):
+    """``model.learn(total, progress_bar=True)``'s bar, counted in platoon steps.
+
+    SB3's ``ProgressBarCallback`` adds ``training_env.num_envs`` (agent slots) per step against a
+    total in the learner's own unit; MATD3 counts platoon steps, so its bar showed ``16,000/2,000``
+    for 8 platoons of 8. This bar counts :func:`platoon_steps` against the total converted to
+    platoon steps, so count and total agree for MATD3, MADDPG and SB3's TD3 (built by
+    :func:`sb3_cacc.training.build_model`) alike. On stderr by default.
+    """
+
+    def __init__(self, file: Any = None) -> None:
+        super().__init__()
+        self.file = file if file is not None else sys.stderr
+        self.bar = None
+        self._shown = 0
+
+    def _on_training_start(self) -> None:
+        from tqdm.auto import tqdm
+
+        factor = int(getattr(self.model, "_sb3_cacc_slot_factor", 1))
+        self._shown = self.steps
+        total = int(self.locals["total_timesteps"]) // factor  # the absolute target, in the model's unit
+        self.bar = tqdm(total=total, initial=self._shown, unit="step", desc="platoon steps", file=self.file,
+                        dynamic_ncols=True)
+
+    def _on_step(self) -> bool:
+        steps = min(self.steps, self.bar.total)
+        self.bar.update(steps - self._shown)
+        self._shown = steps
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.bar is not None:
+            self.bar.refresh()
+            self.bar.close()
+
+
 def read_csv(path: str | Path) -> list[dict[str, str]]:
     """Rows of a CSV log as dicts (empty if the file is missing)."""
     path = Path(path)

@@ -75,6 +75,29 @@ def _flat(items: list[list[str]]) -> list[str]:
     return [x for group in items for x in group]
 
 
+def _quiet_flag(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("-q", "--quiet", action="store_true",
+                        help="no progress bar on stderr (default: a bar of episodes done per policy and setting "
+                             "when stderr is a terminal)")
+
+
+def _progress(args: argparse.Namespace, total: int, desc: str) -> Any:
+    """A tqdm bar of episodes on stderr, or a stand-in that draws nothing (``--quiet``, not a terminal).
+
+    Its ``advance(episodes)`` is what :func:`sb3_cacc.evaluation.evaluate` calls (fractions of an
+    episode add up to ``total``; the rounding of the sum is clamped).
+    """
+    from tqdm.auto import tqdm
+
+    class _Bar(tqdm):
+        def advance(self, episodes: float) -> None:
+            self.update(min(episodes, self.total - self.n))
+
+    return _Bar(total=total, desc=desc, unit="episode", file=sys.stderr, leave=False, dynamic_ncols=True,
+                disable=args.quiet or not sys.stderr.isatty(), bar_format="{desc}: {percentage:3.0f}%|{bar}| "
+                "{n:.1f}/{total} episodes [{elapsed}<{remaining}]")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, formatter_class=_Formatter, description=(
         "DAMARL for CACC platoons: train, evaluate, compare and plot.\n\n"
@@ -146,6 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--plot", metavar="PNG", help="also plot the first episode as in Fig. 4 (default: none)")
     e.add_argument("--trust-pickle", action="store_true",
                    help="load with SB3's full load (unpickles: trusted files only) (default: off)")
+    _quiet_flag(e)
 
     # compare
     c = sub.add_parser("compare", formatter_class=_Formatter, help="several models/controllers, one table",
@@ -169,6 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--markdown", metavar="PATH", help="write the table as markdown (default: none)")
     c.add_argument("--plot", metavar="PNG", help="also plot the results as bars (default: none)")
     c.add_argument("--trust-pickle", action="store_true", help="full SB3 load for the models (default: off)")
+    _quiet_flag(c)
 
     # plot
     p = sub.add_parser("plot", formatter_class=_Formatter, help="figures: episode (Fig. 4), curves (Fig. 3), compare",
@@ -371,8 +396,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     settings = _settings(args, loaded.default_settings(), loaded)
     _make_check_env(loaded, settings)
     kwargs = settings.env_kwargs()
-    metrics = evaluate(loaded.policy, n_episodes=args.episodes, seed=args.seed,
-                       n_platoons=min(args.episodes, 50), **kwargs)
+    with _progress(args, args.episodes, loaded.label) as bar:
+        metrics = evaluate(loaded.policy, n_episodes=args.episodes, seed=args.seed,
+                           n_platoons=min(args.episodes, 50), progress=bar.advance, **kwargs)
     print(format_table([(loaded.label, metrics)], _describe(settings, args.episodes, args.seed)))
     if args.json:
         out = dict(metrics, policy=loaded.label, model=args.model, controller=args.controller,
@@ -430,8 +456,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
                 own = method.default_settings()
                 settings = EnvSettings(**{**vars(setting), **{k: getattr(own, k) for k in STRUCTURAL}})
                 _make_check_env(method, settings)
-                m = evaluate(method.policy, n_episodes=args.episodes, seed=args.seed,
-                             n_platoons=min(args.episodes, 50), **settings.env_kwargs())
+                with _progress(args, args.episodes, f"{method.label} ({scenario}, N={n})") as bar:
+                    m = evaluate(method.policy, n_episodes=args.episodes, seed=args.seed,
+                                 n_platoons=min(args.episodes, 50), progress=bar.advance, **settings.env_kwargs())
                 delay = settings.delay if settings.delay is not None else PRESETS[settings.preset].delay
                 results.append({"method": method.label, "scenario": scenario, "n_vehicles": n,
                                 "delay": delay if not isinstance(delay, list) else ",".join(map(str, delay)),

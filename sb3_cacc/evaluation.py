@@ -7,7 +7,7 @@ policies evaluated with the same seed see the same 50 initial conditions.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -22,8 +22,13 @@ def _bind(policy: Any, env: Any) -> None:
         bind(env)
 
 
-def _run_batch(policy, env, deterministic: bool, record: bool = False) -> dict[str, np.ndarray]:
-    """Run each platoon of ``env`` for exactly one episode; per-platoon sums over executed steps."""
+def _run_batch(policy, env, deterministic: bool, record: bool = False,
+               progress: Callable[[float], None] | None = None) -> dict[str, np.ndarray]:
+    """Run each platoon of ``env`` for exactly one episode; per-platoon sums over executed steps.
+
+    ``progress(episodes)`` gets the episodes done since its last call: a running platoon counts
+    ``1 / T`` per step, a platoon that collided the rest of its episode at once.
+    """
     p, n, horizon = env.n_platoons, env.n_agents, env.config.preset.horizon
     collision_value = n * env.config.preset.collision_penalty
     active = np.ones(p, dtype=bool)
@@ -60,7 +65,10 @@ def _run_batch(policy, env, deterministic: bool, record: bool = False) -> dict[s
         last_unsettled[a & unsettled] = t
         collided = a & info["collision"]
         collision_step[collided] = t
-        active = active & ~dones.reshape(p, n)[:, 0]
+        still = active & ~dones.reshape(p, n)[:, 0]
+        if progress is not None:  # this step of every running platoon, the rest of each finished one
+            progress((a.sum() + ((horizon - t - 1) * (a & ~still)).sum()) / horizon)
+        active = still
         if not active.any():
             break
     # SPEC §10: every step after a collision counts -N G / C, as if the platoon were frozen.
@@ -76,7 +84,8 @@ def _run_batch(policy, env, deterministic: bool, record: bool = False) -> dict[s
 
 
 def evaluate(policy: Any, n_episodes: int = 50, seed: int = 0, deterministic: bool = True,
-             n_platoons: int = 50, **env_kwargs: Any) -> dict[str, Any]:
+             n_platoons: int = 50, progress: Callable[[float], None] | None = None,
+             **env_kwargs: Any) -> dict[str, Any]:
     """Evaluate ``policy`` (anything with SB3's ``predict``) on ``n_episodes`` episodes.
 
     ``env_kwargs`` go to :func:`sb3_cacc.envs.make_vec_env` (scenario, n_vehicles, preset, delay,
@@ -92,6 +101,9 @@ def evaluate(policy: Any, n_episodes: int = 50, seed: int = 0, deterministic: bo
     ``settled_episodes``, ``speed_amplification`` (RMS speed error of the last vehicle over that
     of the first; below 1 means disturbances shrink down the platoon), ``episode_rewards``,
     ``collision_steps`` and ``seed``.
+
+    ``progress``, if given, is called with the episodes completed since its last call (fractions
+    of an episode as its steps run; e.g. a tqdm bar's ``update``); the calls add up to ``n_episodes``.
     """
     if isinstance(n_episodes, bool) or not isinstance(n_episodes, (int, np.integer)) or n_episodes < 1:
         raise ValueError(f"n_episodes must be an integer >= 1, got {n_episodes!r}")
@@ -102,7 +114,7 @@ def evaluate(policy: Any, n_episodes: int = 50, seed: int = 0, deterministic: bo
         size = min(n_platoons, n_episodes - done)
         env = make_vec_env(n_platoons=size, seed=seed + done, **env_kwargs)
         _bind(policy, env)
-        batches.append(_run_batch(policy, env, deterministic))
+        batches.append(_run_batch(policy, env, deterministic, progress=progress))
         done += size
     r = {k: np.concatenate([b[k] for b in batches]) for k in batches[0]}
     preset = env.config.preset
