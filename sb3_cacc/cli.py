@@ -361,7 +361,7 @@ def _describe(settings: EnvSettings, episodes: int, seed: int) -> str:
 
 def format_table(rows: list[tuple[str, dict[str, Any]]], caption: str = "") -> str:
     """A markdown table of the paper's metrics, one row per (label, metrics)."""
-    head = "| policy | collisions | avg headway (m) | avg velocity (m/s) | R̄ (mean reward) |"
+    head = "| policy | collisions (episodes) | avg headway (m) | avg velocity (m/s) | R̄ (mean reward, no unit) |"
     lines = ([caption, ""] if caption else []) + [head, "|---|---:|---:|---:|---:|"]
     for label, m in rows:
         lines.append(f"| {label} | {m['collisions']} / {m['episodes']} | {m['avg_headway']:.1f} | "
@@ -500,7 +500,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
 def compare_table(results: list[dict[str, Any]], labels: list[str], scenarios: list[str], sizes: list[int],
                   episodes: int) -> str:
     """Markdown in the layout of the paper's Tables I and II: methods as columns; per scenario the
-    rows avg headway / velocity and collisions (per N when several), then R̄ for N = a / b / c."""
+    rows avg headway (m) / velocity (m/s) and collisions (episodes with one, per N when several),
+    then R̄ (the paper's mean episode reward, dimensionless) for N = a / b / c."""
     value = {(r["method"], r["scenario"], r["n_vehicles"]): r for r in results}
     lines = ["| | " + " | ".join(labels) + " |", "|---|" + "---:|" * len(labels)]
     for scenario in scenarios:
@@ -509,11 +510,12 @@ def compare_table(results: list[dict[str, Any]], labels: list[str], scenarios: l
             at = f" (N = {n})" if len(sizes) > 1 else ""
             cells = [f"{value[(m, scenario, n)]['avg_headway']:.1f} / {value[(m, scenario, n)]['avg_velocity']:.1f}"
                      for m in labels]
-            lines.append(f"| {name}{at} avg headway / velocity | " + " | ".join(cells) + " |")
+            lines.append(f"| {name}{at} avg headway (m) / velocity (m/s) | " + " | ".join(cells) + " |")
             cells = [str(value[(m, scenario, n)]["collisions"]) for m in labels]
             lines.append(f"| {name}{at} collisions (of {episodes}) | " + " | ".join(cells) + " |")
         cells = [" / ".join(f"{value[(m, scenario, n)]['mean_reward']:.1f}" for n in sizes) for m in labels]
-        lines.append(f"| {name} R̄, N = {' / '.join(map(str, sizes))} | " + " | ".join(cells) + " |")
+        lines.append(f"| {name} R̄ (mean episode reward, no unit), N = {' / '.join(map(str, sizes))} | "
+                     + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

@@ -2,7 +2,7 @@
 
 - :func:`plot_episode`: headway and velocity of each vehicle over one episode (the paper's Fig. 4);
 - :func:`plot_curves`: learning curves of a run folder (Fig. 3), from ``eval_log.csv`` and
-  ``train_log.csv``;
+  ``train_log.csv``, every drawn element named in the legend;
 - :func:`plot_compare`: the ``compare`` results (CSV) as bars of R̄ and collisions per setting.
 
 Every function writes the file atomically and returns its path.
@@ -44,26 +44,35 @@ def plot_episode(trace: dict[str, Any], path: str | Path, title: str = "") -> Pa
 
     ``trace`` is :func:`sb3_cacc.evaluation.record_episode`'s output.
     """
+    return _save(episode_figure(trace, title), path)
+
+
+def episode_figure(trace: dict[str, Any], title: str = "") -> Any:
+    """The figure of :func:`plot_episode` (a matplotlib ``Figure``), not yet written."""
     fig, axes = _figure(2, size=(7.5, 6.0))
     t, h, v = np.asarray(trace["time"]), np.asarray(trace["headway"]), np.asarray(trace["velocity"])
     ax_h, ax_v = axes[0, 0], axes[1, 0]
     for i in range(h.shape[1]):
         ax_h.plot(t, h[:, i], lw=1.2, label=f"CAV {i + 1}")
         ax_v.plot(t, v[:, i], lw=1.2, label=f"CAV {i + 1}")
+    handles = list(ax_h.get_lines())
     if "leader" in trace and len(trace["leader"]):
-        ax_v.plot(t, np.asarray(trace["leader"]).reshape(len(t), -1)[:, 0], "k--", lw=1.0, label="leader")
+        handles += ax_v.plot(t, np.asarray(trace["leader"]).reshape(len(t), -1)[:, 0], "k--", lw=1.0,
+                             label="leader")
     step = trace.get("collision_step")
     if step is not None:
         for ax in (ax_h, ax_v):
-            ax.axvline(t[min(step, len(t) - 1)], color="red", ls=":", lw=1.0, label="collision")
+            line = ax.axvline(t[min(step, len(t) - 1)], color="red", ls=":", lw=1.0, label="collision")
+        handles.append(line)
     ax_h.set_ylabel("headway (m)")
     ax_v.set_ylabel("velocity (m/s)")
     ax_v.set_xlabel("time (s)")
     ax_h.set_title(title or "Headway and velocity of each vehicle")
     for ax in (ax_h, ax_v):
         ax.grid(alpha=0.3)
-    ax_h.legend(fontsize=7, ncol=min(5, h.shape[1] + 1), loc="upper right")
-    return _save(fig, path)
+    # One legend for both panels: the vehicles' colours, the leader's line (velocity panel), a collision.
+    ax_h.legend(handles=handles, fontsize=7, ncol=min(5, len(handles)), loc="upper right")
+    return fig
 
 
 def _read_rows(path: Path) -> list[dict[str, str]]:
@@ -73,18 +82,34 @@ def _read_rows(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def _smooth(y: np.ndarray, window: int) -> np.ndarray:
-    if len(y) < 2 or window <= 1:
-        return y
-    window = min(window, len(y))
-    kernel = np.ones(window) / window
-    head = np.array([y[: i + 1].mean() for i in range(window - 1)])
-    return np.concatenate([head, np.convolve(y, kernel, mode="valid")])
+def _running_mean(y: np.ndarray, window: int) -> np.ndarray:
+    """Mean of the last ``window`` values at every index (fewer at the start)."""
+    c = np.concatenate([[0.0], np.cumsum(y)])
+    i = np.arange(1, len(y) + 1)
+    lo = np.maximum(i - window, 0)
+    return (c[i] - c[lo]) / (i - lo)
+
+
+def _per_step(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One point per distinct ``x`` (its last value): episodes that end at the same platoon step
+    (every platoon of a short run) would otherwise draw a vertical segment."""
+    keep = np.r_[x[1:] != x[:-1], True]
+    return x[keep], y[keep]
 
 
 def plot_curves(run_dir: str | Path, path: str | Path, window: int = 20) -> Path:
-    """Fig. 3: average reward over training (evaluations with ±std band, training episodes
-    smoothed over ``window``) and the collision rate, against platoon steps."""
+    """Fig. 3: average reward over training and the collision rate, against platoon steps.
+
+    Drawn: every finished training episode (dots), their running mean over the last ``window``
+    episodes (only once at least ``window`` episodes ended at 3 or more distinct steps: fewer
+    would draw a mean of fewer episodes than the label says, or a vertical segment), and the
+    periodic evaluations (deterministic policy) with ±1 standard deviation over their episodes.
+    """
+    return _save(curves_figure(run_dir, window), path)
+
+
+def curves_figure(run_dir: str | Path, window: int = 20) -> Any:
+    """The figure of :func:`plot_curves` (a matplotlib ``Figure``), not yet written."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise FileNotFoundError(f"run folder not found: {run_dir}")
@@ -94,30 +119,45 @@ def plot_curves(run_dir: str | Path, path: str | Path, window: int = 20) -> Path
                          "episode finished yet)")
     fig, axes = _figure(2, size=(7.5, 6.0))
     ax_r, ax_c = axes[0, 0], axes[1, 0]
+    notes = []
     if episodes:
         x = np.array([float(r["timesteps"]) for r in episodes])
         r = np.array([float(r["reward"]) for r in episodes])
         c = np.array([float(r["collision"]) for r in episodes])
-        ax_r.plot(x, r, ".", color="tab:blue", alpha=0.25, ms=3)
-        ax_r.plot(x, _smooth(r, window), color="tab:blue", lw=1.5, label=f"training episodes (mean of {window})")
-        ax_c.plot(x, _smooth(c, window), color="tab:blue", lw=1.5, label="training episodes")
+        order = np.argsort(x, kind="stable")
+        x, r, c = x[order], r[order], c[order]
+        ax_r.plot(x, r, ".", color="tab:blue", alpha=0.35, ms=3, label=f"training episodes ({len(x)})")
+        ax_c.plot(x, c, ".", color="tab:blue", alpha=0.35, ms=3, label="training episodes (0 or 1)")
+        if len(x) >= window and len(np.unique(x)) >= 3:
+            label = f"training, running mean of {window} episodes"
+            ax_r.plot(*_per_step(x, _running_mean(r, window)), color="tab:blue", lw=1.5, label=label)
+            ax_c.plot(*_per_step(x, _running_mean(c, window)), color="tab:blue", lw=1.5, label=label)
+        else:
+            notes.append(f"{len(x)} training episodes: too few for a running mean of {window}")
     if evals:
         x = np.array([float(r["timesteps"]) for r in evals])
         m = np.array([float(r["mean_reward"]) for r in evals])
         s = np.array([float(r["reward_std"]) for r in evals])
         c = np.array([float(r["collision_rate"]) for r in evals])
-        ax_r.plot(x, m, "o-", color="tab:orange", lw=1.5, ms=3, label="evaluation (deterministic)")
-        ax_r.fill_between(x, m - s, m + s, color="tab:orange", alpha=0.2)
-        ax_c.plot(x, c, "o-", color="tab:orange", lw=1.5, ms=3, label="evaluation")
-    ax_r.set_ylabel("average reward R̄")
-    ax_r.set_title(f"Learning curve: {run_dir.name}")
+        n = evals[-1].get("episodes", "")
+        label = f"evaluation, mean of {n} episodes" if n else "evaluation"
+        if len(x) >= 2:
+            ax_r.plot(x, m, "o-", color="tab:orange", lw=1.5, ms=3, label=label)
+            ax_r.fill_between(x, m - s, m + s, color="tab:orange", alpha=0.2, label="evaluation ± 1 std")
+            ax_c.plot(x, c, "o-", color="tab:orange", lw=1.5, ms=3, label=label)
+        else:  # one evaluation: a point with its error bar, no line or band
+            ax_r.errorbar(x, m, yerr=s, fmt="o", color="tab:orange", ms=4, capsize=3, label=f"{label} (± 1 std)")
+            ax_c.plot(x, c, "o", color="tab:orange", ms=4, label=label)
+    ax_r.set_ylabel("average reward R̄ per episode")
+    ax_r.set_title(f"Learning curve: {run_dir.name}" + (f"\n({'; '.join(notes)})" if notes else ""),
+                   fontsize=10)
     ax_c.set_ylabel("collision rate")
     ax_c.set_ylim(-0.05, 1.05)
     ax_c.set_xlabel("platoon steps")
     for ax in (ax_r, ax_c):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    return _save(fig, path)
+    return fig
 
 
 def plot_compare(csv_path: str | Path, path: str | Path) -> Path:
@@ -152,4 +192,4 @@ def plot_compare(csv_path: str | Path, path: str | Path) -> Path:
     return _save(fig, path)
 
 
-__all__ = ["plot_episode", "plot_curves", "plot_compare"]
+__all__ = ["plot_episode", "plot_curves", "plot_compare", "episode_figure", "curves_figure"]
