@@ -19,29 +19,11 @@ PRESENCE_INDEX = N_FEATURES
 """Column of the presence flag in every token, right after the five features."""
 
 
-def _temp(x) -> np.ndarray:
-    """A fresh result as an array we may overwrite in place (a 0-d array for scalar inputs)."""
-    return x if isinstance(x, np.ndarray) else np.asarray(x)
-
-
-def _result(x: np.ndarray):
-    """Undo :func:`_temp` for scalars: 0-d arrays become numpy scalars, as the plain formula gives."""
-    return x if x.ndim else x[()]
-
-
 def ovm_velocity(h: np.ndarray, p: Preset) -> np.ndarray:
     """Optimal velocity ``v°(h)`` (SPEC §3): 0 below h_s, cosine ramp, v_max above h_g."""
     # Clamping h to [h_s, h_g] gives exactly 0 and v_max outside (cos 0 = 1, cos π = -1), fewer ops than np.where.
-    # Each step in place on the one temporary (the same operations as the formula, fewer allocations).
-    x = _temp(np.maximum(h, p.h_s))
-    np.minimum(x, p.h_g, out=x)
-    np.subtract(x, p.h_s, out=x)
-    np.multiply(x, np.pi, out=x)
-    np.divide(x, p.h_g - p.h_s, out=x)
-    np.cos(x, out=x)
-    np.subtract(1.0, x, out=x)
-    np.multiply(x, 0.5 * p.v_max, out=x)
-    return _result(x)
+    h = np.minimum(np.maximum(h, p.h_s), p.h_g)
+    return 0.5 * p.v_max * (1.0 - np.cos(np.pi * (h - p.h_s) / (p.h_g - p.h_s)))
 
 
 def ovm_acceleration(h, v, v_lead, alpha, beta, p: Preset) -> np.ndarray:
@@ -51,16 +33,9 @@ def ovm_acceleration(h, v, v_lead, alpha, beta, p: Preset) -> np.ndarray:
 
 def speed_update(v, command, p: Preset):
     """``v[t+1] = clip(v + clip(c, u_min, u_max) dt, 0, v_max)`` and the applied ``u = Δv / dt`` (SPEC §2)."""
-    # min/max rather than np.clip, in place on temporaries: the same numbers with far less call overhead.
-    c = _temp(np.maximum(command, p.u_min))  # command's shape and dtype, as in the formula
-    np.minimum(c, p.u_max, out=c)
-    np.multiply(c, p.dt, out=c)
-    v_next = _temp(v + c)  # the broadcast shape
-    np.maximum(v_next, 0.0, out=v_next)
-    np.minimum(v_next, p.v_max, out=v_next)
-    u = _temp(np.subtract(v_next, v))
-    np.divide(u, p.dt, out=u)
-    return _result(v_next), _result(u)
+    # min/max rather than np.clip: the same numbers with far less call overhead on small arrays.
+    v_next = np.minimum(np.maximum(v + np.minimum(np.maximum(command, p.u_min), p.u_max) * p.dt, 0.0), p.v_max)
+    return v_next, (v_next - v) / p.dt
 
 
 def gap_update(h, v, v_next, v_lead, v_lead_next, p: Preset):
@@ -95,11 +70,7 @@ def tracking_reward(h, v, u, p: Preset) -> np.ndarray:
 
 def safety_shaping(h, p: Preset) -> np.ndarray:
     """Training-only shaping ``-weight * min(h - h_shaping, 0)²`` (SPEC §4, Chu et al.)."""
-    x = _temp(np.subtract(h, p.shaping_headway))
-    np.minimum(x, 0.0, out=x)
-    np.square(x, out=x)
-    np.multiply(x, -p.shaping_weight, out=x)
-    return _result(x)
+    return -p.shaping_weight * np.minimum(h - p.shaping_headway, 0.0) ** 2
 
 
 def collision_rewards(t, p: Preset) -> np.ndarray:
@@ -147,21 +118,12 @@ def predecessor_speeds(v, v_lead):
 
 def vehicle_features(h, v, u, v_pred, p: Preset) -> np.ndarray:
     """The five features of every vehicle, shape ``(..., N, 5)`` (SPEC §6)."""
-    dv = np.subtract(v_pred, v)
+    dv = v_pred - v
     out = np.empty(np.shape(v) + (N_FEATURES,))
-    tmp = _temp(np.subtract(v, p.v_star))
-    np.divide(tmp, p.v_star, out=out[..., 0])
-    np.divide(dv, 5.0, out=tmp)
-    np.maximum(tmp, -2.0, out=tmp)
-    np.minimum(tmp, 2.0, out=out[..., 1])
-    tmp = _temp(np.subtract(ovm_velocity(h, p), v))
-    np.divide(tmp, 5.0, out=tmp)
-    np.maximum(tmp, -2.0, out=tmp)
-    np.minimum(tmp, 2.0, out=out[..., 2])
-    np.multiply(dv, p.dt, out=tmp)
-    np.add(h, tmp, out=tmp)
-    np.subtract(tmp, p.h_star, out=tmp)
-    np.divide(tmp, p.h_star, out=out[..., 3])
+    np.divide(v - p.v_star, p.v_star, out=out[..., 0])
+    np.minimum(np.maximum(dv / 5.0, -2.0), 2.0, out=out[..., 1])
+    np.minimum(np.maximum((ovm_velocity(h, p) - v) / 5.0, -2.0), 2.0, out=out[..., 2])
+    np.divide(h + dv * p.dt - p.h_star, p.h_star, out=out[..., 3])
     np.divide(u, p.u_max, out=out[..., 4])
     return out
 
@@ -256,7 +218,7 @@ def sample_initial_states(scenario: str, n: int, rngs, p: Preset):
     Returns ``(headways (K, N), velocities (K, N), leaders (K, T+1))``.
     """
     low, high = p.catchup_gap_factor if scenario == "catchup" else p.slowdown_speed_factor
-    # rng.uniform(low, high) is low + (high - low) * rng.random(), bit for bit; random() is 4x cheaper.
+    # rng.uniform(low, high) is low + (high - low) * rng.random(), bit for bit; random() is ~3x cheaper.
     draws = np.array([rng.random() for rng in rngs], dtype=np.float64)
     draws = low + (high - low) * draws
     h = np.full((len(draws), n), p.h_star)
