@@ -3,8 +3,9 @@
 Prints a markdown table of platoon-steps per second (one platoon-step = every vehicle of one
 platoon advancing by ``dt``) for the PettingZoo env and the batched VecEnv, each next to
 ``loop_env.platoon_steps_per_second()`` of ``scripts/loop_env.py`` (a copy of the workplace yardstick ``shared/bench/loop_env.py``) measured in the same
-run, as a ratio. Required (issue 2): PettingZoo env >= 1x, VecEnv at 256 platoons >= 50x,
-VecEnv at 256 platoons with delay 0.5 s and the OVM filter >= 30x.
+run, as a ratio. Required (issue 12): PettingZoo env >= 1x, VecEnv at 256 platoons >= 150x;
+(issue 2) VecEnv at 256 platoons with delay 0.5 s and the OVM filter >= 30x. The PettingZoo env
+in the DAMARL setting (liu2024, delay 0.5 s, OVM filter) is printed for information.
 
     python scripts/bench_env.py [--steps 2000] [--repeats 3]
 
@@ -51,10 +52,11 @@ def yardstick(repeats: int) -> float:
     return max(loop_env.platoon_steps_per_second(n=N_VEHICLES) for _ in range(repeats))
 
 
-def pz_steps_per_second(steps: int, repeats: int) -> float:
-    """One platoon, dict actions, a constant command (the yardstick's work: one env step per call)."""
-    env = parallel_env(scenario="catchup", n_vehicles=N_VEHICLES, preset="chu2020", delay=0.0)
-    actions = {a: np.array([0.5], dtype=np.float32) for a in env.possible_agents}
+def pz_steps_per_second(steps: int, repeats: int, **kwargs) -> float:
+    """One platoon, dict actions, a constant action (the yardstick's work: one env step per call)."""
+    env = parallel_env(scenario="catchup", n_vehicles=N_VEHICLES, **(kwargs or dict(preset="chu2020", delay=0.0)))
+    high = np.asarray(env.action_space("cav_0").high)
+    actions = {a: np.asarray(0.2 * high, dtype=np.float32) for a in env.possible_agents}
     best = 0.0
     for r in range(repeats):
         env.reset(seed=r)
@@ -99,13 +101,15 @@ def main(argv: list[str] | None = None) -> None:
     rows: list[tuple[str, float, float | None]] = [
         ("loop_env yardstick (1 platoon, N=8)", first, None),
         ("parallel_env (1 platoon, dict actions)", pz_steps_per_second(args.steps, args.repeats), 1.0),
+        ("parallel_env, delay=0.5, ovm_filter (DAMARL setting)",
+         pz_steps_per_second(args.steps, args.repeats, preset="liu2024", delay=0.5, ovm_filter=True), None),
     ]
     # Every VecEnv timing spans at least one horizon (600 steps), so episode ends and auto-resets
     # are in it at their real rate.
     for p in (1, 16, 64, 256):
         steps = max(args.steps // max(p // 16, 1), 600)
         rows.append((f"make_vec_env n_platoons={p}", vec_steps_per_second(p, steps, args.repeats, **plain),
-                     50.0 if p == 256 else None))
+                     150.0 if p == 256 else None))
     steps = max(args.steps // 16, 600)
     rows.append(("make_vec_env n_platoons=256, delay=0.5, ovm_filter",
                  vec_steps_per_second(256, steps, args.repeats, preset="liu2024", scenario="catchup", delay=0.5,

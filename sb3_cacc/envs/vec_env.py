@@ -95,8 +95,8 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
     ``velocity``, ``acceleration``, ``command``, ``reward`` (float64) and, with the filter,
     ``filter_ovm``) and ``(P,)``
     (``collision``). Per-step ``infos`` dicts stay empty except at episode ends, so the hot
-    path builds no per-vehicle Python objects. ``reset_infos[slot]`` (SB3's attribute) holds the
-    agent's initial ``headway``, ``velocity`` and ``acceleration`` of its current episode.
+    path builds no per-vehicle Python objects. :attr:`reset_infos` holds each agent's initial
+    ``headway``, ``velocity`` and ``acceleration`` of its current episode.
     """
 
     def __init__(self, config: PlatoonConfig, n_platoons: int = 16) -> None:
@@ -116,6 +116,9 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
         self._lengths = np.zeros(self.n_platoons, dtype=np.int64)
         self.last_info: dict[str, np.ndarray] = {}
         self._blank = _InfoPool(self.num_envs)
+        shape = (self.n_platoons, self.n_agents)
+        self._initial_h, self._initial_v = np.zeros(shape), np.zeros(shape)  # for reset_infos
+        self._reset_infos_stale = np.zeros(self.n_platoons, dtype=bool)
 
     # -- seeding and reset --------------------------------------------------------------
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
@@ -148,16 +151,32 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
         return self.pipeline.observations().reshape(self.num_envs, -1)
 
     def _set_reset_infos(self, platoons: np.ndarray) -> None:
-        """``reset_infos[slot]``: the agent's initial ``headway``, ``velocity`` and ``acceleration`` (0).
+        """Note the initial state of ``platoons`` (just reset) for :attr:`reset_infos`."""
+        base = self.pipeline.base
+        self._initial_h[platoons], self._initial_v[platoons] = base.h[platoons], base.v[platoons]
+        self._reset_infos_stale[platoons] = True
 
-        Set by ``reset()`` for every slot and by an auto-reset for its platoon's slots, as SB3's
-        ``DummyVecEnv`` does, so a trajectory can be drawn from t = 0.
+    @property
+    def reset_infos(self) -> list[dict[str, Any]]:
+        """``reset_infos[slot]`` (SB3's attribute): the agent's initial ``headway``, ``velocity`` and
+        ``acceleration`` (0) of its current episode, as ``parallel_env().reset()``'s infos.
+
+        Set for every slot by ``reset()`` and for a platoon's slots by its auto-reset, as SB3's
+        ``DummyVecEnv`` does, so a trajectory can be drawn from t = 0. The dicts are built when
+        read (the auto-reset only notes the state).
         """
-        base, n = self.pipeline.base, self.n_agents
-        h, v, u = base.h[platoons].tolist(), base.v[platoons].tolist(), base.u[platoons].tolist()
-        for p, hp, vp, up in zip(platoons.tolist(), h, v, u):
-            for i in range(n):
-                self.reset_infos[p * n + i] = {"headway": hp[i], "velocity": vp[i], "acceleration": up[i]}
+        stale = np.flatnonzero(self._reset_infos_stale)
+        if len(stale):
+            n = self.n_agents
+            for p, hp, vp in zip(stale.tolist(), self._initial_h[stale].tolist(), self._initial_v[stale].tolist()):
+                for i in range(n):
+                    self._reset_infos[p * n + i] = {"headway": hp[i], "velocity": vp[i], "acceleration": 0.0}
+            self._reset_infos_stale[:] = False
+        return self._reset_infos
+
+    @reset_infos.setter
+    def reset_infos(self, value: list[dict[str, Any]]) -> None:  # VecEnv.__init__ sets it
+        self._reset_infos = value
 
     # -- stepping -----------------------------------------------------------------------
     def step_async(self, actions: np.ndarray) -> None:
