@@ -40,6 +40,7 @@ from sb3_cacc.loading import load_model
 from sb3_cacc.plotting import _figure, _save, plot_episode
 from sb3_cacc.run_config import load_train_config, read_yaml
 from sb3_cacc.training import train
+from sb3_cacc.utils import set_torch_threads
 
 PAPER_STEPS = 1_000_000
 LABELS = {"damarl": "DAMARL", "maddpg": "MADDPG", "maddpg_ws": "MADDPG (warm start)", "ovm": "OVM (α=β=0.5)",
@@ -79,6 +80,9 @@ def parse_args() -> argparse.Namespace:
                    help="which learners --ship copies (default damarl maddpg)")
     p.add_argument("--readme", type=Path, default=None, metavar="FILE",
                    help="also put the tables between the results markers of FILE, e.g. README.md (default: do not)")
+    p.add_argument("--threads", type=int, default=None, metavar="N",
+                   help="torch CPU threads of this process (default 1: several reproduce processes side by side "
+                        "do not oversubscribe the cores)")
     p.add_argument("--ship", type=Path, default=None, metavar="DIR",
                    help="copy each setting's best model to DIR, e.g. models (default: do not)")
     return p.parse_args()
@@ -248,6 +252,7 @@ def best_runs(rows: list[dict[str, Any]]) -> dict[tuple[str, str, int], dict[str
 
 def main() -> None:
     args = parse_args()
+    set_torch_threads(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
     rows: list[dict[str, Any]] = []
     for scenario in args.scenarios:
