@@ -173,3 +173,20 @@ def test_reset_infos_carry_the_initial_state_also_after_an_auto_reset():
     assert vec.reset_infos != first
     np.testing.assert_array_equal([i["velocity"] for i in vec.reset_infos], vec.pipeline.base.v.reshape(-1))
     assert all(i["acceleration"] == 0.0 for i in vec.reset_infos)
+
+
+@pytest.mark.parametrize("kwargs", [dict(n_vehicles=1), dict(n_vehicles=5, comm_range=2, delay=0.2),
+                                    dict(n_vehicles=4, delay=0.3, sensor_delay=0.1, comm_delay=0.2)])
+def test_token_gather_matches_assemble_tokens(kwargs):
+    """The VecEnv's one-gather tokens are core.assemble_tokens' numbers, for all platoons or a subset."""
+    from sb3_cacc.envs import core
+
+    vec = make_vec_env(n_platoons=3, seed=1, preset="liu2024", **kwargs)
+    vec.reset()
+    for _ in range(4):
+        vec.step(np.full((vec.num_envs, 1), 0.7, np.float32))
+    pipe = vec.pipeline
+    own, pub = pipe.top.own_rows(), pipe.top.published_rows()
+    expected = core.assemble_tokens(own, pub, pipe.comm_range, np.float32).reshape(3, pipe.n_vehicles, -1)
+    np.testing.assert_array_equal(pipe.observations(), expected)
+    np.testing.assert_array_equal(pipe.observations(np.array([False, True, True])), expected[1:])
