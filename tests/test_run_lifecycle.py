@@ -127,3 +127,15 @@ def test_replay_checkpoint_holds_only_the_filled_rows(tmp_path: Path) -> None:
     again = build_model(small, make_train_env(small))
     load_replay_buffer(again, tmp_path / "old.pkl")
     np.testing.assert_array_equal(again.replay_buffer.observations, old.replay_buffer.observations)
+
+
+def test_train_uses_one_torch_thread_unless_told(capsys) -> None:
+    """torch's default (every core in every process) oversubscribes runs side by side."""
+    torch.set_num_threads(2)
+    assert main(["train", "--show-config"]) == 0
+    assert torch.get_num_threads() == 1
+    assert main(["train", "--threads", "2", "--show-config"]) == 0
+    assert torch.get_num_threads() == 2
+    assert main(["train", "--threads", "0", "--show-config"]) == 2
+    assert "--threads must be >= 1" in capsys.readouterr().err
+    torch.set_num_threads(1)
