@@ -71,10 +71,15 @@ def pz_steps_per_second(steps: int, repeats: int, **kwargs) -> float:
     return best
 
 
-def vec_steps_per_second(n_platoons: int, steps: int, repeats: int, **kwargs) -> float:
-    """``n_platoons`` platoons in one VecEnv; each call advances every platoon by one step."""
+def vec_steps_per_second(n_platoons: int, steps: int, repeats: int, action_scale: float = 0.2, **kwargs) -> float:
+    """``n_platoons`` platoons in one VecEnv; each call advances every platoon by one step.
+
+    The action is ``action_scale * high`` for every agent: 0.2 (0.5 m/s² for ``chu2020``) makes
+    catchup platoons collide within ~130 steps, so ~1.9 of 256 platoons reset per step.
+    """
     env = make_vec_env(n_platoons=n_platoons, seed=0, n_vehicles=N_VEHICLES, **kwargs)
-    action = np.broadcast_to(np.asarray(env.action_space.high) * 0.2, (env.num_envs,) + env.action_space.shape)
+    action = np.broadcast_to(np.asarray(env.action_space.high) * action_scale,
+                             (env.num_envs,) + env.action_space.shape)
     action = np.ascontiguousarray(action, dtype=np.float32)
     env.reset()
     for _ in range(10):  # warm-up
@@ -111,6 +116,8 @@ def main(argv: list[str] | None = None) -> None:
         rows.append((f"make_vec_env n_platoons={p}", vec_steps_per_second(p, steps, args.repeats, **plain),
                      150.0 if p == 256 else None))
     steps = max(args.steps // 16, 600)
+    rows.append(("make_vec_env n_platoons=256, command 0 (no collisions: resets at the horizon only)",
+                 vec_steps_per_second(256, steps, args.repeats, action_scale=0.0, **plain), None))
     rows.append(("make_vec_env n_platoons=256, delay=0.5, ovm_filter",
                  vec_steps_per_second(256, steps, args.repeats, preset="liu2024", scenario="catchup", delay=0.5,
                                       ovm_filter=True), 30.0))
