@@ -97,9 +97,9 @@ def platoon_rewards(h, v, u, p: Preset, shaping: bool, t=None):
     r = tracking_reward(h, v, u, p)
     if shaping:
         r = r + safety_shaping(h, p)
-    if collision.any():
-        penalty = collision_rewards(p.horizon if t is None else t, p)
-        r = np.where(collision[..., None], np.asarray(penalty)[..., None], r)
+    if collision.any():  # r is a new array: overwrite the collided platoons' rows in place
+        steps = p.horizon if t is None else np.broadcast_to(t, collision.shape)[collision]
+        r[collision] = np.asarray(collision_rewards(steps, p))[..., None]
     return r, collision
 
 
