@@ -99,6 +99,7 @@ class PlatoonBatch(Stage):
         self.shaping = shaping
         shape = (n_platoons, n_vehicles)
         self.h, self.v, self.u = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+        self.initial_h, self.initial_v = np.zeros(shape), np.zeros(shape)  # of each platoon's current episode
         self.leader = np.full((n_platoons, preset.horizon + 1), preset.v_star)
         self.t = np.zeros(n_platoons, dtype=np.intp)
         self._v0 = self.leader[:, 0].copy()  # leader[p, t[p]], kept up to date by step and reset
@@ -137,6 +138,7 @@ class PlatoonBatch(Stage):
             h, v, leader = (np.stack(x) for x in zip(*drawn))
             rows = None
         self.h[index], self.v[index], self.leader[index] = h, v, leader
+        self.initial_h[index], self.initial_v[index] = h, v  # the views' reset infos
         self.u[index] = 0.0  # SPEC §6: the applied acceleration is 0 at reset
         self.t[index] = 0
         self._v0 = self._v0.copy()

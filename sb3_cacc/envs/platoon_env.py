@@ -62,8 +62,8 @@ class PipelineParallelMixin:
         env.agents = list(env.possible_agents)
         obs = self.pipeline.observations()[0]
         base = self.pipeline.base
-        infos = {a: {"headway": h, "velocity": v, "acceleration": u}  # the initial state, to draw from t = 0
-                 for a, h, v, u in zip(env.agents, base.h[0].tolist(), base.v[0].tolist(), base.u[0].tolist())}
+        infos = {a: {"headway": h, "velocity": v, "acceleration": 0.0}  # the initial state, to draw from t = 0
+                 for a, h, v in zip(env.agents, base.initial_h[0].tolist(), base.initial_v[0].tolist())}
         return dict(zip(env.agents, obs)), infos
 
     def step(self, actions: dict[str, Any]):

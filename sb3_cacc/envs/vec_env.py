@@ -116,9 +116,7 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
         self._lengths = np.zeros(self.n_platoons, dtype=np.int64)
         self.last_info: dict[str, np.ndarray] = {}
         self._blank = _InfoPool(self.num_envs)
-        shape = (self.n_platoons, self.n_agents)
-        self._initial_h, self._initial_v = np.zeros(shape), np.zeros(shape)  # for reset_infos
-        self._reset_infos_stale = np.zeros(self.n_platoons, dtype=bool)
+        self._reset_infos_stale = np.zeros(self.n_platoons, dtype=bool)  # platoons reset since last read
 
     # -- seeding and reset --------------------------------------------------------------
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
@@ -147,14 +145,9 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
         self._reset_seeds()
         self._returns[:] = 0.0
         self._lengths[:] = 0
-        self._set_reset_infos(np.arange(self.n_platoons))
+        self._reset_infos_stale[:] = True
         return self.pipeline.observations().reshape(self.num_envs, -1)
 
-    def _set_reset_infos(self, platoons: np.ndarray) -> None:
-        """Note the initial state of ``platoons`` (just reset) for :attr:`reset_infos`."""
-        base = self.pipeline.base
-        self._initial_h[platoons], self._initial_v[platoons] = base.h[platoons], base.v[platoons]
-        self._reset_infos_stale[platoons] = True
 
     @property
     def reset_infos(self) -> list[dict[str, Any]]:
@@ -167,8 +160,8 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
         """
         stale = np.flatnonzero(self._reset_infos_stale)
         if len(stale):
-            n = self.n_agents
-            for p, hp, vp in zip(stale.tolist(), self._initial_h[stale].tolist(), self._initial_v[stale].tolist()):
+            n, base = self.n_agents, self.pipeline.base
+            for p, hp, vp in zip(stale.tolist(), base.initial_h[stale].tolist(), base.initial_v[stale].tolist()):
                 for i in range(n):
                     self._reset_infos[p * n + i] = {"headway": hp[i], "velocity": vp[i], "acceleration": 0.0}
             self._reset_infos_stale[:] = False
@@ -198,7 +191,7 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
         if done.any():
             self._finish_episodes(done, result.truncated, obs, infos)
             pipe.reset(done)
-            self._set_reset_infos(np.flatnonzero(done))
+            self._reset_infos_stale |= done
             # Only the platoons that reset get new observations.
             obs.reshape(self.n_platoons, n, -1)[done] = pipe.observations(done)
         return obs, rewards.astype(np.float32), np.repeat(done, n), infos
