@@ -2,7 +2,8 @@
 
 ``main(argv) -> int`` is the entry point (console script ``sb3_cacc``). Exit codes: 0 success,
 1 a failed run (training diverged, an I/O error), 2 bad input (one line on stderr, no
-traceback), 130 interrupted by Ctrl-C (after saving the model and a checkpoint).
+traceback), 130 interrupted by Ctrl-C and 143 by SIGTERM (``train``: after saving the model
+and a checkpoint).
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import shlex
+import signal
 import sys
 from pathlib import Path
 from typing import Any, Sequence
@@ -73,6 +75,29 @@ def _flat(items: list[list[str]]) -> list[str]:
     return [x for group in items for x in group]
 
 
+def _quiet_flag(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("-q", "--quiet", action="store_true",
+                        help="no progress bar on stderr (default: a bar of episodes done per policy and setting "
+                             "when stderr is a terminal)")
+
+
+def _progress(args: argparse.Namespace, total: int, desc: str) -> Any:
+    """A tqdm bar of episodes on stderr, or a stand-in that draws nothing (``--quiet``, not a terminal).
+
+    Its ``advance(episodes)`` is what :func:`sb3_cacc.evaluation.evaluate` calls (fractions of an
+    episode add up to ``total``; the rounding of the sum is clamped).
+    """
+    from tqdm.auto import tqdm
+
+    class _Bar(tqdm):
+        def advance(self, episodes: float) -> None:
+            self.update(min(episodes, self.total - self.n))
+
+    return _Bar(total=total, desc=desc, unit="episode", file=sys.stderr, leave=False, dynamic_ncols=True,
+                disable=args.quiet or not sys.stderr.isatty(), bar_format="{desc}: {percentage:3.0f}%|{bar}| "
+                "{n:.1f}/{total} episodes [{elapsed}<{remaining}]")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, formatter_class=_Formatter, description=(
         "DAMARL for CACC platoons: train, evaluate, compare and plot.\n\n"
@@ -91,8 +116,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "metadata.json, model.zip,\ncheckpoints/, tb/, eval_log.csv, train_log.csv, "
                                    "final_eval.json, curves.png).\n\nConfig precedence: the algo's shipped "
                                    "YAML < --config FILE < the shortcut flags < --set.\n"
-                                   "Ctrl-C saves model.zip and a checkpoint and exits with 130; "
-                                   "--resume DIR continues from the last checkpoint.")
+                                   "Ctrl-C (exit 130) or SIGTERM (exit 143) saves model.zip and a checkpoint; "
+                                   "--resume DIR continues\nfrom the last checkpoint (a finished run: nothing "
+                                   "to do, no file changes).")
     t.add_argument("--algo", choices=ALGOS, default=None,
                    help="damarl = MATD3 + attention + delay-aware obs + OVM filter; maddpg; td3 = plain SB3 TD3 "
                         "(default: damarl)")
@@ -120,7 +146,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="progress bar with live reward and collision rate (default: on when stderr is a terminal)")
     t.add_argument("--plot", action=argparse.BooleanOptionalAction, default=True,
                    help="write curves.png (Fig. 3) into the run folder at the end (default: on)")
-    t.add_argument("--threads", type=int, metavar="N", help="torch CPU threads (default: torch's choice)")
+    t.add_argument("--threads", type=int, metavar="N",
+                   help="torch CPU threads of this process (default: 1, so that several runs or tuning workers "
+                        "side by side do not oversubscribe the cores; torch's own default uses every core "
+                        "in every process)")
     t.add_argument("--show-config", action="store_true",
                    help="print the resolved config (every key --set accepts) and exit (default: off)")
     t.add_argument("-v", "--verbose", action="count", default=0, help="print SB3's training tables (default: off)")
@@ -140,6 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--plot", metavar="PNG", help="also plot the first episode as in Fig. 4 (default: none)")
     e.add_argument("--trust-pickle", action="store_true",
                    help="load with SB3's full load (unpickles: trusted files only) (default: off)")
+    _quiet_flag(e)
 
     # compare
     c = sub.add_parser("compare", formatter_class=_Formatter, help="several models/controllers, one table",
@@ -163,6 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--markdown", metavar="PATH", help="write the table as markdown (default: none)")
     c.add_argument("--plot", metavar="PNG", help="also plot the results as bars (default: none)")
     c.add_argument("--trust-pickle", action="store_true", help="full SB3 load for the models (default: off)")
+    _quiet_flag(c)
 
     # plot
     p = sub.add_parser("plot", formatter_class=_Formatter, help="figures: episode (Fig. 4), curves (Fig. 3), compare",
@@ -211,12 +242,10 @@ def _default_out(cfg: Any) -> Path:
 
 def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
     from .run_config import config_to_yaml, load_train_config
-    from .training import prepare_run_dir, read_run_config, train
+    from .training import finished_steps, prepare_run_dir, read_run_config, train
+    from .utils import set_torch_threads
 
-    if args.threads:
-        import torch
-
-        torch.set_num_threads(args.threads)
+    set_torch_threads(args.threads)
     overrides: dict[str, Any] = {}
     for name, key in _TRAIN_SHORTCUTS.items():
         value = getattr(args, name)
@@ -244,6 +273,13 @@ def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
         return 0
     if not args.resume and not args.force:
         prepare_run_dir(out, cfg)  # refuse a folder holding another run before saying anything
+    if args.resume:
+        done = finished_steps(out, cfg.timesteps)
+        if done is not None:
+            print(f"{out} already finished at {done} platoon steps (of {cfg.timesteps}); nothing to do, no file "
+                  f"changed. To train further: {PROG} train --resume {shlex.quote(str(out))} --timesteps N",
+                  file=sys.stderr)
+            return 0
     progress = sys.stderr.isatty() if args.progress is None else args.progress
     command = shlex.join([PROG, *argv])
     print(f"{'resuming' if args.resume else 'training'} {cfg.algo} for {cfg.timesteps} platoon steps "
@@ -251,13 +287,15 @@ def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
     try:
         model = train(cfg, out, progress_bar=progress, verbose=args.verbose, resume=bool(args.resume),
                       force=args.force, command=command)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
+        signum = getattr(exc, "signum", signal.SIGINT)
+        why = "interrupted" if signum == signal.SIGINT else f"stopped by {signal.Signals(signum).name}"
         if (out / "checkpoints" / "latest.json").is_file():
-            print(f"\n{PROG}: interrupted; model saved to {out / 'model.zip'}; continue with: "
+            print(f"\n{PROG}: {why}; model saved to {out / 'model.zip'}; continue with: "
                   f"{PROG} train --resume {shlex.quote(str(out))}", file=sys.stderr)
         else:
-            print(f"\n{PROG}: interrupted before training started; nothing saved", file=sys.stderr)
-        return 130
+            print(f"\n{PROG}: {why} before training started; nothing saved", file=sys.stderr)
+        return 128 + signum
     from .callbacks import platoon_steps
 
     if args.plot:
@@ -323,7 +361,7 @@ def _describe(settings: EnvSettings, episodes: int, seed: int) -> str:
 
 def format_table(rows: list[tuple[str, dict[str, Any]]], caption: str = "") -> str:
     """A markdown table of the paper's metrics, one row per (label, metrics)."""
-    head = "| policy | collisions | avg headway (m) | avg velocity (m/s) | R̄ (mean reward) |"
+    head = "| policy | collisions (episodes) | avg headway (m) | avg velocity (m/s) | R̄ (mean reward, no unit) |"
     lines = ([caption, ""] if caption else []) + [head, "|---|---:|---:|---:|---:|"]
     for label, m in rows:
         lines.append(f"| {label} | {m['collisions']} / {m['episodes']} | {m['avg_headway']:.1f} | "
@@ -358,8 +396,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     settings = _settings(args, loaded.default_settings(), loaded)
     _make_check_env(loaded, settings)
     kwargs = settings.env_kwargs()
-    metrics = evaluate(loaded.policy, n_episodes=args.episodes, seed=args.seed,
-                       n_platoons=min(args.episodes, 50), **kwargs)
+    with _progress(args, args.episodes, loaded.label) as bar:
+        metrics = evaluate(loaded.policy, n_episodes=args.episodes, seed=args.seed,
+                           n_platoons=min(args.episodes, 50), progress=bar.advance, **kwargs)
     print(format_table([(loaded.label, metrics)], _describe(settings, args.episodes, args.seed)))
     if args.json:
         out = dict(metrics, policy=loaded.label, model=args.model, controller=args.controller,
@@ -417,8 +456,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
                 own = method.default_settings()
                 settings = EnvSettings(**{**vars(setting), **{k: getattr(own, k) for k in STRUCTURAL}})
                 _make_check_env(method, settings)
-                m = evaluate(method.policy, n_episodes=args.episodes, seed=args.seed,
-                             n_platoons=min(args.episodes, 50), **settings.env_kwargs())
+                with _progress(args, args.episodes, f"{method.label} ({scenario}, N={n})") as bar:
+                    m = evaluate(method.policy, n_episodes=args.episodes, seed=args.seed,
+                                 n_platoons=min(args.episodes, 50), progress=bar.advance, **settings.env_kwargs())
                 delay = settings.delay if settings.delay is not None else PRESETS[settings.preset].delay
                 results.append({"method": method.label, "scenario": scenario, "n_vehicles": n,
                                 "delay": delay if not isinstance(delay, list) else ",".join(map(str, delay)),
@@ -460,7 +500,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
 def compare_table(results: list[dict[str, Any]], labels: list[str], scenarios: list[str], sizes: list[int],
                   episodes: int) -> str:
     """Markdown in the layout of the paper's Tables I and II: methods as columns; per scenario the
-    rows avg headway / velocity and collisions (per N when several), then R̄ for N = a / b / c."""
+    rows avg headway (m) / velocity (m/s) and collisions (episodes with one, per N when several),
+    then R̄ (the paper's mean episode reward, dimensionless) for N = a / b / c."""
     value = {(r["method"], r["scenario"], r["n_vehicles"]): r for r in results}
     lines = ["| | " + " | ".join(labels) + " |", "|---|" + "---:|" * len(labels)]
     for scenario in scenarios:
@@ -469,11 +510,12 @@ def compare_table(results: list[dict[str, Any]], labels: list[str], scenarios: l
             at = f" (N = {n})" if len(sizes) > 1 else ""
             cells = [f"{value[(m, scenario, n)]['avg_headway']:.1f} / {value[(m, scenario, n)]['avg_velocity']:.1f}"
                      for m in labels]
-            lines.append(f"| {name}{at} avg headway / velocity | " + " | ".join(cells) + " |")
+            lines.append(f"| {name}{at} avg headway (m) / velocity (m/s) | " + " | ".join(cells) + " |")
             cells = [str(value[(m, scenario, n)]["collisions"]) for m in labels]
             lines.append(f"| {name}{at} collisions (of {episodes}) | " + " | ".join(cells) + " |")
         cells = [" / ".join(f"{value[(m, scenario, n)]['mean_reward']:.1f}" for n in sizes) for m in labels]
-        lines.append(f"| {name} R̄, N = {' / '.join(map(str, sizes))} | " + " | ".join(cells) + " |")
+        lines.append(f"| {name} R̄ (mean episode reward, no unit), N = {' / '.join(map(str, sizes))} | "
+                     + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

@@ -157,3 +157,36 @@ def test_sb3_wrappers_run():
 def test_bad_n_platoons(bad):
     with pytest.raises(ValueError, match="n_platoons"):
         make_vec_env(n_platoons=bad, preset="liu2024")
+
+
+def test_reset_infos_carry_the_initial_state_also_after_an_auto_reset():
+    """SB3's reset_infos: every slot's initial headway/velocity/acceleration, as parallel_env's reset infos."""
+    kwargs = dict(preset="liu2024", scenario="slowdown", n_vehicles=3, horizon=8, delay=0.2)
+    vec = make_vec_env(n_platoons=2, seed=7, **kwargs)
+    vec.reset()
+    for p in range(2):
+        _, pz_infos = parallel_env(**kwargs).reset(seed=7 + p)
+        assert vec.reset_infos[p * 3 : p * 3 + 3] == [pz_infos[f"cav_{i}"] for i in range(3)]
+    first = list(vec.reset_infos)
+    for _ in range(8):  # the horizon: both platoons reset and draw their next episode
+        vec.step(np.zeros((6, 1)))
+    assert vec.reset_infos != first
+    np.testing.assert_array_equal([i["velocity"] for i in vec.reset_infos], vec.pipeline.base.v.reshape(-1))
+    assert all(i["acceleration"] == 0.0 for i in vec.reset_infos)
+
+
+@pytest.mark.parametrize("kwargs", [dict(n_vehicles=1), dict(n_vehicles=5, comm_range=2, delay=0.2),
+                                    dict(n_vehicles=4, delay=0.3, sensor_delay=0.1, comm_delay=0.2)])
+def test_token_gather_matches_assemble_tokens(kwargs):
+    """The VecEnv's one-gather tokens are core.assemble_tokens' numbers, for all platoons or a subset."""
+    from sb3_cacc.envs import core
+
+    vec = make_vec_env(n_platoons=3, seed=1, preset="liu2024", **kwargs)
+    vec.reset()
+    for _ in range(4):
+        vec.step(np.full((vec.num_envs, 1), 0.7, np.float32))
+    pipe = vec.pipeline
+    own, pub = pipe.top.own_rows(), pipe.top.published_rows()
+    expected = core.assemble_tokens(own, pub, pipe.comm_range, np.float32).reshape(3, pipe.n_vehicles, -1)
+    np.testing.assert_array_equal(pipe.observations(), expected)
+    np.testing.assert_array_equal(pipe.observations(np.array([False, True, True])), expected[1:])

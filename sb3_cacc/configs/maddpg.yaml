@@ -12,6 +12,7 @@ eval_episodes: 10
 eval_seed: 1000000
 checkpoint_freq: 100000   # platoon steps between checkpoints (0 = only at the end)
 log_freq: 1000            # platoon steps between TensorBoard / diagnostics.csv rows (0 = off)
+checkpoint_keep: 3        # model checkpoints kept (the newest; 0 = all)
 final_eval_episodes: 50
 env:
   scenario: catchup

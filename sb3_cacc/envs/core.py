@@ -93,14 +93,22 @@ def platoon_rewards(h, v, u, p: Preset, shaping: bool, t=None):
     needed with ``collision_cost_to_go``). A collision (any gap below ``h_min``) gives every
     agent of that platoon :func:`collision_rewards` and no shaping.
     """
-    collision = (h < p.h_min).any(axis=-1)
+    collision = any_last_axis(h < p.h_min)
     r = tracking_reward(h, v, u, p)
     if shaping:
         r = r + safety_shaping(h, p)
-    if collision.any():
-        penalty = collision_rewards(p.horizon if t is None else t, p)
-        r = np.where(collision[..., None], np.asarray(penalty)[..., None], r)
+    if collision.any():  # r is a new array: overwrite the collided platoons' rows in place
+        steps = p.horizon if t is None else np.broadcast_to(t, collision.shape)[collision]
+        r[collision] = np.asarray(collision_rewards(steps, p))[..., None]
     return r, collision
+
+
+def any_last_axis(flags: np.ndarray) -> np.ndarray:
+    """``flags.any(axis=-1)``, faster for the small last axes of platoons (a view as wider integers)."""
+    n = flags.shape[-1]
+    if n in (1, 2, 4, 8) and flags.dtype == np.bool_ and flags.flags.c_contiguous and flags.ndim >= 1:
+        return flags.view(f"u{n}")[..., 0] != 0  # n bools = one n-byte integer, non-zero iff any is set
+    return flags.any(axis=-1)
 
 
 def predecessor_speeds(v, v_lead):
@@ -182,19 +190,41 @@ def ovm_filter(h, v, v_lead, alpha, beta, u_hat, p: Preset):
 
 def leader_profile(scenario: str, v_init: float, p: Preset) -> np.ndarray:
     """Leader speed ``v0[0..T]`` (SPEC §4): constant v* (catchup) or a linear slow-down to v*."""
-    v0 = np.full(p.horizon + 1, p.v_star)
+    return leader_profiles(scenario, np.array([v_init], dtype=np.float64), p)[0]
+
+
+def leader_profiles(scenario: str, v_init: np.ndarray, p: Preset) -> np.ndarray:
+    """:func:`leader_profile` for ``K`` initial speeds at once, shape ``(K, T+1)``."""
+    v0 = np.full((len(v_init), p.horizon + 1), p.v_star)
     if scenario == "slowdown":
         n = min(p.slowdown_steps, p.horizon + 1)
-        v0[:n] = np.linspace(v_init, p.v_star, p.slowdown_steps)[:n]
+        if np.any(v_init == p.v_star):  # linspace takes another branch for a zero step: one row at a time
+            for k, v in enumerate(v_init):
+                v0[k, :n] = np.linspace(v, p.v_star, p.slowdown_steps)[:n]
+        else:  # linspace over an array of starts: the same numbers as one call per start
+            v0[:, :n] = np.linspace(v_init, p.v_star, p.slowdown_steps)[:n].T
     return v0
 
 
 def sample_initial_state(scenario: str, n: int, rng: np.random.Generator, p: Preset):
     """Draw ``(headways (N,), velocities (N,), leader (T+1,))`` for a scenario (SPEC §4)."""
-    h = np.full(n, p.h_star)
+    h, v, leader = sample_initial_states(scenario, n, [rng], p)
+    return h[0], v[0], leader[0]
+
+
+def sample_initial_states(scenario: str, n: int, rngs, p: Preset):
+    """:func:`sample_initial_state` for ``K`` platoons, one draw from each generator of ``rngs``.
+
+    Returns ``(headways (K, N), velocities (K, N), leaders (K, T+1))``.
+    """
+    low, high = p.catchup_gap_factor if scenario == "catchup" else p.slowdown_speed_factor
+    # rng.uniform(low, high) is low + (high - low) * rng.random(), bit for bit; random() is ~3x cheaper.
+    draws = np.array([rng.random() for rng in rngs], dtype=np.float64)
+    draws = low + (high - low) * draws
+    h = np.full((len(draws), n), p.h_star)
     if scenario == "catchup":
-        h[0] = rng.uniform(*p.catchup_gap_factor) * p.h_star
-        v = np.full(n, p.v_star)
-        return h, v, leader_profile(scenario, p.v_star, p)
-    v_init = rng.uniform(*p.slowdown_speed_factor) * p.v_star
-    return h, np.full(n, v_init), leader_profile(scenario, v_init, p)
+        h[:, 0] = draws * p.h_star
+        v_init = np.full(len(draws), p.v_star)
+        return h, np.full((len(draws), n), p.v_star), leader_profiles(scenario, v_init, p)
+    v_init = draws * p.v_star
+    return h, np.repeat(v_init[:, None], n, axis=1), leader_profiles(scenario, v_init, p)

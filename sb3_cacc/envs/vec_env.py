@@ -47,6 +47,46 @@ class WholeEnvAttributes:
         return [None for _ in range(self.num_envs)]
 
 
+class _PooledInfo(dict):
+    """An empty per-step info dict that notes when somebody writes into it (see ``_InfoPool``)."""
+
+    __slots__ = ("_dirty",)
+
+    def __init__(self, dirty: list[bool]) -> None:
+        super().__init__()
+        self._dirty = dirty
+
+    def __setitem__(self, key, value) -> None:
+        self._dirty[0] = True
+        super().__setitem__(key, value)
+
+    def update(self, *args, **kwargs) -> None:
+        self._dirty[0] = True
+        super().update(*args, **kwargs)
+
+    def setdefault(self, key, default=None):
+        self._dirty[0] = True
+        return super().setdefault(key, default)
+
+    def __ior__(self, other):
+        self._dirty[0] = True
+        return super().__ior__(other)
+
+    def __reduce__(self):  # pickles (and deep-copies) as the plain dict it is
+        return dict, (dict(self),)
+
+
+class _InfoPool:
+    """``n`` empty info dicts shared by the steps until one is written into."""
+
+    def __init__(self, n: int) -> None:
+        self.dirty = [False]
+        self.dicts = tuple(_PooledInfo(self.dirty) for _ in range(n))
+
+    def __reduce__(self):  # a fresh pool on load (the dicts pickle as plain dicts)
+        return _InfoPool, (len(self.dicts),)
+
+
 class CACCVecEnv(WholeEnvAttributes, VecEnv):
     """``n_platoons`` CACC platoons with the delays and filter of ``config`` (SPEC §2-8).
 
@@ -55,7 +95,8 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
     ``velocity``, ``acceleration``, ``command``, ``reward`` (float64) and, with the filter,
     ``filter_ovm``) and ``(P,)``
     (``collision``). Per-step ``infos`` dicts stay empty except at episode ends, so the hot
-    path builds no per-vehicle Python objects.
+    path builds no per-vehicle Python objects. :attr:`reset_infos` holds each agent's initial
+    ``headway``, ``velocity`` and ``acceleration`` of its current episode.
     """
 
     def __init__(self, config: PlatoonConfig, n_platoons: int = 16) -> None:
@@ -74,6 +115,8 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
         self._returns = np.zeros(self.num_envs)
         self._lengths = np.zeros(self.n_platoons, dtype=np.int64)
         self.last_info: dict[str, np.ndarray] = {}
+        self._blank = _InfoPool(self.num_envs)
+        self._reset_infos_stale = np.zeros(self.n_platoons, dtype=bool)  # platoons reset since last read
 
     # -- seeding and reset --------------------------------------------------------------
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
@@ -102,7 +145,31 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
         self._reset_seeds()
         self._returns[:] = 0.0
         self._lengths[:] = 0
+        self._reset_infos_stale[:] = True
         return self.pipeline.observations().reshape(self.num_envs, -1)
+
+
+    @property
+    def reset_infos(self) -> list[dict[str, Any]]:
+        """``reset_infos[slot]`` (SB3's attribute): the agent's initial ``headway``, ``velocity`` and
+        ``acceleration`` (0) of its current episode, as ``parallel_env().reset()``'s infos.
+
+        Set for every slot by ``reset()`` and for a platoon's slots by its auto-reset, as SB3's
+        ``DummyVecEnv`` does, so a trajectory can be drawn from t = 0. The dicts are built when
+        read (the auto-reset only notes the state).
+        """
+        stale = np.flatnonzero(self._reset_infos_stale)
+        if len(stale):
+            n, base = self.n_agents, self.pipeline.base
+            for p, hp, vp in zip(stale.tolist(), base.initial_h[stale].tolist(), base.initial_v[stale].tolist()):
+                for i in range(n):
+                    self._reset_infos[p * n + i] = {"headway": hp[i], "velocity": vp[i], "acceleration": 0.0}
+            self._reset_infos_stale[:] = False
+        return self._reset_infos
+
+    @reset_infos.setter
+    def reset_infos(self, value: list[dict[str, Any]]) -> None:  # VecEnv.__init__ sets it
+        self._reset_infos = value
 
     # -- stepping -----------------------------------------------------------------------
     def step_async(self, actions: np.ndarray) -> None:
@@ -120,27 +187,41 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
         self._lengths += 1
         done = result.terminated | result.truncated
         obs = pipe.observations().reshape(self.num_envs, -1)
-        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        infos = self._blank_infos()
         if done.any():
             self._finish_episodes(done, result.truncated, obs, infos)
             pipe.reset(done)
+            self._reset_infos_stale |= done
             # Only the platoons that reset get new observations.
             obs.reshape(self.n_platoons, n, -1)[done] = pipe.observations(done)
         return obs, rewards.astype(np.float32), np.repeat(done, n), infos
 
+    def _blank_infos(self) -> list[dict[str, Any]]:
+        """A new list of the slots' empty info dicts (SB3 wants one dict per slot).
+
+        Building 2,048 fresh dicts every step costs more than the physics, so the empty dicts
+        are pooled and handed out again; one that a consumer writes into marks the pool, and
+        the next step builds a fresh one.
+        """
+        if self._blank.dirty[0]:
+            self._blank = _InfoPool(self.num_envs)
+        return list(self._blank.dicts)
+
     def _finish_episodes(self, done, truncated, obs, infos) -> None:
         n = self.n_agents
-        final = obs.reshape(self.n_platoons, n, -1)[done]  # one copy for all finished platoons
-        for j, p in enumerate(np.flatnonzero(done)):
-            length, trunc = int(self._lengths[p]), bool(truncated[p])
-            for i, slot in enumerate(range(p * n, (p + 1) * n)):
-                infos[slot] = {
-                    "terminal_observation": final[j, i],
-                    "TimeLimit.truncated": trunc,
-                    "episode": {"r": float(self._returns[slot]), "l": length},
-                }
-            self._returns[p * n : (p + 1) * n] = 0.0
-            self._lengths[p] = 0
+        finished = np.flatnonzero(done)
+        # One copy for all finished platoons; each slot's terminal observation is a row of it.
+        final = list(obs.reshape(self.n_platoons, n, -1)[finished].reshape(len(finished) * n, -1))
+        returns = self._returns.reshape(self.n_platoons, n)[finished].ravel().tolist()
+        lengths, truncs = self._lengths[finished].tolist(), truncated[finished].tolist()
+        k = 0
+        for p, length, trunc in zip(finished.tolist(), lengths, truncs):
+            for slot in range(p * n, (p + 1) * n):
+                infos[slot] = {"terminal_observation": final[k], "TimeLimit.truncated": trunc,
+                               "episode": {"r": returns[k], "l": length}}
+                k += 1
+        self._returns.reshape(self.n_platoons, n)[finished] = 0.0
+        self._lengths[finished] = 0
 
     # -- the rest of the VecEnv interface -------------------------------------------------
     def close(self) -> None:

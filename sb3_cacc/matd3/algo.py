@@ -266,6 +266,20 @@ class MATD3(TD3):
         scaled = self.policy.scale_action(np.asarray(action, dtype=np.float32))
         return th.as_tensor(scaled, device=obs.device).reshape(obs.shape[:-1] + (-1,))
 
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        """SB3's, with the progress bar in platoon steps (SB3's own adds agent slots per step)."""
+        if progress_bar:
+            from stable_baselines3.common.callbacks import ConvertCallback
+
+            from ..callbacks import PlatoonProgressBarCallback
+
+            if callback is None or isinstance(callback, list):
+                items = list(callback or [])
+            else:
+                items = [callback if isinstance(callback, BaseCallback) else ConvertCallback(callback)]
+            callback = items + [PlatoonProgressBarCallback()]
+        return super()._init_callback(callback, progress_bar=False)
+
     # -- rollouts ---------------------------------------------------------------------------
     def collect_rollouts(self, env: VecEnv, callback: BaseCallback, train_freq: TrainFreq,
                          replay_buffer: ReplayBuffer, action_noise: ActionNoise | None = None,
