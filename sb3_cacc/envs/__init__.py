@@ -2,7 +2,7 @@
 
 Both factories take the same keywords (see :func:`sb3_cacc.envs.config.resolve_config`):
 ``scenario``, ``n_vehicles``, ``preset``, ``reward_shaping``, ``delay``, ``sensor_delay``,
-``comm_delay``, ``delay_aware``, ``ovm_filter``, ``alpha_range``, ``beta_range``,
+``comm_delay``, ``delay_aware``, ``ovm_filter``, ``gain_action``, ``alpha_range``, ``beta_range``,
 ``comm_range`` and any :class:`Preset` field as an override.
 """
 
@@ -20,7 +20,7 @@ from .vec_env import CACCVecEnv
 
 def wrap_parallel(env: ParallelEnv, config: PlatoonConfig) -> ParallelEnv:
     """Apply the delay and filter wrappers a config asks for, in the canonical order."""
-    from ..wrappers import ActionDelay, ObservationDelay, OVMFilter
+    from ..wrappers import ActionDelay, ObservationDelay, OVMFilter, OVMGainAction
 
     d = config.delays
     if d.max_action > 0:
@@ -29,6 +29,8 @@ def wrap_parallel(env: ParallelEnv, config: PlatoonConfig) -> ParallelEnv:
         env = ObservationDelay(env, steps=(d.sensor, d.comm))
     if config.ovm_filter:
         env = OVMFilter(env, config.alpha_range, config.beta_range)
+    if config.gain_action:
+        env = OVMGainAction(env, config.alpha_range, config.beta_range)
     return env
 
 

@@ -134,6 +134,9 @@ class PlatoonConfig:
     """Put each vehicle's pending commands into its token (SPEC §7)."""
     ovm_filter: bool = False
     """Action ``(α, β, û)`` through the OVM filter (SPEC §8) instead of a bare command."""
+    gain_action: bool = False
+    """Action ``(α, β)``, executed as the OVM command ``u'(α, β)`` (SPEC §3): Chu et al.'s control.
+    Excludes ``ovm_filter``."""
     alpha_range: tuple[float, float] = (0.0, 1.0)
     beta_range: tuple[float, float] = (0.0, 1.0)
     comm_range: int = 1
@@ -193,6 +196,7 @@ def resolve_config(
     comm_delay: DelaySpec = 0.0,
     delay_aware: bool = True,
     ovm_filter: bool = False,
+    gain_action: bool = False,
     alpha_range: Sequence[float] = (0.0, 1.0),
     beta_range: Sequence[float] = (0.0, 1.0),
     comm_range: int = 1,
@@ -225,6 +229,9 @@ def resolve_config(
         raise ValueError(f"n_vehicles must be an integer >= 1, got {n_vehicles!r}")
     if isinstance(comm_range, bool) or not isinstance(comm_range, (int, np.integer)) or comm_range < 0:
         raise ValueError(f"comm_range must be an integer >= 0 (neighbours each side), got {comm_range!r}")
+    if ovm_filter and gain_action:
+        raise ValueError("ovm_filter and gain_action are two different actions ((α, β, û) and (α, β)); "
+                         "choose one")
     n = int(n_vehicles)
     delays = DelayConfig(
         action=delay_steps("delay", base.delay if delay is None else delay, n, base),
@@ -239,6 +246,7 @@ def resolve_config(
         delays=delays,
         delay_aware=bool(delay_aware),
         ovm_filter=bool(ovm_filter),
+        gain_action=bool(gain_action),
         alpha_range=_check_range("alpha_range", alpha_range),
         beta_range=_check_range("beta_range", beta_range),
         comm_range=int(comm_range),

@@ -7,7 +7,8 @@ an action queue, an observation history) and calls :mod:`sb3_cacc.envs.core` for
 - :class:`PlatoonBatch`: the vehicles, scenario resets, dynamics, reward, collision (SPEC §2-6);
 - :class:`ActionDelayStage`: per-vehicle FIFO action queues, pending commands in the token (§7);
 - :class:`ObservationDelayStage`: stale own features (sensor) and neighbour tokens (V2V) (§7);
-- :class:`OVMFilterStage`: action ``(α, β, û)`` → ``u*`` by the OVM filter (§8).
+- :class:`OVMFilterStage`: action ``(α, β, û)`` → ``u*`` by the OVM filter (§8);
+- :class:`OVMGainStage`: action ``(α, β)`` → the OVM command ``u'(α, β)`` (§3, Chu et al.'s control).
 
 :class:`Pipeline` puts the tokens together and is what the views talk to.
 """
@@ -332,6 +333,37 @@ class OVMFilterStage(Stage):
         return result
 
 
+class OVMGainStage(Stage):
+    """Action ``(α, β)`` → the OVM command ``u'(α, β)`` (SPEC §3; Chu et al.'s control, where a
+    policy picks the OVM gains). ``α, β`` are clipped to their ranges; the command is computed on
+    the current (true) state, clipped to ``[u_min, u_max]`` and goes down the stack (into the delay
+    queue, if any), like the filter's ``u*``.
+    """
+
+    def __init__(self, inner: Stage, alpha_range=(0.0, 1.0), beta_range=(0.0, 1.0)) -> None:
+        super().__init__(inner)
+        if len(inner.action_low) != 1:
+            raise ValueError("the OVM gain action needs an environment whose action is one acceleration command")
+        for name, (low, high) in (("alpha_range", alpha_range), ("beta_range", beta_range)):
+            if not low <= high:
+                raise ValueError(f"{name}=({low}, {high}) is not a valid range: need low <= high")
+        self._low = np.array([alpha_range[0], beta_range[0]])
+        self._high = np.array([alpha_range[1], beta_range[1]])
+
+    action_low = property(lambda self: self._low)  # type: ignore[assignment]
+    action_high = property(lambda self: self._high)  # type: ignore[assignment]
+
+    def step(self, actions: np.ndarray) -> StepResult:
+        base = self.base
+        p = base.preset
+        a = np.clip(actions, self._low, self._high)
+        u = core.ovm_acceleration(base.h, base.v, base.predecessor_speeds(), a[..., 0], a[..., 1], p)
+        u = np.minimum(np.maximum(u, p.u_min), p.u_max)
+        result = self.inner.step(u[..., None])
+        result.info["command"] = u
+        return result
+
+
 class Pipeline:
     """The outermost stage plus token assembly: what the env views call (SPEC §6)."""
 
@@ -372,7 +404,7 @@ class Pipeline:
 
 def build_stack(config, n_platoons: int) -> Pipeline:
     """The canonical stack for a :class:`~sb3_cacc.envs.config.PlatoonConfig`:
-    base → action delay → observation delay → OVM filter."""
+    base → action delay → observation delay → OVM filter or OVM gain action."""
     stage: Stage = PlatoonBatch(config.preset, config.scenario, config.n_vehicles, n_platoons, config.reward_shaping)
     d = config.delays
     if d.max_action > 0:
@@ -381,5 +413,7 @@ def build_stack(config, n_platoons: int) -> Pipeline:
         stage = ObservationDelayStage(stage, d.sensor, d.comm)
     if config.ovm_filter:
         stage = OVMFilterStage(stage, config.alpha_range, config.beta_range)
+    if getattr(config, "gain_action", False):
+        stage = OVMGainStage(stage, config.alpha_range, config.beta_range)
     return Pipeline(stage, config.comm_range)
 

@@ -134,7 +134,8 @@ class CACCParallelEnv(PipelineParallelMixin, ParallelEnv):
         if render_mode not in (None, "ansi"):
             raise ValueError(f"render_mode={render_mode!r} is not supported; allowed: None, 'ansi'")
         zero = (0,) * config.n_vehicles
-        self.config = dataclasses.replace(config, delays=DelayConfig(zero, zero, zero), ovm_filter=False)
+        self.config = dataclasses.replace(config, delays=DelayConfig(zero, zero, zero), ovm_filter=False,
+                                          gain_action=False)
         self.render_mode = render_mode
         self.possible_agents = agent_names(config.n_vehicles)
         self.agents: list[str] = []

@@ -2,6 +2,6 @@
 action delay for any single-agent env with a Box action space."""
 
 from .gym_delay import GymActionDelay
-from .platoon import ActionDelay, ObservationDelay, OVMFilter
+from .platoon import ActionDelay, ObservationDelay, OVMFilter, OVMGainAction
 
-__all__ = ["ActionDelay", "ObservationDelay", "OVMFilter", "GymActionDelay"]
+__all__ = ["ActionDelay", "ObservationDelay", "OVMFilter", "OVMGainAction", "GymActionDelay"]

@@ -21,6 +21,7 @@ from ..envs.pipeline import (
     ActionDelayStage,
     ObservationDelayStage,
     OVMFilterStage,
+    OVMGainStage,
     Pipeline,
     Stage,
 )
@@ -101,3 +102,15 @@ class OVMFilter(_StageWrapper):
         alpha_range, beta_range = _check_range("alpha_range", alpha_range), _check_range("beta_range", beta_range)
         stage = OVMFilterStage(inner.top, alpha_range, beta_range)
         super().__init__(env, stage, ovm_filter=True, alpha_range=alpha_range, beta_range=beta_range)
+
+
+class OVMGainAction(_StageWrapper):
+    """Each agent's action becomes the OVM gains ``(α, β)``, executed as ``u'(α, β)`` (SPEC §3;
+    Chu et al.'s control). The command is what enters the delay queue."""
+
+    def __init__(self, env: ParallelEnv, alpha_range: Sequence[float] = (0.0, 1.0),
+                 beta_range: Sequence[float] = (0.0, 1.0)) -> None:
+        inner = self._inner_pipeline(env, "OVMGainAction")
+        alpha_range, beta_range = _check_range("alpha_range", alpha_range), _check_range("beta_range", beta_range)
+        stage = OVMGainStage(inner.top, alpha_range, beta_range)
+        super().__init__(env, stage, gain_action=True, alpha_range=alpha_range, beta_range=beta_range)
