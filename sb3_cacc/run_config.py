@@ -45,11 +45,14 @@ import yaml
 
 from .controllers import CONTROLLERS, make_controller
 from .envs.config import PRESETS, SCENARIOS, Preset, resolve_config
+from .nc.config import NC_ALGOS, A2CConfig
 
-ALGOS: tuple[str, ...] = ("damarl", "maddpg", "td3")
+ALGOS: tuple[str, ...] = ("damarl", "maddpg", "td3") + NC_ALGOS
 """``damarl`` = MATD3 + attention policy + delay-aware observations + OVM filter;
 ``maddpg`` = MADDPG (centralized DDPG critic, MLP actor) on the delayed env without the action
-buffer or the filter; ``td3`` = plain SB3 TD3 with one policy for every agent slot."""
+buffer or the filter; ``td3`` = plain SB3 TD3 with one policy for every agent slot; ``ia2c``,
+``consenet``, ``neurcomm`` = Chu et al.'s networked A2C family (:mod:`sb3_cacc.nc`, settings in
+the ``a2c`` section)."""
 
 NOISE_TYPES: tuple[str, ...] = ("normal", "ornstein-uhlenbeck", "none")
 PRESET_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Preset) if f.name != "name")
@@ -77,6 +80,8 @@ class EnvSettings:
     """Put each vehicle's pending commands into its observation token (SPEC §7)."""
     ovm_filter: bool = False
     """Actions are ``(α, β, û)`` through the OVM filter (SPEC §8)."""
+    gain_action: bool = False
+    """Actions are the OVM gains ``(α, β)``, executed as ``u'(α, β)`` (Chu et al.'s control; not with ovm_filter)."""
     alpha_range: tuple[float, float] = (0.0, 1.0)
     """Range of the OVM gain α the filter's action maps to."""
     beta_range: tuple[float, float] = (0.0, 1.0)
@@ -126,7 +131,7 @@ class EnvSettings:
             scenario=config["scenario"], n_vehicles=int(config["n_vehicles"]), preset=name,
             delay=seconds(delays.get("action")), sensor_delay=seconds(delays.get("sensor")),
             comm_delay=seconds(delays.get("comm")), delay_aware=bool(config.get("delay_aware", True)),
-            ovm_filter=bool(config.get("ovm_filter", False)),
+            ovm_filter=bool(config.get("ovm_filter", False)), gain_action=bool(config.get("gain_action", False)),
             alpha_range=tuple(config.get("alpha_range", (0.0, 1.0))),
             beta_range=tuple(config.get("beta_range", (0.0, 1.0))),
             reward_shaping=config.get("reward_shaping"), comm_range=int(config.get("comm_range", 1)),
@@ -221,6 +226,8 @@ class TrainConfig:
     """The learner's hyperparameters."""
     warm_start: WarmStartConfig = field(default_factory=WarmStartConfig)
     """Optional warm start from a classical controller (off by default)."""
+    a2c: A2CConfig = field(default_factory=A2CConfig)
+    """Hyperparameters of ia2c / consenet / neurcomm (:mod:`sb3_cacc.nc`); the others ignore them."""
     timesteps: int = 1_000_000
     """Training length in platoon steps (paper: 1M)."""
     seed: int = 0
@@ -279,6 +286,8 @@ class TrainConfig:
                 raise ValueError("td3 has one learning rate for actor and critic: set learner.critic_learning_rate=null")
             if not lr.share_parameters:
                 raise ValueError("td3 always shares one policy across agents: learner.share_parameters must be true")
+        if self.algo in NC_ALGOS:
+            self.a2c.validate(self)
         ws = self.warm_start
         if ws.enabled:
             if ws.controller not in CONTROLLERS:
@@ -402,11 +411,12 @@ def parse_assignments(items: list[str] | None, flag: str = "--set") -> dict[str,
 
 def valid_keys() -> list[str]:
     """Every dotted key ``--set`` accepts (``learner.policy_kwargs.<key>`` takes any key)."""
-    keys = [f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("env", "learner", "warm_start")]
+    keys = [f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("env", "learner", "warm_start", "a2c")]
     keys += [f"env.{f.name}" for f in dataclasses.fields(EnvSettings) if f.name != "overrides"]
     keys += [f"env.overrides.{name}" for name in PRESET_FIELDS]
     keys += [f"learner.{f.name}" for f in dataclasses.fields(LearnerConfig)]
     keys += [f"warm_start.{f.name}" for f in dataclasses.fields(WarmStartConfig)]
+    keys += [f"a2c.{f.name}" for f in dataclasses.fields(A2CConfig)]
     return keys
 
 
@@ -444,7 +454,7 @@ def _check_keys(data: dict[str, Any], prefix: str) -> None:
                     if sub not in PRESET_FIELDS:
                         raise ValueError(_unknown_key_message(f"env.overrides.{sub}"))
             continue
-        if dotted in ("env", "learner", "warm_start") and isinstance(value, dict):
+        if dotted in ("env", "learner", "warm_start", "a2c") and isinstance(value, dict):
             _check_keys(value, dotted + ".")
             continue
         if dotted not in valid_keys():
@@ -485,7 +495,7 @@ def _build(cls: type, data: Any, prefix: str) -> Any:
     kwargs = {}
     for key, value in data.items():
         hint = hints[key]
-        if hint in (EnvSettings, LearnerConfig, WarmStartConfig):
+        if hint in (EnvSettings, LearnerConfig, WarmStartConfig, A2CConfig):
             kwargs[key] = _build(hint, value, f"{prefix}{key}.")
         else:
             kwargs[key] = _coerce(value, hint, prefix + key)
