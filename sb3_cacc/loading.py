@@ -22,7 +22,7 @@ from .envs.config import REWARD_FIELDS
 from .run_config import EnvSettings
 
 METADATA_MEMBER = "sb3_cacc.json"
-MODEL_CLASSES = ("MATD3", "MADDPG", "TD3")
+MODEL_CLASSES = ("MATD3", "MADDPG", "TD3", "IA2C", "ConseNet", "NeurComm")
 """The ``algo`` entry of a model's metadata: the class that saved it."""
 
 
@@ -89,6 +89,10 @@ def load_model(path: str | Path, trust_pickle: bool = False) -> LoadedPolicy:
             model = algo_class(algo).load(path, device="cpu")
         elif algo == "TD3":
             model = _safe_load_td3(path, meta)
+        elif algo in ("IA2C", "ConseNet", "NeurComm"):  # sb3_cacc.nc: its own loader never unpickles
+            from .nc.algo import load_model as load_nc
+
+            model = load_nc(path)
         else:
             from .matd3.serialization import safe_load
 

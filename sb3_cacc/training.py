@@ -65,9 +65,12 @@ def make_train_env(cfg: TrainConfig, seed: int | None = None) -> CACCVecEnv:
 
 
 def algo_class(algo: str) -> type:
-    """The learner class of ``algo`` (``damarl``/``maddpg``/``td3``, or a class name as stored in a
-    model's metadata: ``MATD3``/``MADDPG``/``TD3``)."""
+    """The learner class of ``algo`` (``damarl``/``maddpg``/``td3``/``ia2c``/``consenet``/``neurcomm``, or a
+    class name as stored in a model's metadata: ``MATD3``/``MADDPG``/``TD3``/``IA2C``/``ConseNet``/``NeurComm``)."""
     algo = {"MATD3": "damarl", "MADDPG": "maddpg", "TD3": "td3"}.get(algo, algo)
+    nc = _nc_class(algo)
+    if nc is not None:
+        return nc
     if algo == "td3":
         from stable_baselines3 import TD3
 
@@ -77,6 +80,18 @@ def algo_class(algo: str) -> type:
     if algo not in ("damarl", "maddpg"):
         raise ValueError(f"algo={algo!r} is not known; allowed values: damarl, maddpg, td3")
     return sb3_cacc.MATD3 if algo == "damarl" else sb3_cacc.MADDPG
+
+
+def _nc_class(algo: str) -> type | None:
+    """The :mod:`sb3_cacc.nc` learner of ``algo`` (config name or class name), else None."""
+    from .nc.config import NC_ALGOS
+
+    names = {"IA2C": "ia2c", "ConseNet": "consenet", "NeurComm": "neurcomm"}
+    if algo not in NC_ALGOS and algo not in names:
+        return None
+    from .nc.algo import NC_CLASSES
+
+    return NC_CLASSES[{v: k for k, v in names.items()}.get(algo, algo)]
 
 
 def slot_factor(algo: str, env: CACCVecEnv) -> int:
@@ -100,6 +115,12 @@ def _action_noise(cfg: TrainConfig, action_dim: int) -> Any:
 
 def build_model(cfg: TrainConfig, env: CACCVecEnv, verbose: int = 0) -> Any:
     """A fresh learner for ``cfg`` on ``env`` (step counts converted from platoon steps)."""
+    if _nc_class(cfg.algo) is not None:  # the networked A2C family has its own config section
+        from .nc.algo import build_from_config
+
+        model = build_from_config(cfg, env, verbose)
+        model._sb3_cacc_slot_factor = 1
+        return model
     lr = cfg.learner
     factor = slot_factor(cfg.algo, env)
     cls = algo_class(cfg.algo)

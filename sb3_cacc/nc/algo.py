@@ -108,6 +108,8 @@ class NetworkedA2C:
         self.action_type, self.gain_values = action_type, [float(g) for g in gain_values]
         self.share_parameters = self.default_share_parameters if share_parameters is None else bool(share_parameters)
         self.fingerprints, self.log_std_init, self.log_interval = bool(fingerprints), log_std_init, int(log_interval)
+        if device == "auto":
+            device = "cuda" if th.cuda.is_available() else "cpu"
         self.seed, self.device, self.tensorboard_log, self.verbose = seed, th.device(device), tensorboard_log, verbose
         if action_type not in ("discrete", "continuous"):
             raise ValueError(f"action_type={action_type!r} is not known; allowed: discrete, continuous")
@@ -529,6 +531,8 @@ def load_model(path: PathLike, env: Any = None, device: str = "cpu", verbose: in
     from ..matd3.serialization import check_env_spaces, decode_space
 
     meta, files, label = _read(path)
+    if device == "auto":
+        device = "cuda" if th.cuda.is_available() else "cpu"
     cls = NC_CLASSES[meta["algo"]]
     if expected is not None and expected is not NetworkedA2C and not issubclass(cls, expected):
         raise ValueError(f"{label} holds a {meta['algo']} model, not {expected.__name__}")
@@ -555,4 +559,12 @@ def load_model(path: PathLike, env: Any = None, device: str = "cpu", verbose: in
     return model
 
 
-__all__ = ["NetworkedA2C", "IA2C", "ConseNet", "NeurComm", "NC_CLASSES", "load_model"]
+__all__ = ["NetworkedA2C", "IA2C", "ConseNet", "NeurComm", "NC_CLASSES", "load_model", "build_from_config"]
+
+
+def build_from_config(cfg: Any, env: Any, verbose: int = 0) -> NetworkedA2C:
+    """The learner of a :class:`~sb3_cacc.run_config.TrainConfig` whose algo is ia2c/consenet/neurcomm."""
+    a = cfg.a2c
+    cls = NC_CLASSES[{"ia2c": "IA2C", "consenet": "ConseNet", "neurcomm": "NeurComm"}[cfg.algo]]
+    kwargs = {k: getattr(a, k) for k in HYPERPARAMETERS}
+    return cls(env, **kwargs, seed=cfg.seed, device=a.device, verbose=verbose)
