@@ -184,7 +184,7 @@ def test_bad_zip_and_bad_settings_are_refused(tmp_path) -> None:
     model.save(tmp_path / "m.zip")
     with zipfile.ZipFile(tmp_path / "m.zip") as zf, zipfile.ZipFile(tmp_path / "bad.zip", "w") as bad:
         bad.writestr("sb3_cacc.json", zf.read("sb3_cacc.json"))
-        bad.writestr("policy.pth", b"\x80\x04 a pickle, not tensors")
+        bad.writestr("policy.pth", b"not a tensor file")
     with pytest.raises(ValueError, match="not plain tensor data"):
         load_model(tmp_path / "bad.zip")
     with pytest.raises(ValueError, match="env.gain_action"):
