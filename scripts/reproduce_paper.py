@@ -43,9 +43,10 @@ from sb3_cacc.training import train
 
 PAPER_STEPS = 1_000_000
 LABELS = {"damarl": "DAMARL", "maddpg": "MADDPG", "maddpg_ws": "MADDPG (warm start)", "ovm": "OVM (α=β=0.5)",
-          "linear": "linear CACC", "linear_tuned": "linear CACC, tuned", "predictive": "predictive CACC (teacher)"}
+          "linear": "linear CACC", "linear_tuned": "linear CACC, tuned", "predictive": "predictive CACC (teacher)",
+          "consenet": "ConseNet", "neurcomm": "NeurComm", "ia2c": "IA2C"}
 SCRIPTS = Path(__file__).resolve().parent
-# SPEC §10: the paper's DAMARL and MADDPG numbers (τ = 0.5 s).
+# SPEC §10: the paper's numbers (τ = 0.5 s).
 PAPER = {
     ("DAMARL", "catchup"): {"headway": 27.7, "velocity": 15.1, "collisions": 0, "R": {5: -16.0, 8: -36.6, 10: -43.4}},
     ("DAMARL", "slowdown"): {"headway": 21.9, "velocity": 18.8, "collisions": 3, "R": {5: -22.8, 8: -60.3, 10: -48.4}},
@@ -53,6 +54,14 @@ PAPER = {
                             "R": {5: -20.1, 8: -636.2, 10: -414.2}},
     ("MADDPG", "slowdown"): {"headway": 20.7, "velocity": 21.7, "collisions": 50,
                              "R": {5: -39.1, 8: -488.4, 10: -608.5}},
+    ("ConseNet", "catchup"): {"headway": 27.3, "velocity": 15.5, "collisions": 0,
+                              "R": {5: -13.4, 8: -30.9, 10: -390.1}},
+    ("ConseNet", "slowdown"): {"headway": 21.5, "velocity": 19.1, "collisions": 12,
+                               "R": {5: -23.7, 8: -142.7, 10: -132.1}},
+    ("NeurComm", "catchup"): {"headway": 27.2, "velocity": 16.8, "collisions": 50,
+                              "R": {5: -14.8, 8: -667.8, 10: -506.5}},
+    ("NeurComm", "slowdown"): {"headway": 23.8, "velocity": 25.3, "collisions": 50,
+                               "R": {5: -38.7, 8: -750.8, 10: -1149.6}},
 }
 
 
@@ -63,7 +72,8 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--scenarios", nargs="+", default=["catchup", "slowdown"], help="(default catchup slowdown)")
     p.add_argument("--sizes", type=int, nargs="+", default=[5, 8, 10], help="platoon sizes (default 5 8 10)")
     p.add_argument("--algos", nargs="+", default=["damarl", "maddpg"],
-                   help="learners: recipe names in --recipes (default damarl maddpg; also maddpg_ws)")
+                   help="learners: recipe names in --recipes (default damarl maddpg; also maddpg_ws, consenet, "
+                        "neurcomm, ia2c: the package configs when no recipe file)")
     p.add_argument("--set", dest="overrides", nargs="*", default=[], metavar="KEY=VALUE",
                    help="train-config overrides for every run, e.g. learner.batch_size=64 (default: none)")
     p.add_argument("--episodes", type=int, default=50, help="evaluation episodes per model (default 50)")
