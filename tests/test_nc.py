@@ -233,3 +233,18 @@ def test_cli_trains_ia2c_and_evaluates_the_zip(tmp_path, capsys) -> None:
     assert main(["train", "--resume", str(out), "--timesteps", "180", "--no-progress", "--no-plot"]) == 0
     assert json.loads((out / "metadata.json").read_text())["num_timesteps"] == 180
     assert "| run |" in capsys.readouterr().out
+
+
+def test_same_seed_same_training_and_any_platoon_size() -> None:
+    kwargs = dict(n_vehicles=3, gain_action=True, delay_aware=False, horizon=40)
+    params = []
+    for _ in range(2):
+        model = NeurComm(make_vec_env(n_platoons=2, seed=0, **kwargs), seed=3, **TINY_NET)
+        model.learn(100)
+        params.append(th.cat([p.detach().reshape(-1) for p in model.policy.parameters()]))
+    assert th.equal(params[0], params[1])
+    bigger = dict(kwargs, n_vehicles=6)  # a shared network drives another platoon size
+    metrics = evaluate(model, n_episodes=2, **bigger)
+    assert metrics["episodes"] == 2
+    with pytest.raises(ValueError, match="cannot drive platoons of 6"):
+        evaluate(ConseNet(make_vec_env(n_platoons=1, seed=0, **kwargs), **TINY_NET), n_episodes=1, **bigger)
