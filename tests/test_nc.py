@@ -216,6 +216,22 @@ def test_gain_action_executes_the_ovm_command() -> None:
         make_vec_env(n_platoons=1, gain_action=True, ovm_filter=True)
 
 
+def test_gain_action_views_agree_with_delay() -> None:
+    from pettingzoo.test import parallel_api_test
+
+    parallel_api_test(parallel_env(n_vehicles=3, gain_action=True), num_cycles=20)
+    kwargs = dict(n_vehicles=3, gain_action=True, delay=0.5, delay_aware=True)
+    env, pz = make_vec_env(n_platoons=1, seed=4, **kwargs), parallel_env(**kwargs)
+    obs, pz_obs = env.reset(), pz.reset(seed=4)[0]
+    rng = np.random.default_rng(0)
+    for _ in range(12):
+        np.testing.assert_allclose(obs, np.stack([pz_obs[a] for a in pz.agents]))
+        gains = rng.choice([0.0, 0.5], size=(3, 2))
+        obs, *_ = env.step(gains)
+        pz_obs, rewards, *_ = pz.step({a: gains[i] for i, a in enumerate(pz.agents)})
+        np.testing.assert_allclose(list(rewards.values()), env.last_info["reward"][0])
+
+
 # -- the command line -----------------------------------------------------------------------
 
 def test_cli_trains_ia2c_and_evaluates_the_zip(tmp_path, capsys) -> None:
