@@ -6,11 +6,12 @@ Cruise Control with Model-based Stability Enhancement".
 
 __version__ = "0.1.0"
 
-_LAZY = {"MATD3": "sb3_cacc.matd3", "MADDPG": "sb3_cacc.matd3"}
+_LAZY = {"MATD3": "sb3_cacc.matd3", "MADDPG": "sb3_cacc.matd3",
+         "IA2C": "sb3_cacc.nc", "ConseNet": "sb3_cacc.nc", "NeurComm": "sb3_cacc.nc"}
 
 
 def __getattr__(name: str):
-    """``from sb3_cacc import MATD3, MADDPG`` without importing torch for env-only users."""
+    """``from sb3_cacc import MATD3, MADDPG, ConseNet`` without importing torch for env-only users."""
     if name in _LAZY:
         import importlib
 
@@ -18,4 +19,4 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'sb3_cacc' has no attribute {name!r}")
 
 
-__all__ = ["__version__", "MATD3", "MADDPG"]
+__all__ = ["__version__", "MATD3", "MADDPG", "IA2C", "ConseNet", "NeurComm"]
