@@ -49,7 +49,8 @@ WEIGHTS_NAME = "policy.pth"
 OPTIMIZER_NAME = "optimizer.pth"
 HYPERPARAMETERS = ("n_steps", "learning_rate", "gamma", "spatial_discount", "entropy_coef", "value_coef",
                    "max_grad_norm", "reward_norm", "reward_clip", "rms_alpha", "rms_eps", "n_fc", "n_lstm",
-                   "action_type", "gain_values", "share_parameters", "fingerprints", "log_std_init", "log_interval")
+                   "action_type", "gain_values", "share_parameters", "fingerprints", "log_std_init", "log_interval",
+                   "normalize_advantage")
 """Constructor arguments stored in ``sb3_cacc.json`` (plain JSON values) and given back on load."""
 
 
@@ -78,6 +79,8 @@ class NetworkedA2C:
     :param fingerprints: feed the neighbours' last policies
     :param log_std_init: initial log std of the Gaussian policy
     :param log_interval: updates between logger dumps
+    :param normalize_advantage: standardise the advantages per agent over the batch (PPO's habit;
+        not in Chu et al.) so the policy gradient's scale does not depend on the reward's
     :param seed: torch seed
     :param device: torch device
     :param tensorboard_log: folder for TensorBoard logs (None = no logging unless ``set_logger``)
@@ -97,7 +100,7 @@ class NetworkedA2C:
                  rms_alpha: float = 0.99, rms_eps: float = 1e-5, n_fc: int = 64, n_lstm: int = 64,
                  action_type: str = "discrete", gain_values: Any = (0.0, 0.5), share_parameters: bool | None = None,
                  fingerprints: bool = True, log_std_init: float = -0.5, log_interval: int = 10,
-                 seed: int | None = None, device: str = "cpu", tensorboard_log: str | None = None, verbose: int = 0,
+                 normalize_advantage: bool = False, seed: int | None = None, device: str = "cpu", tensorboard_log: str | None = None, verbose: int = 0,
                  n_agents: int | None = None, comm_range: int | None = None,
                  observation_space: spaces.Box | None = None, action_space: spaces.Box | None = None,
                  env_config: dict[str, Any] | None = None) -> None:
@@ -108,6 +111,7 @@ class NetworkedA2C:
         self.action_type, self.gain_values = action_type, [float(g) for g in gain_values]
         self.share_parameters = self.default_share_parameters if share_parameters is None else bool(share_parameters)
         self.fingerprints, self.log_std_init, self.log_interval = bool(fingerprints), log_std_init, int(log_interval)
+        self.normalize_advantage = bool(normalize_advantage)
         if device == "auto":
             device = "cuda" if th.cuda.is_available() else "cpu"
         self.seed, self.device, self.tensorboard_log, self.verbose = seed, th.device(device), tensorboard_log, verbose
@@ -380,6 +384,8 @@ class NetworkedA2C:
                                 batch["last_value"], self.gamma)
         value = batch["value"]
         advantage = (returns - value).detach()
+        if self.normalize_advantage:  # per agent, over steps and platoons
+            advantage = (advantage - advantage.mean(dim=(0, 1))) / (advantage.std(dim=(0, 1)) + 1e-8)
         # Σ over agents, mean over steps and platoons (Chu et al.'s losses)
         policy_loss = -(batch["logp"] * advantage).mean(dim=(0, 1)).sum()
         value_loss = 0.5 * self.value_coef * ((returns - value) ** 2).mean(dim=(0, 1)).sum()

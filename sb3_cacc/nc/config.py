@@ -57,6 +57,8 @@ class A2CConfig:
     """Initial log std of the Gaussian policy (continuous, in [-1, 1] action units)."""
     log_interval: int = 10
     """Updates between two logger (TensorBoard) dumps."""
+    normalize_advantage: bool = False
+    """Standardise the advantages per agent over each batch (PPO's habit, not in Chu et al.)."""
     device: str = "cpu"
     """Torch device."""
 
