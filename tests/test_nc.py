@@ -118,7 +118,7 @@ def test_tiny_run_learns_on_an_easy_setting(cls) -> None:
     """Two vehicles, no delay, 100-step episodes, discrete OVM gains: 8000 platoon steps (~2 s)
     raise the stochastic policy's R̄ on held-out episodes clearly (measured: -115 → -94 / -94 / -89)."""
     env = make_vec_env(n_platoons=16, seed=0, **EASY)
-    model = cls(env, seed=0, n_fc=16, n_lstm=16, n_steps=20, learning_rate=3e-3, entropy_coef=0.01)
+    model = cls(env, seed=0, n_fc=16, n_lstm=16, n_steps=20, learning_rate=3e-3, entropy_coef=0.01, reward_norm=50.0)
     before = evaluate(model, n_episodes=16, deterministic=False, seed=100, **EASY)["mean_reward"]
     model.learn(8000)
     after = evaluate(model, n_episodes=16, deterministic=False, seed=100, **EASY)["mean_reward"]

@@ -29,7 +29,8 @@ env:
   beta_range: [0.0, 1.0]
   reward_shaping: null    # null = the preset's (off for liu2024)
   comm_range: 1           # neighbours on each side: tokens, fingerprints, messages, consensus
-  overrides: {}           # Preset fields: w1, w2, w3, reward_scale, horizon, ...
+  overrides:              # Preset fields: w1, w2, w3, reward_scale, horizon, ...
+    collision_cost_to_go: true  # training only: a crash costs the frozen platoon's penalty to the horizon
 a2c:
   n_steps: 60             # VecEnv steps per update (Chu: 60)
   learning_rate: 5.0e-4   # RMSprop (Chu)
@@ -38,7 +39,7 @@ a2c:
   entropy_coef: 0.05      # (Chu)
   value_coef: 0.5         # (Chu)
   max_grad_norm: 40.0     # (Chu)
-  reward_norm: 50.0       # rewards / 50 (Chu: / 800 on a reward without C = 15)
+  reward_norm: 1000.0     # rewards / 1000 (Chu: / 800 or / 5000 on a reward without C = 15; see docs/learner.md)
   reward_clip: null       # null = no clip
   rms_alpha: 0.99
   rms_eps: 1.0e-5
@@ -50,4 +51,5 @@ a2c:
   fingerprints: true      # neighbours' last policies as inputs
   log_std_init: -0.5      # Gaussian policy only
   log_interval: 10        # updates between TensorBoard dumps
+  normalize_advantage: false  # PPO-style per-agent standardisation (not in Chu et al.)
   device: cpu

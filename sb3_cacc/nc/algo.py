@@ -96,7 +96,7 @@ class NetworkedA2C:
 
     def __init__(self, env: Any = None, n_steps: int = 60, learning_rate: float = 5e-4, gamma: float = 0.99,
                  spatial_discount: float = 0.9, entropy_coef: float = 0.05, value_coef: float = 0.5,
-                 max_grad_norm: float = 40.0, reward_norm: float = 50.0, reward_clip: float | None = None,
+                 max_grad_norm: float = 40.0, reward_norm: float = 1000.0, reward_clip: float | None = None,
                  rms_alpha: float = 0.99, rms_eps: float = 1e-5, n_fc: int = 64, n_lstm: int = 64,
                  action_type: str = "discrete", gain_values: Any = (0.0, 0.5), share_parameters: bool | None = None,
                  fingerprints: bool = True, log_std_init: float = -0.5, log_interval: int = 10,

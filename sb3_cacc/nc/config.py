@@ -31,8 +31,11 @@ class A2CConfig:
     """Value loss weight (Chu: 0.5)."""
     max_grad_norm: float = 40.0
     """Global gradient-norm clip (Chu: 40; 0 = off)."""
-    reward_norm: float = 50.0
-    """Rewards are divided by this before learning (Chu: 800 on his unscaled reward; liu2024 already divides by C = 15)."""
+    reward_norm: float = 1000.0
+    """Rewards are divided by this before learning (Chu: 800 for IA2C, 5000 for NeurComm, on his reward
+    without C). liu2024 already divides by C = 15, but its catchup gap starts 3-4 h* away and the
+    training-only collision cost-to-go is large: /1000 keeps the returns O(1-10), which the value head
+    can reach; /50 drove the LSTM's cell state into saturation on the easy test setting."""
     reward_clip: Union[float, None] = None
     """Clip the normalised rewards to ±this (``None`` = no clip, Chu's -1)."""
     rms_alpha: float = 0.99
