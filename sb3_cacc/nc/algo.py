@@ -267,7 +267,12 @@ class NetworkedA2C:
         elif not isinstance(callback, BaseCallback):
             callback = ConvertCallback(callback)
         if progress_bar:
-            callback = CallbackList([callback, ProgressBarCallback()])
+            class PlatoonProgressBar(ProgressBarCallback):  # SB3's bar counts VecEnv slots; ours platoon steps
+                def _on_step(self) -> bool:
+                    self.pbar.update(self.training_env.num_envs // self.training_env.n_agents)
+                    return True
+
+            callback = CallbackList([callback, PlatoonProgressBar()])
         callback.init_callback(self)
         return callback
 
@@ -286,6 +291,7 @@ class NetworkedA2C:
             self._logger = configure_logger(self.verbose, self.tensorboard_log, tb_log_name or self.algo_name,
                                             reset_num_timesteps)
         target = self.num_timesteps + int(total_timesteps)
+        total_timesteps = target  # SB3's callbacks (the progress bar) read the absolute target from locals()
         callback = self._setup_callback(callback, progress_bar)
         env = self.env
         p, n = env.num_envs // env.n_agents, env.n_agents
