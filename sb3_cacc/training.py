@@ -222,7 +222,7 @@ def load_checkpoint(cfg: TrainConfig, run_dir: Path, env: CACCVecEnv, verbose: i
     info = json.loads(latest.read_text())
     model = algo_class(cfg.algo).load(run_dir / "checkpoints" / info["model"], env=env, verbose=verbose,
                                       device=cfg.learner.device)
-    buffer = run_dir / "checkpoints" / info["replay_buffer"]
+    buffer = run_dir / "checkpoints" / (info.get("replay_buffer") or "")  # none for on-policy learners
     if buffer.is_file():
         load_replay_buffer(model, buffer)  # the compact format, or an older full pickle
     model._sb3_cacc_slot_factor = slot_factor(cfg.algo, env)
@@ -327,9 +327,12 @@ class RunFolder:
         name = f"model_{steps}_steps.zip"
         save_model(model, self.checkpoints / name, cfg, env)
         # the buffer of the previous checkpoint stays until latest.json names the new one
-        latest = {"model": name, "replay_buffer": f"replay_buffer_{steps}_steps.pkl", "num_timesteps": steps,
+        off_policy = getattr(model, "replay_buffer", None) is not None  # on-policy learners keep no buffer
+        latest = {"model": name, "replay_buffer": f"replay_buffer_{steps}_steps.pkl" if off_policy else None,
+                  "num_timesteps": steps,
                   "sb3_num_timesteps": int(model.num_timesteps), "time": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-        atomic_save_replay_buffer(model, self.checkpoints / latest["replay_buffer"])
+        if off_policy:
+            atomic_save_replay_buffer(model, self.checkpoints / latest["replay_buffer"])
         for log in logs:
             log.flush()
         atomic_write_json(self.checkpoints / "latest.json", latest)

@@ -196,7 +196,9 @@ def my_filter(h, v, vl, action, alpha_range, beta_range, p):
     u_ovm = alpha * (my_ovm_velocity(h, p) - v) + beta * (vl - v)
     r_ovm = my_reward(*my_step(h, v, vl, vl, u_ovm, p), p)
     r_hat = my_reward(*my_step(h, v, vl, vl, u_hat, p), p)
-    return (u_ovm, "ovm", r_ovm - r_hat) if r_ovm >= r_hat else (u_hat, "policy", r_ovm - r_hat)
+    # u* enters the queue clipped to [u_min, u_max] (SPEC §8; R(u') is the same either way).
+    u_ovm_clipped = min(max(u_ovm, p.u_min), p.u_max)
+    return (u_ovm_clipped, "ovm", r_ovm - r_hat) if r_ovm >= r_hat else (u_hat, "policy", r_ovm - r_hat)
 
 
 @st.composite
