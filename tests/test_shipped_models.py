@@ -8,10 +8,11 @@ from sb3_cacc.cli import main
 from sb3_cacc.loading import load_model
 from sb3_cacc.evaluation import evaluate
 
-MODELS = sorted((Path(__file__).resolve().parents[1] / "models").glob("*.zip"))
+MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
+MODELS = sorted(MODELS_DIR.glob("*.zip")) + sorted(MODELS_DIR.glob("warmstart/*.zip"))
 
 
-@pytest.mark.parametrize("path", MODELS, ids=[p.stem for p in MODELS])
+@pytest.mark.parametrize("path", MODELS, ids=[str(p.relative_to(MODELS_DIR).with_suffix("")) for p in MODELS])
 def test_shipped_model_loads_and_evaluates(path, capsys):
     loaded = load_model(path)
     assert loaded.metadata["env_config"]["n_vehicles"] == int(path.stem.rsplit("-n", 1)[1])
@@ -25,14 +26,19 @@ def test_shipped_model_loads_and_evaluates(path, capsys):
 # SPEC §10: the paper's DAMARL R̄ per setting; a shipped DAMARL model must do at least as well.
 PAPER_DAMARL = {("catchup", 5): -16.0, ("catchup", 8): -36.6, ("catchup", 10): -43.4,
                 ("slowdown", 5): -22.8, ("slowdown", 8): -60.3, ("slowdown", 10): -48.4}
-DAMARL_MODELS = [p for p in MODELS if p.stem.startswith("damarl-")]
+DAMARL_MODELS = [p for p in MODELS if p.stem.startswith("damarl-") and p.parent == MODELS_DIR]
 
 
 @pytest.mark.parametrize("path", DAMARL_MODELS, ids=[p.stem for p in DAMARL_MODELS])
 def test_shipped_damarl_model_meets_the_paper(path):
-    # The bar, on the results page's 50 held-out episodes (seeds 100000+, never trained on).
+    # The bar, on the results page's 50 held-out episodes (seeds 100000+, never trained on),
+    # for models trained from scratch (no warm start, no teacher term).
+    import yaml
+
     _, scenario, size = path.stem.split("-")
     n = int(size[1:])
+    config = yaml.safe_load(path.with_suffix(".yml").read_text())
+    assert config["algo"] == "damarl" and not (config.get("warm_start") or {}).get("controller"), "from scratch"
     loaded = load_model(path)
     metrics = evaluate(loaded.policy, n_episodes=50, seed=100_000, **loaded.default_settings().env_kwargs())
     assert metrics["collisions"] == 0
