@@ -97,12 +97,14 @@ class EpisodeLog(_PlatoonCallback):
 class PeriodicEval(_PlatoonCallback):
     """Every ``eval_freq`` platoon steps: ``evaluate_fn(model)`` → a row of ``eval_log.csv``,
     TensorBoard scalars ``eval/*`` and ``best_model.zip`` when the mean reward improves.
-    ``eval_at_start`` also evaluates before the first step (a warm-started policy)."""
+    ``eval_at_start`` also evaluates before the first step (a warm-started policy); ``save_fn(model,
+    path)`` writes ``best_model.zip`` (default: ``model.save``, atomically)."""
 
     def __init__(self, evaluate_fn: Callable[[Any], dict[str, Any]], eval_freq: int, log_path: Path | None = None,
                  best_model_path: Path | None = None, start_time: float | None = None,
-                 eval_at_start: bool = False) -> None:
+                 eval_at_start: bool = False, save_fn: Callable[[Any, Path], None] | None = None) -> None:
         super().__init__()
+        self.save_fn = save_fn or atomic_save_model
         self.evaluate_fn, self.eval_freq = evaluate_fn, eval_freq
         self.eval_at_start = eval_at_start
         self.log_path, self.best_model_path = log_path, best_model_path
@@ -144,7 +146,7 @@ class PeriodicEval(_PlatoonCallback):
         if metrics["mean_reward"] > self.best:
             self.best = metrics["mean_reward"]
             if self.best_model_path is not None:
-                atomic_save_model(self.model, self.best_model_path)
+                self.save_fn(self.model, self.best_model_path)
         return metrics
 
 

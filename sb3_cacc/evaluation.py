@@ -36,10 +36,17 @@ def _run_batch(policy, env, deterministic: bool, record: bool = False) -> dict[s
     trace = {"headway": [], "velocity": [], "acceleration": [], "command": [], "leader": []}
     star = env.config.preset
     obs = env.reset()
+    # an SB3 recurrent policy (RecurrentPPO's LSTM) carries its memory through SB3's predict
+    recurrent = hasattr(getattr(policy, "policy", None), "lstm_actor")
+    state, starts = None, np.ones(len(obs), dtype=bool)
     for t in range(horizon):
         if record:
             trace["leader"].append(env.pipeline.base.leader_speed().copy())
-        actions, _ = policy.predict(obs, deterministic=deterministic)
+        if recurrent:
+            actions, state = policy.predict(obs, state=state, episode_start=starts, deterministic=deterministic)
+            starts = np.zeros(len(obs), dtype=bool)
+        else:
+            actions, _ = policy.predict(obs, deterministic=deterministic)
         obs, _, dones, _ = env.step(actions)
         info = env.last_info
         rewards = info["reward"]

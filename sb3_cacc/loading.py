@@ -3,14 +3,14 @@ together with the environment settings it was trained on.
 
 A model zip is recognized as ours by its ``sb3_cacc.json`` member (see
 :func:`sb3_cacc.training.save_model` and :meth:`sb3_cacc.MATD3.save`). The safe path never
-unpickles: MATD3/MADDPG zips go through :func:`sb3_cacc.matd3.serialization.safe_load`, SB3
-TD3 zips are rebuilt here from the JSON and ``policy.pth`` (``torch.load(weights_only=True)``).
+unpickles: MATD3/MADDPG zips go through :func:`sb3_cacc.matd3.serialization.safe_load`, the SB3
+learners' zips (TD3, PPO, SAC, ...) through :func:`sb3_cacc.sb3_algos.safe_load_sb3`, which
+rebuilds the policy from the JSON and reads ``policy.pth`` with ``torch.load(weights_only=True)``.
 ``trust_pickle=True`` uses SB3's full ``load`` instead (only for files you trust).
 """
 
 from __future__ import annotations
 
-import io
 import json
 import zipfile
 from dataclasses import dataclass, field
@@ -20,9 +20,10 @@ from typing import Any
 from .controllers import CONTROLLERS, PredictiveController, make_controller
 from .envs.config import REWARD_FIELDS
 from .run_config import EnvSettings
+from .sb3_algos import CLASS_NAMES
 
 METADATA_MEMBER = "sb3_cacc.json"
-MODEL_CLASSES = ("MATD3", "MADDPG", "TD3")
+MODEL_CLASSES = ("MATD3", "MADDPG", *CLASS_NAMES)
 """The ``algo`` entry of a model's metadata: the class that saved it."""
 
 
@@ -88,8 +89,10 @@ def load_model(path: str | Path, trust_pickle: bool = False) -> LoadedPolicy:
             from .training import algo_class
 
             model = algo_class(algo).load(path, device="cpu")
-        elif algo == "TD3":
-            model = _safe_load_td3(path, meta)
+        elif algo in CLASS_NAMES:
+            from .sb3_algos import safe_load_sb3
+
+            model = safe_load_sb3(path, meta)
         else:
             from .matd3.serialization import safe_load
 
@@ -144,37 +147,6 @@ def check_compatible(loaded: LoadedPolicy, env: Any) -> None:
 
 def _label(path: Path) -> str:
     return path.parent.name if path.name == "model.zip" and path.parent.name else path.stem
-
-
-def _safe_load_td3(path: Path, meta: dict[str, Any]) -> Any:
-    """Rebuild an SB3 ``TD3Policy`` from the JSON and load ``policy.pth`` without unpickling."""
-    import torch
-    from stable_baselines3.td3.policies import TD3Policy
-
-    from .matd3.serialization import decode_space
-
-    if meta.get("policy") != "MlpPolicy":
-        raise ValueError(f"{path}: a TD3 policy {meta.get('policy')!r} cannot be rebuilt safely; use --trust-pickle")
-    kwargs = meta.get("policy_kwargs") or {}
-    if any(isinstance(v, dict) and ("__class__" in v or "__unsupported__" in v) for v in kwargs.values()) or \
-            set(kwargs) - {"net_arch", "n_critics", "share_features_extractor"}:
-        raise ValueError(f"{path}: policy_kwargs {sorted(kwargs)} cannot be rebuilt safely; use --trust-pickle")
-    policy = TD3Policy(decode_space(meta["observation_space"]), decode_space(meta["action_space"]), lambda _: 0.0,
-                       **kwargs)
-    with zipfile.ZipFile(path) as zf:
-        if "policy.pth" not in zf.namelist():
-            raise ValueError(f"{path} is not a valid sb3_cacc model zip: missing policy.pth")
-        try:
-            state = torch.load(io.BytesIO(zf.read("policy.pth")), map_location="cpu", weights_only=True)
-        except Exception as exc:
-            raise ValueError(f"{path}: refusing policy.pth, it is not plain tensor data ({type(exc).__name__})") \
-                from None
-    try:
-        policy.load_state_dict(state)
-    except (RuntimeError, TypeError, AttributeError) as exc:
-        raise ValueError(f"{path}: the weights do not fit the described policy ({str(exc).splitlines()[0]})") from None
-    policy.set_training_mode(False)
-    return policy
 
 
 __all__ = ["LoadedPolicy", "load_model", "load_policy", "parse_entry", "read_metadata", "check_compatible"]

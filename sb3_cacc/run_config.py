@@ -14,7 +14,8 @@ Dotted-key convention (the same for ``--set`` on the command line and for the tu
   (``env.overrides.w3=-0.5``, ``env.overrides.horizon=100``). This is the canonical spelling;
   ``env.<preset field>`` is accepted as a shorthand and stored under ``env.overrides``;
 - ``learner.<field>``: a :class:`LearnerConfig` field (``learner.net_arch=[64,64]``);
-  ``learner.policy_kwargs.<key>`` sets one entry of the free-form ``policy_kwargs`` mapping;
+  ``learner.policy_kwargs.<key>`` sets one entry of the free-form ``policy_kwargs`` mapping,
+  ``learner.algo_kwargs.<key>`` one keyword of an SB3 learner's constructor;
 - ``warm_start.<field>``: a :class:`WarmStartConfig` field (``warm_start.controller=predictive``);
   ``warm_start.controller_kwargs.<gain>`` sets one of the teacher's gains.
 
@@ -46,11 +47,14 @@ import yaml
 from .controllers import CONTROLLERS, make_controller
 from .envs.config import PRESETS, SCENARIOS, Preset, resolve_config
 from .matd3.algo import CRITIC_ACTIONS
+from .sb3_algos import ON_POLICY, SB3_ALGOS, check_algo_kwargs, is_sb3, resolve_policy_kwargs
 
-ALGOS: tuple[str, ...] = ("damarl", "maddpg", "td3")
+ALGOS: tuple[str, ...] = ("damarl", "maddpg", "td3", *(a for a in SB3_ALGOS if a != "td3"))
 """``damarl`` = MATD3 + attention policy + delay-aware observations + OVM filter;
 ``maddpg`` = MADDPG (centralized DDPG critic, MLP actor) on the delayed env without the action
-buffer or the filter; ``td3`` = plain SB3 TD3 with one policy for every agent slot."""
+buffer or the filter; ``td3``, ``ppo``, ``a2c``, ``sac``, ``ddpg``, ``tqc``, ``recurrent_ppo`` =
+that SB3 / sb3-contrib algorithm with one policy for every agent slot
+(:class:`~sb3_cacc.wrappers.SharedPolicyVecEnv`, :mod:`sb3_cacc.sb3_algos`)."""
 
 NOISE_TYPES: tuple[str, ...] = ("normal", "ornstein-uhlenbeck", "none")
 LR_SCHEDULES: tuple[str, ...] = ("constant", "linear")
@@ -142,7 +146,8 @@ class EnvSettings:
 
 @dataclass
 class LearnerConfig:
-    """Hyperparameters of the learner (TD3-family). Step counts are platoon steps."""
+    """Hyperparameters of the learner (TD3-family fields; SB3 learners also take ``algo_kwargs``).
+    Step counts are platoon steps."""
 
     policy: str = "MlpPolicy"
     """Policy class name (``MlpPolicy`` for td3; the MATD3 policy for damarl/maddpg)."""
@@ -191,7 +196,12 @@ class LearnerConfig:
     actor_reg: float = 0.0
     """Weight of the L2 penalty on the actor's pre-tanh output (anti-saturation; damarl/maddpg)."""
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
-    """Extra keywords for the policy class (plain YAML values only)."""
+    """Extra keywords for the policy class (plain YAML values only; for SB3 learners
+    ``features_extractor_class``, ``activation_fn`` and ``optimizer_class`` by name, e.g.
+    ``AttentionExtractor``, ``Tanh``)."""
+    algo_kwargs: dict[str, Any] = field(default_factory=dict)
+    """SB3 learners only: more keywords of the algorithm's constructor, checked against its
+    signature (``n_steps``, ``n_epochs``, ``gae_lambda``, ``clip_range``, ``ent_coef``, ...)."""
     device: str = "auto"
     """Torch device: ``auto``, ``cpu``, ``cuda``."""
 
@@ -231,7 +241,8 @@ class TrainConfig:
     """One training run, completely: what ``config.yml`` of a run folder holds."""
 
     algo: str = "damarl"
-    """``damarl``, ``maddpg`` or ``td3`` (see :data:`ALGOS`)."""
+    """``damarl``, ``maddpg`` or an SB3 learner: ``td3``, ``ppo``, ``a2c``, ``sac``, ``ddpg``,
+    ``tqc``, ``recurrent_ppo`` (see :data:`ALGOS`)."""
     env: EnvSettings = field(default_factory=EnvSettings)
     """The training environment."""
     learner: LearnerConfig = field(default_factory=LearnerConfig)
@@ -303,20 +314,17 @@ class TrainConfig:
         if not lr.reward_scale > 0 or lr.actor_reg < 0:
             raise ValueError(f"need learner.reward_scale > 0 and learner.actor_reg >= 0, got {lr.reward_scale}, "
                              f"{lr.actor_reg}")
-        if self.algo == "td3":
-            if (lr.critic_action, lr.reward_scale, lr.actor_reg) != ("proposal", 1.0, 0.0):
-                raise ValueError("td3 (SB3's TD3) has no critic_action, reward_scale or actor_reg: set "
-                                 "learner.critic_action=proposal, reward_scale=1, actor_reg=0")
-            if lr.critic_learning_rate not in (None, lr.learning_rate):
-                raise ValueError("td3 has one learning rate for actor and critic: set learner.critic_learning_rate=null")
-            if not lr.share_parameters:
-                raise ValueError("td3 always shares one policy across agents: learner.share_parameters must be true")
+        if is_sb3(self.algo):
+            self._validate_sb3()
+        elif lr.algo_kwargs:
+            raise ValueError(f"learner.algo_kwargs is for the SB3 learners; {self.algo} takes its settings as "
+                             "learner fields")
         ws = self.warm_start
         if ws.enabled:
             if ws.controller not in CONTROLLERS:
                 raise ValueError(f"warm_start.controller={ws.controller!r} is not known; allowed values: "
                                  f"{', '.join(CONTROLLERS)} (or null for no warm start)")
-            if self.algo == "td3":
+            if is_sb3(self.algo):
                 raise ValueError("warm_start needs a multi-agent learner: use algo damarl or maddpg, or "
                                  "set warm_start.controller=null")
             check_warm_start_budget(ws.steps, ws.actor_steps, ws.critic_steps, ws.noise_std, ws.learning_rate,
@@ -325,6 +333,21 @@ class TrainConfig:
                 make_controller(ws.controller, **ws.controller_kwargs)
             except ValueError as exc:
                 raise ValueError(f"warm_start.controller_kwargs: {exc}") from None
+
+    def _validate_sb3(self) -> None:
+        lr, algo = self.learner, self.algo
+        if (lr.critic_action, lr.reward_scale, lr.actor_reg) != ("proposal", 1.0, 0.0):
+            raise ValueError(f"{algo} (SB3's) has no critic_action, reward_scale or actor_reg: set "
+                             "learner.critic_action=proposal, reward_scale=1, actor_reg=0")
+        if lr.critic_learning_rate not in (None, lr.learning_rate):
+            raise ValueError(f"{algo} has one learning rate for actor and critic: set learner.critic_learning_rate=null")
+        if not lr.share_parameters:
+            raise ValueError(f"{algo} always shares one policy across agents: learner.share_parameters must be true")
+        if algo in ON_POLICY and lr.n_steps != 1:
+            raise ValueError(f"learner.n_steps (n-step returns) is for off-policy learners; {algo}'s rollout length "
+                             "is learner.algo_kwargs.n_steps (set learner.n_steps=1)")
+        check_algo_kwargs(algo, lr.algo_kwargs)
+        resolve_policy_kwargs(lr.policy_kwargs)
 
 
 def check_warm_start_budget(steps: int, actor_steps: int, critic_steps: int, noise_std: float,
@@ -372,7 +395,7 @@ def load_train_config(algo: str, config_file: str | Path | None = None,
                       overrides: dict[str, Any] | None = None) -> TrainConfig:
     """The resolved :class:`TrainConfig` of ``algo``: shipped default < ``config_file`` < ``overrides``.
 
-    :param algo: ``damarl``, ``maddpg`` or ``td3``; picks ``sb3_cacc/configs/{algo}.yaml``.
+    :param algo: a name of :data:`ALGOS`; picks ``sb3_cacc/configs/{algo}.yaml``.
     :param config_file: optional YAML with any subset of the keys (nested like ``config.yml``);
         an ``algo`` key in it must agree with ``algo``.
     :param overrides: dotted keys to values (see the module docstring), e.g.
@@ -433,7 +456,8 @@ def parse_assignments(items: list[str] | None, flag: str = "--set") -> dict[str,
 
 
 def valid_keys() -> list[str]:
-    """Every dotted key ``--set`` accepts (``learner.policy_kwargs.<key>`` takes any key)."""
+    """Every dotted key ``--set`` accepts (``learner.policy_kwargs.<key>`` and
+    ``learner.algo_kwargs.<key>`` take any key)."""
     keys = [f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("env", "learner", "warm_start")]
     keys += [f"env.{f.name}" for f in dataclasses.fields(EnvSettings) if f.name != "overrides"]
     keys += [f"env.overrides.{name}" for name in PRESET_FIELDS]
@@ -447,7 +471,8 @@ def set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
     parts = key.split(".")
     if len(parts) == 2 and parts[0] == "env" and parts[1] in _SHORTHAND:
         parts = ["env", "overrides", parts[1]]  # shorthand env.w3 -> env.overrides.w3
-    free = parts[:2] in (["learner", "policy_kwargs"], ["warm_start", "controller_kwargs"]) and len(parts) == 3
+    free = parts[:2] in (["learner", "policy_kwargs"], ["learner", "algo_kwargs"],
+                         ["warm_start", "controller_kwargs"]) and len(parts) == 3
     if ".".join(parts) not in valid_keys() and not free:
         raise ValueError(_unknown_key_message(key))
     node = data
@@ -469,7 +494,7 @@ def _unknown_key_message(key: str) -> str:
 def _check_keys(data: dict[str, Any], prefix: str) -> None:
     for key, value in data.items():
         dotted = f"{prefix}{key}"
-        if dotted in ("env.overrides", "learner.policy_kwargs", "warm_start.controller_kwargs") \
+        if dotted in ("env.overrides", "learner.policy_kwargs", "learner.algo_kwargs", "warm_start.controller_kwargs") \
                 and isinstance(value, dict):
             if dotted == "env.overrides":
                 for sub in value:
@@ -489,7 +514,7 @@ def _merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
     out = dict(base)
     for key, value in update.items():
         if isinstance(value, dict) and isinstance(out.get(key), dict) and key not in ("policy_kwargs",
-                                                                                     "controller_kwargs"):
+                                                                                     "algo_kwargs", "controller_kwargs"):
             out[key] = _merge(out[key], value)
         else:
             out[key] = value

@@ -46,6 +46,7 @@ from .envs import CACCVecEnv, make_vec_env
 from .envs.config import scoring_env_kwargs
 from .evaluation import evaluate
 from .run_config import TrainConfig, config_to_yaml, read_yaml
+from .sb3_algos import CLASS_NAMES, is_sb3
 from .utils import atomic_save_replay_buffer, atomic_write_json, atomic_write_text, atomic_write_with
 
 METADATA_MEMBER = "sb3_cacc.json"
@@ -70,9 +71,15 @@ def train_env_kwargs(cfg: TrainConfig) -> dict[str, Any]:
     return kwargs
 
 
-def make_train_env(cfg: TrainConfig, seed: int | None = None) -> CACCVecEnv:
-    """The training VecEnv: ``make_vec_env(n_platoons=cfg.n_platoons, seed=..., **train_env_kwargs(cfg))``."""
-    return make_vec_env(n_platoons=cfg.n_platoons, seed=cfg.seed if seed is None else seed, **train_env_kwargs(cfg))
+def make_train_env(cfg: TrainConfig, seed: int | None = None) -> Any:
+    """The training VecEnv: ``make_vec_env(n_platoons=cfg.n_platoons, seed=..., **train_env_kwargs(cfg))``,
+    inside :class:`~sb3_cacc.wrappers.SharedPolicyVecEnv` for the SB3 learners."""
+    env = make_vec_env(n_platoons=cfg.n_platoons, seed=cfg.seed if seed is None else seed, **train_env_kwargs(cfg))
+    if is_sb3(cfg.algo):
+        from .wrappers import SharedPolicyVecEnv
+
+        return SharedPolicyVecEnv(env)
+    return env
 
 
 def resolve_n_steps(n_steps: int | str, env: CACCVecEnv) -> int:
@@ -82,25 +89,28 @@ def resolve_n_steps(n_steps: int | str, env: CACCVecEnv) -> int:
 
 
 def algo_class(algo: str) -> type:
-    """The learner class of ``algo`` (``damarl``/``maddpg``/``td3``, or a class name as stored in a
-    model's metadata: ``MATD3``/``MADDPG``/``TD3``)."""
-    algo = {"MATD3": "damarl", "MADDPG": "maddpg", "TD3": "td3"}.get(algo, algo)
-    if algo == "td3":
-        from stable_baselines3 import TD3
+    """The learner class of ``algo`` (a name of :data:`~sb3_cacc.run_config.ALGOS`, or a class name
+    as stored in a model's metadata: ``MATD3``/``MADDPG``/``TD3``/``PPO``/...)."""
+    algo = {"MATD3": "damarl", "MADDPG": "maddpg", **CLASS_NAMES}.get(algo, algo)
+    if is_sb3(algo):
+        from .sb3_algos import sb3_class
 
-        return TD3
+        return sb3_class(algo)
     import sb3_cacc
 
     if algo not in ("damarl", "maddpg"):
-        raise ValueError(f"algo={algo!r} is not known; allowed values: damarl, maddpg, td3")
+        from .run_config import ALGOS
+
+        raise ValueError(f"algo={algo!r} is not known; allowed values: {', '.join(ALGOS)}")
     return sb3_cacc.MATD3 if algo == "damarl" else sb3_cacc.MADDPG
 
 
-def slot_factor(algo: str, env: CACCVecEnv) -> int:
-    """The learner's ``num_timesteps`` per platoon step: SB3's TD3 counts every agent slot
-    (``N``); MATD3/MADDPG count platoon steps themselves (1). Replay capacity and
+def slot_factor(algo: str, env: Any) -> int:
+    """The learner's ``num_timesteps`` per platoon step: an SB3 learner counts every agent slot,
+    as :attr:`SharedPolicyVecEnv.slot_factor <sb3_cacc.wrappers.SharedPolicyVecEnv.slot_factor>`
+    says (``N``); MATD3/MADDPG count platoon steps themselves (1). Replay capacity and
     ``learning_starts`` scale the same way."""
-    return env.n_agents if algo == "td3" else 1
+    return int(getattr(env, "slot_factor", env.n_agents)) if is_sb3(algo) else 1
 
 
 def _action_noise(cfg: TrainConfig, action_dim: int) -> Any:
@@ -126,6 +136,8 @@ def _schedule(rate: float | None, kind: str) -> Any:
 
 def build_model(cfg: TrainConfig, env: CACCVecEnv, verbose: int = 0) -> Any:
     """A fresh learner for ``cfg`` on ``env`` (step counts converted from platoon steps)."""
+    if is_sb3(cfg.algo):
+        return build_sb3_model(cfg, env, verbose)
     lr = cfg.learner
     factor = slot_factor(cfg.algo, env)
     cls = algo_class(cfg.algo)
@@ -149,14 +161,32 @@ def build_model(cfg: TrainConfig, env: CACCVecEnv, verbose: int = 0) -> Any:
     return model
 
 
-def model_metadata(model: Any, cfg: TrainConfig, env: CACCVecEnv) -> dict[str, Any]:
-    """``sb3_cacc.json`` of an SB3 TD3 model, in the learner's format
-    (:func:`sb3_cacc.matd3.serialization.model_metadata`) plus the run's ``train_config``."""
-    from .matd3.serialization import FORMAT, encode_space
+def build_sb3_model(cfg: TrainConfig, env: Any, verbose: int = 0) -> Any:
+    """A fresh SB3 learner (``cfg.algo`` of :data:`sb3_cacc.sb3_algos.SB3_ALGOS`) on the
+    :class:`~sb3_cacc.wrappers.SharedPolicyVecEnv` ``env``: the LearnerConfig fields its
+    constructor takes, then ``learner.algo_kwargs`` (:func:`sb3_cacc.sb3_algos.constructor_kwargs`)."""
+    from .sb3_algos import constructor_kwargs
 
+    lr = cfg.learner
+    factor = slot_factor(cfg.algo, env)
+    kwargs = constructor_kwargs(cfg.algo, lr, factor, _schedule(lr.learning_rate, lr.lr_schedule),
+                                _action_noise(cfg, env.action_space.shape[0]), resolve_n_steps(lr.n_steps, env))
+    model = algo_class(cfg.algo)(lr.policy, env, seed=cfg.seed, device=lr.device, verbose=verbose, **kwargs)
+    model._sb3_cacc_slot_factor = factor
+    return model
+
+
+def model_metadata(model: Any, cfg: TrainConfig, env: CACCVecEnv) -> dict[str, Any]:
+    """``sb3_cacc.json`` of an SB3 model, in the learner's format
+    (:func:`sb3_cacc.matd3.serialization.model_metadata`; the policy as its alias and constructor
+    keywords, :func:`sb3_cacc.sb3_algos.policy_description`) plus the run's ``train_config``."""
+    from .matd3.serialization import FORMAT, encode_space
+    from .sb3_algos import policy_description
+
+    policy, policy_kwargs = policy_description(model)
     return {
-        "format": FORMAT, "algo": type(model).__name__, "policy": cfg.learner.policy,
-        "policy_kwargs": _jsonable(model.policy_kwargs), "share_parameters": True, "n_agents": env.n_agents,
+        "format": FORMAT, "algo": type(model).__name__, "policy": policy,
+        "policy_kwargs": policy_kwargs, "share_parameters": True, "n_agents": env.n_agents,
         "observation_space": encode_space(model.observation_space), "action_space": encode_space(model.action_space),
         "env_config": json.loads(json.dumps(env.config.to_dict(), default=str)),
         "num_timesteps": platoon_steps(model), "timesteps_unit": "platoon steps",
@@ -168,10 +198,10 @@ def model_metadata(model: Any, cfg: TrainConfig, env: CACCVecEnv) -> dict[str, A
 def save_model(model: Any, path: str | Path, cfg: TrainConfig, env: CACCVecEnv) -> None:
     """``model.save`` plus the sb3_cacc JSON (``sb3_cacc.json`` in the zip), atomically.
 
-    MATD3/MADDPG write their JSON themselves; SB3's TD3 gets :func:`model_metadata`.
+    MATD3/MADDPG write their JSON themselves; the SB3 learners get :func:`model_metadata`.
     """
     check_parameters(model)
-    meta = model_metadata(model, cfg, env) if cfg.algo == "td3" else None
+    meta = model_metadata(model, cfg, env) if is_sb3(cfg.algo) else None
 
     def write(tmp: Path) -> None:
         model.save(tmp)
@@ -190,8 +220,8 @@ def load_checkpoint(cfg: TrainConfig, run_dir: Path, env: CACCVecEnv, verbose: i
     info = json.loads(latest.read_text())
     model = algo_class(cfg.algo).load(run_dir / "checkpoints" / info["model"], env=env, verbose=verbose,
                                       device=cfg.learner.device)
-    buffer = run_dir / "checkpoints" / info["replay_buffer"]
-    if buffer.is_file():
+    buffer = run_dir / "checkpoints" / str(info.get("replay_buffer"))
+    if info.get("replay_buffer") and buffer.is_file():
         model.load_replay_buffer(buffer)
     model._sb3_cacc_slot_factor = slot_factor(cfg.algo, env)
     return model
@@ -295,9 +325,12 @@ class RunFolder:
         name = f"model_{steps}_steps.zip"
         save_model(model, self.checkpoints / name, cfg, env)
         # the buffer of the previous checkpoint stays until latest.json names the new one
-        latest = {"model": name, "replay_buffer": f"replay_buffer_{steps}_steps.pkl", "num_timesteps": steps,
-                  "sb3_num_timesteps": int(model.num_timesteps), "time": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-        atomic_save_replay_buffer(model, self.checkpoints / latest["replay_buffer"])
+        has_buffer = getattr(model, "replay_buffer", None) is not None  # on-policy learners have none
+        latest = {"model": name, "replay_buffer": f"replay_buffer_{steps}_steps.pkl" if has_buffer else None,
+                  "num_timesteps": steps, "sb3_num_timesteps": int(model.num_timesteps),
+                  "time": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+        if has_buffer:
+            atomic_save_replay_buffer(model, self.checkpoints / latest["replay_buffer"])
         for log in logs:
             log.flush()
         atomic_write_json(self.checkpoints / "latest.json", latest)
@@ -412,7 +445,8 @@ def train(cfg: TrainConfig, out_dir: str | Path | None = None, callbacks: list |
         if cfg.eval_freq:
             eval_cb = PeriodicEval(lambda m: evaluate_model(m, cfg, cfg.eval_episodes), cfg.eval_freq,
                                    out_dir / "eval_log.csv", out_dir / "best_model.zip",
-                                   eval_at_start=warm is not None)  # the cloned policy is a candidate too
+                                   eval_at_start=warm is not None,  # the cloned policy is a candidate too
+                                   save_fn=lambda m, path: save_model(m, path, cfg, env))
             cb_list.append(eval_cb)
         if cfg.checkpoint_freq:
             cb_list.append(Checkpointer(lambda: run.checkpoint(model, cfg, env, [episode_log]),
@@ -477,5 +511,5 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
-__all__ = ["train", "build_model", "make_train_env", "evaluate_model", "save_model", "model_metadata",
+__all__ = ["train", "build_model", "build_sb3_model", "make_train_env", "evaluate_model", "save_model", "model_metadata",
            "read_run_config", "RunFolderError", "TrainingDivergedError", "METADATA_MEMBER", "platoon_steps"]

@@ -1,7 +1,9 @@
 """Wrappers: MADA-MDP delays and the OVM filter for the platoon env, and a generic Gymnasium
-action delay for any single-agent env with a Box action space."""
+action delay for any single-agent env with a Box action space, and the shared-policy view of the
+batched platoon VecEnv for any SB3 algorithm."""
 
 from .gym_delay import GymActionDelay
 from .platoon import ActionDelay, ObservationDelay, OVMFilter
+from .shared_policy import SharedPolicyVecEnv
 
-__all__ = ["ActionDelay", "ObservationDelay", "OVMFilter", "GymActionDelay"]
+__all__ = ["ActionDelay", "ObservationDelay", "OVMFilter", "GymActionDelay", "SharedPolicyVecEnv"]

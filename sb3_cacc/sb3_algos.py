@@ -1,0 +1,237 @@
+"""Every Stable-Baselines3 (and sb3-contrib) algorithm with a continuous action space, as a
+parameter-shared independent learner on :class:`~sb3_cacc.wrappers.SharedPolicyVecEnv`.
+
+This module is the one table of those algorithms (:data:`SB3_ALGOS`: the ``--algo`` name, the
+package and the class) and what the config, training and loading layers need to know of them:
+
+* :func:`sb3_class` imports the class (a one-line error when sb3-contrib is missing);
+* :func:`constructor_kwargs` turns a :class:`~sb3_cacc.run_config.LearnerConfig` into the
+  class's keywords (the TD3-family fields where the constructor takes them, then
+  ``learner.algo_kwargs`` checked against the constructor's signature);
+* :func:`policy_description` / :func:`safe_load_sb3` write and read the policy part of
+  ``sb3_cacc.json``: the policy class by its alias (``MlpPolicy``), its constructor keywords as
+  plain JSON (classes by allow-listed name), and the weights through
+  ``torch.load(weights_only=True)`` — nothing is unpickled.
+
+Nothing here knows about platoons: step conversion lives in the wrapper.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import io
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+SB3_ALGOS: dict[str, tuple[str, str]] = {
+    "ppo": ("stable_baselines3", "PPO"),
+    "a2c": ("stable_baselines3", "A2C"),
+    "sac": ("stable_baselines3", "SAC"),
+    "td3": ("stable_baselines3", "TD3"),
+    "ddpg": ("stable_baselines3", "DDPG"),
+    "tqc": ("sb3_contrib", "TQC"),
+    "recurrent_ppo": ("sb3_contrib", "RecurrentPPO"),
+}
+"""``--algo`` name -> (package, class). ``sb3_contrib`` ones need the ``contrib`` extra."""
+
+ON_POLICY: frozenset[str] = frozenset({"ppo", "a2c", "recurrent_ppo"})
+"""Learners without a replay buffer (rollouts of ``algo_kwargs.n_steps`` steps per agent slot)."""
+
+CLASS_NAMES: dict[str, str] = {cls: algo for algo, (_, cls) in SB3_ALGOS.items()}
+"""Class name as stored in a model's metadata (``PPO``) -> ``--algo`` name (``ppo``)."""
+
+RESERVED = frozenset({"policy", "env", "policy_kwargs", "seed", "device", "verbose", "tensorboard_log",
+                      "_init_setup_model"})
+"""Constructor keywords ``learner.algo_kwargs`` may not set (the config or the run sets them)."""
+
+OFF_POLICY_FIELDS = ("buffer_size", "learning_starts", "batch_size", "tau", "gamma", "train_freq", "gradient_steps",
+                     "policy_delay", "target_policy_noise", "target_noise_clip", "n_steps")
+"""LearnerConfig fields passed to an off-policy class where its constructor takes them."""
+ON_POLICY_FIELDS = ("batch_size", "gamma")
+"""LearnerConfig fields passed to an on-policy class where its constructor takes them (PPO's
+``batch_size`` is its minibatch size; ``n_steps`` there is the rollout length: ``algo_kwargs``)."""
+
+
+def is_sb3(algo: str) -> bool:
+    return algo in SB3_ALGOS
+
+
+def sb3_class(algo: str) -> type:
+    """The class of ``algo`` (an ``--algo`` name); ValueError with one line when it cannot be imported."""
+    package, name = SB3_ALGOS[algo]
+    try:
+        module = importlib.import_module(package)
+    except ImportError:
+        raise ValueError(f"algo {algo} needs sb3-contrib: pip install 'sb3_cacc[contrib]' "
+                         "(or pip install sb3-contrib)") from None
+    return getattr(module, name)
+
+
+def signature_names(cls: type) -> set[str]:
+    return set(inspect.signature(cls.__init__).parameters) - {"self"}
+
+
+def check_algo_kwargs(algo: str, algo_kwargs: dict[str, Any]) -> None:
+    """ValueError (one line) naming the keys of ``learner.algo_kwargs`` that ``algo``'s class does not take."""
+    cls = sb3_class(algo)
+    reserved = sorted(set(algo_kwargs) & RESERVED)
+    if reserved:
+        raise ValueError(f"learner.algo_kwargs cannot set {', '.join(reserved)} (the run sets them; policy "
+                         "and policy_kwargs are learner fields)")
+    common = sorted(set(algo_kwargs) & set(learner_fields(algo)))
+    if common:
+        raise ValueError(f"learner.algo_kwargs sets {', '.join(common)}: use learner.{common[0]} instead")
+    unknown = sorted(set(algo_kwargs) - signature_names(cls))
+    if unknown:
+        raise ValueError(f"learner.algo_kwargs: {cls.__name__} takes no argument {', '.join(map(repr, unknown))}; "
+                         f"it takes {', '.join(sorted(signature_names(cls) - RESERVED - set(learner_fields(algo))))}")
+
+
+def learner_fields(algo: str) -> tuple[str, ...]:
+    """The LearnerConfig fields that reach ``algo``'s constructor (besides ``learning_rate``)."""
+    names = signature_names(sb3_class(algo))
+    fields = ON_POLICY_FIELDS if algo in ON_POLICY else OFF_POLICY_FIELDS
+    return tuple(f for f in fields if f in names) + (("action_noise",) if "action_noise" in names else ())
+
+
+def constructor_kwargs(algo: str, learner: Any, factor: int, learning_rate: Any, action_noise: Any,
+                       n_steps: int) -> dict[str, Any]:
+    """Keywords of ``algo``'s constructor from a LearnerConfig: the fields of :func:`learner_fields`
+    (``buffer_size``/``learning_starts`` times ``factor``, platoon steps -> agent transitions), then
+    ``learner.algo_kwargs``; ``policy_kwargs`` resolved (:func:`resolve_policy_kwargs`)."""
+    values = dict(buffer_size=learner.buffer_size * factor, learning_starts=learner.learning_starts * factor,
+                  batch_size=learner.batch_size, tau=learner.tau, gamma=learner.gamma,
+                  train_freq=learner.train_freq, gradient_steps=learner.gradient_steps,
+                  policy_delay=learner.policy_delay, target_policy_noise=learner.target_policy_noise,
+                  target_noise_clip=learner.target_noise_clip, n_steps=n_steps, action_noise=action_noise)
+    kwargs = {name: values[name] for name in learner_fields(algo)}
+    kwargs.update(learner.algo_kwargs)
+    policy_kwargs = dict(learner.policy_kwargs)
+    if learner.net_arch is not None:
+        policy_kwargs.setdefault("net_arch", learner.net_arch)
+    return dict(kwargs, learning_rate=learning_rate, policy_kwargs=resolve_policy_kwargs(policy_kwargs))
+
+
+# -- policy_kwargs: classes by name -----------------------------------------------------------
+
+def _classes_by_name() -> dict[str, type]:
+    from .matd3.serialization import _ALLOWED_CLASSES
+
+    out = dict(_ALLOWED_CLASSES)
+    out.update({qualname.rsplit(".", 1)[1]: cls for qualname, cls in _ALLOWED_CLASSES.items()})
+    return out
+
+
+CLASS_KEYS = ("features_extractor_class", "activation_fn", "optimizer_class")
+"""``policy_kwargs`` entries that name a class; YAML gives the name (``AttentionExtractor``, ``Tanh``, ``Adam``)."""
+
+
+def resolve_policy_kwargs(policy_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """``policy_kwargs`` with class names (:data:`CLASS_KEYS`) resolved against the allow-list of
+    :mod:`sb3_cacc.matd3.serialization`; ValueError naming an unknown one."""
+    out = dict(policy_kwargs)
+    names = None
+    for key in CLASS_KEYS:
+        value = out.get(key)
+        if isinstance(value, str):
+            names = names or _classes_by_name()
+            if value not in names:
+                allowed = sorted(k for k in names if "." not in k)
+                raise ValueError(f"learner.policy_kwargs.{key}={value!r} is not known; allowed: {', '.join(allowed)}")
+            out[key] = names[value]
+    return out
+
+
+# -- safe model files -------------------------------------------------------------------------
+
+def policy_description(model: Any) -> tuple[str, dict[str, Any]]:
+    """``(policy alias, JSON of its constructor keywords)`` of an SB3 model, for ``sb3_cacc.json``.
+
+    The keywords are the policy's own ``_get_constructor_parameters()`` (what SB3's load rebuilds it
+    from) updated with ``model.policy_kwargs`` (some policies, e.g. RecurrentPPO's, leave theirs
+    out), without the spaces and the schedule; classes are stored by allow-listed name.
+    """
+    from .matd3.serialization import _encode
+
+    alias = next((name for name, cls in type(model).policy_aliases.items() if cls is type(model.policy)),
+                 type(model.policy).__name__)
+    params = {k: v for k, v in model.policy._get_constructor_parameters().items()
+              if k not in ("observation_space", "action_space", "lr_schedule")}
+    params.update(model.policy_kwargs)
+    return alias, _encode(params)
+
+
+class SafeSB3Model:
+    """An SB3 policy rebuilt by :func:`safe_load_sb3`: SB3's ``predict``; cannot train.
+
+    A recurrent policy keeps its LSTM state between calls of ``predict`` (the evaluation loop passes
+    none) and starts over at :meth:`bind` (a new batch of episodes).
+    """
+
+    def __init__(self, policy: Any, metadata: dict[str, Any]) -> None:
+        self.policy, self.metadata, self.algo = policy, metadata, metadata["algo"]
+        self.observation_space, self.action_space = policy.observation_space, policy.action_space
+        self.recurrent = hasattr(policy, "lstm_actor")
+        self._state: Any = None
+        self._start: np.ndarray | None = None
+
+    def bind(self, env: Any) -> None:
+        self._state, self._start = None, None
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: np.ndarray | None = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        if not self.recurrent:
+            return self.policy.predict(observation, state, episode_start, deterministic)
+        if state is None:
+            n = len(observation)
+            if self._start is None or len(self._start) != n:
+                self._state, self._start = None, np.ones(n, dtype=bool)
+            actions, self._state = self.policy.predict(observation, self._state, self._start, deterministic)
+            self._start = np.zeros(n, dtype=bool)
+            return actions, self._state
+        return self.policy.predict(observation, state, episode_start, deterministic)
+
+    def __repr__(self) -> str:
+        return f"SafeSB3Model({self.algo}, {self.metadata.get('policy')})"
+
+
+def safe_load_sb3(path: Path, meta: dict[str, Any]) -> SafeSB3Model:
+    """Rebuild the SB3 policy of a zip from its ``sb3_cacc.json`` (class alias + keywords) and load
+    ``policy.pth`` with ``torch.load(weights_only=True)``; ValueError (one line) otherwise."""
+    import torch
+
+    from .matd3.serialization import _decode, decode_space
+
+    cls = sb3_class(CLASS_NAMES[meta["algo"]])
+    policy_class = cls.policy_aliases.get(meta.get("policy"))
+    if policy_class is None:
+        raise ValueError(f"{path}: a {meta['algo']} policy {meta.get('policy')!r} cannot be rebuilt safely "
+                         f"(known: {', '.join(cls.policy_aliases)}); use --trust-pickle")
+    try:
+        kwargs = _decode(meta.get("policy_kwargs") or {}, "policy_kwargs")
+    except ValueError as exc:
+        raise ValueError(f"{path} cannot be rebuilt safely: {exc}") from None
+    policy = policy_class(decode_space(meta["observation_space"]), decode_space(meta["action_space"]),
+                          lambda _: 0.0, **kwargs)
+    with zipfile.ZipFile(path) as zf:
+        if "policy.pth" not in zf.namelist():
+            raise ValueError(f"{path} is not a valid sb3_cacc model zip: missing policy.pth")
+        try:
+            state = torch.load(io.BytesIO(zf.read("policy.pth")), map_location="cpu", weights_only=True)
+        except Exception as exc:
+            raise ValueError(f"{path}: refusing policy.pth, it is not plain tensor data ({type(exc).__name__})") \
+                from None
+    try:
+        policy.load_state_dict(state)
+    except (RuntimeError, TypeError, AttributeError) as exc:
+        raise ValueError(f"{path}: the weights do not fit the described policy ({str(exc).splitlines()[0]})") from None
+    policy.set_training_mode(False)
+    return SafeSB3Model(policy, meta)
+
+
+__all__ = ["SB3_ALGOS", "ON_POLICY", "CLASS_NAMES", "sb3_class", "check_algo_kwargs", "constructor_kwargs",
+           "resolve_policy_kwargs", "policy_description", "safe_load_sb3", "SafeSB3Model", "is_sb3"]
