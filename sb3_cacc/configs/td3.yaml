@@ -48,7 +48,8 @@ learner:
   n_steps: 1                    # SB3's n-step buffer works too (per agent slot)
   reward_scale: 1.0             # td3: not available (SB3's TD3)
   actor_reg: 0.0                # td3: not available (SB3's TD3)
-  policy_kwargs: {}
+  policy_kwargs: {}             # e.g. {features_extractor_class: AttentionExtractor} (sb3_cacc.common.torch_layers)
+  algo_kwargs: {}               # more keywords of SB3's TD3 constructor
   device: auto
 warm_start:                     # optional start from a classical controller (sb3_cacc.warm_start)
   controller: null              # null = off; predictive, linear or ovm (damarl/maddpg only)
