@@ -87,15 +87,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     # train
     t = sub.add_parser("train", formatter_class=_Formatter, help="train a model into a run folder",
-                       description="Train DAMARL / MADDPG / TD3 into a run folder (config.yml, command.txt, "
+                       description="Train DAMARL / MADDPG / an SB3 learner into a run folder (config.yml, command.txt, "
                                    "metadata.json, model.zip,\ncheckpoints/, tb/, eval_log.csv, train_log.csv, "
                                    "final_eval.json, curves.png).\n\nConfig precedence: the algo's shipped "
                                    "YAML < --config FILE < the shortcut flags < --set.\n"
                                    "Ctrl-C saves model.zip and a checkpoint and exits with 130; "
                                    "--resume DIR continues from the last checkpoint.")
     t.add_argument("--algo", choices=ALGOS, default=None,
-                   help="damarl = MATD3 + attention + delay-aware obs + OVM filter; maddpg; td3 = plain SB3 TD3 "
-                        "(default: damarl)")
+                   help="damarl = MATD3 + attention + delay-aware obs + OVM filter; maddpg; td3, ppo, a2c, sac, ddpg, "
+                        "tqc, recurrent_ppo = that SB3 / sb3-contrib algorithm with one policy for every agent "
+                        "(tqc, recurrent_ppo need sb3-contrib) (default: damarl)")
     t.add_argument("--config", metavar="FILE", help="YAML with any subset of the config keys (default: none)")
     t.add_argument("--set", dest="set", action="append", nargs="+", default=[], metavar="KEY=VALUE",
                    help="override config keys: learner.batch_size=64 env.n_vehicles=3 env.overrides.w3=-0.5 "
