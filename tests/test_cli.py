@@ -305,7 +305,7 @@ BAD_INPUT = {
     "zip that is no model": ["evaluate", "{other}"],
     "plain SB3 zip": ["evaluate", "{plain}"],
     "run folder instead of zip": ["evaluate", "{root}"],
-    "unknown algo": ["train", "--algo", "ppo"],
+    "unknown algo": ["train", "--algo", "dqn"],  # discrete actions: not offered
     "unknown scenario": ["train", "--scenario", "merge"],
     "unknown preset": ["evaluate", "--controller", "ovm", "--preset", "paper"],
     "unknown controller": ["evaluate", "--controller", "pid"],
