@@ -84,7 +84,8 @@ def check_algo_kwargs(algo: str, algo_kwargs: dict[str, Any]) -> None:
                          "and policy_kwargs are learner fields)")
     common = sorted(set(algo_kwargs) & set(learner_fields(algo)))
     if common:
-        raise ValueError(f"learner.algo_kwargs sets {', '.join(common)}: use learner.{common[0]} instead")
+        field = "noise_type / learner.noise_std" if common[0] == "action_noise" else common[0]
+        raise ValueError(f"learner.algo_kwargs sets {', '.join(common)}: use learner.{field} instead")
     unknown = sorted(set(algo_kwargs) - signature_names(cls))
     if unknown:
         raise ValueError(f"learner.algo_kwargs: {cls.__name__} takes no argument {', '.join(map(repr, unknown))}; "

@@ -25,7 +25,9 @@ env:                      # DAMARL's MDP: delay-aware observations and the OVM f
   reward_shaping: null    # null = the preset's (off for liu2024)
   collision_cost_to_go: true  # training only: a crash costs the frozen platoon's discounted tail
   comm_range: 1
-  overrides: {}           # Preset fields: w1, w2, w3, reward_scale, horizon, ...
+  overrides:              # Preset fields: w1, w2, w3, reward_scale, horizon, ...
+    reward_scale: 150.0   # training reward / 10 (C = 150, DAMARL's learner.reward_scale 0.1): a value scale
+                          # the critic can fit; R-bar and every evaluation keep the preset's C = 15
 learner:
   policy: MlpPolicy
   learning_rate: 3.0e-4
@@ -33,7 +35,7 @@ learner:
   lr_schedule: constant          # or linear (falls to 0 over the run)
   buffer_size: 200000            # not used (ppo has no replay buffer)
   learning_starts: 0             # not used
-  batch_size: 1024               # minibatch of agent transitions
+  batch_size: 512                # minibatch of agent transitions; divides every rollout (n_steps x n_platoons = 512 x N)
   gamma: 0.99
   tau: 0.005                     # not used
   noise_type: none               # not used (a stochastic policy explores)
@@ -52,6 +54,7 @@ learner:
   policy_kwargs:                 # the attention extractor over each agent's tokens (DAMARL's actor, SPEC 9)
     features_extractor_class: AttentionExtractor
     features_extractor_kwargs: {encoder_arch: [64, 64], attention_dim: 128, n_heads: 2, decoder_arch: [128]}
+    share_features_extractor: false  # one extractor each for actor and critic: the value loss does not drown the policy's
   algo_kwargs:
     n_steps: 16                  # per slot: a rollout is 16 x 256 = 4096 agent transitions (512 platoon steps)
     n_epochs: 10
