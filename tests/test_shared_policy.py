@@ -90,6 +90,20 @@ def test_each_learner_trains_through_the_cli_and_loads_safely(algo, tmp_path, mo
     assert f"| {algo} | " in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("algo", ALGOS)
+def test_shipped_config_builds_the_attention_learner(algo):
+    from sb3_cacc.common.torch_layers import AttentionExtractor
+    from sb3_cacc.training import build_model, make_train_env
+
+    cfg = load_train_config(algo, overrides={"env.n_vehicles": "2", "n_platoons": "2", "learner.device": "cpu"})
+    env = make_train_env(cfg)
+    model = build_model(cfg, env)
+    assert isinstance(env, SharedPolicyVecEnv) and model._sb3_cacc_slot_factor == 2
+    attention = any(isinstance(m, AttentionExtractor) for m in model.policy.modules())
+    assert attention == (algo != "td3")  # td3.yaml keeps its MLP baseline (the extractor is a --set away)
+    assert model.predict(env.reset(), deterministic=True)[0].shape == (4, env.action_space.shape[0])
+
+
 def test_episode_ends_per_slot_are_the_vecenvs():
     """Slot 0 brakes, slot 1 accelerates: platoon 0 crashes (terminated), the others reach the horizon
     (truncated); the wrapper returns what the VecEnv returns, plus the platoon's episode statistics."""
