@@ -272,7 +272,11 @@ def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
     print(f"done: {platoon_steps(model)} platoon steps; model: {out / 'model.zip'}", file=sys.stderr)
     if final.is_file():
         metrics = json.loads(final.read_text())
-        print(format_table([(cfg.algo, metrics)], _describe(cfg.env, metrics["episodes"], cfg.eval_seed)))
+        from .envs.config import REWARD_FIELDS
+
+        scored = EnvSettings(**{**vars(cfg.env), "overrides": {k: v for k, v in cfg.env.overrides.items()
+                                                                if k not in REWARD_FIELDS}})  # the preset's reward
+        print(format_table([(cfg.algo, metrics)], _describe(scored, metrics["episodes"], cfg.eval_seed)))
     return 0
 
 
