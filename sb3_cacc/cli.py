@@ -112,7 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     # train
     t = sub.add_parser("train", formatter_class=_Formatter, help="train a model into a run folder",
-                       description="Train DAMARL / MADDPG / TD3 / IA2C / ConseNet / NeurComm into a run folder (config.yml, command.txt, "
+                       description="Train DAMARL / MADDPG / an SB3 learner / IA2C / ConseNet / NeurComm into a run folder (config.yml, command.txt, "
                                    "metadata.json, model.zip,\ncheckpoints/, tb/, eval_log.csv, train_log.csv, "
                                    "final_eval.json, curves.png).\n\nConfig precedence: the algo's shipped "
                                    "YAML < --config FILE < the shortcut flags < --set.\n"
@@ -120,8 +120,10 @@ def build_parser() -> argparse.ArgumentParser:
                                    "--resume DIR continues\nfrom the last checkpoint (a finished run: nothing "
                                    "to do, no file changes).")
     t.add_argument("--algo", choices=ALGOS, default=None,
-                   help="damarl = MATD3 + attention + delay-aware obs + OVM filter; maddpg; td3 = plain SB3 TD3; "
-                        "ia2c, consenet, neurcomm = Chu et al.'s networked A2C (settings: a2c.*) (default: damarl)")
+                   help="damarl = MATD3 + attention + delay-aware obs + OVM filter; maddpg; td3, ppo, a2c, sac, ddpg, "
+                        "tqc, recurrent_ppo = that SB3 / sb3-contrib algorithm with one policy for every agent "
+                        "(tqc, recurrent_ppo need sb3-contrib); ia2c, consenet, neurcomm = Chu et al.'s networked "
+                        "A2C (settings: a2c.*) (default: damarl)")
     t.add_argument("--config", metavar="FILE", help="YAML with any subset of the config keys (default: none)")
     t.add_argument("--set", dest="set", action="append", nargs="+", default=[], metavar="KEY=VALUE",
                    help="override config keys: learner.batch_size=64 env.n_vehicles=3 env.overrides.w3=-0.5 "
@@ -309,7 +311,11 @@ def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
     print(f"done: {platoon_steps(model)} platoon steps; model: {out / 'model.zip'}", file=sys.stderr)
     if final.is_file():
         metrics = json.loads(final.read_text())
-        print(format_table([(cfg.algo, metrics)], _describe(cfg.env, metrics["episodes"], cfg.eval_seed)))
+        from .envs.config import REWARD_FIELDS
+
+        scored = EnvSettings(**{**vars(cfg.env), "overrides": {k: v for k, v in cfg.env.overrides.items()
+                                                                if k not in REWARD_FIELDS}})  # the preset's reward
+        print(format_table([(cfg.algo, metrics)], _describe(scored, metrics["episodes"], cfg.eval_seed)))
     return 0
 
 
