@@ -18,9 +18,10 @@ so the command can be re-run after a crash or with more seeds. Every model is ev
 evaluation uses. Output (``--out``, default ``docs/results``): ``README.md`` (the tables, the
 budget, wall-clock times), ``results.json``, ``table1.md``, ``table2.md``, ``curves_*.png``
 (Fig. 3), ``episode_*.png`` (Fig. 4); with ``--ship``, the best seed's model of each setting as
-``models/{algo}-{scenario}-n{N}.zip`` with its ``.yml`` config. Each run's model is its
-``best_model.zip`` (the best periodic evaluation, on seeds disjoint from the held-out ones, as
-SB3's ``EvalCallback`` selects it), else its final ``model.zip``.
+``models/{algo}-{scenario}-n{N}.zip`` with its ``.yml`` config. Each run's tested model is the
+best of its saved models (``best_model.zip``, the kept checkpoints, ``model.zip``) on 50
+validation episodes (seeds 1000000+, disjoint from the held-out ones); ``--select best`` takes
+``best_model.zip`` (the periodic evaluation's choice, as SB3's ``EvalCallback`` makes it).
 """
 
 from __future__ import annotations
@@ -87,6 +88,12 @@ def parse_args() -> argparse.Namespace:
                    help="rows of learners not in --algos from an earlier results.json (default: none)")
     p.add_argument("--no-train", action="store_true",
                    help="use finished run folders only: skip (and leave out) every run that is missing or unfinished")
+    p.add_argument("--select", choices=["validation", "best"], default="validation",
+                   help="which saved model of a run is tested: the best on validation episodes among best_model.zip, "
+                        "the kept checkpoints and model.zip (default), or best_model.zip alone")
+    p.add_argument("--val-episodes", type=int, default=50, help="validation episodes for --select validation (default 50)")
+    p.add_argument("--val-seed", type=int, default=1_000_000,
+                   help="seed of validation episode 0 (default 1000000, disjoint from --eval-seed's)")
     p.add_argument("--episodes", type=int, default=50, help="evaluation episodes per model (default 50)")
     p.add_argument("--eval-seed", type=int, default=100_000, help="seed of evaluation episode 0 (default 100000)")
     p.add_argument("--runs", type=Path, default=Path("runs/reproduce"), help="run folders (default runs/reproduce)")
@@ -141,14 +148,35 @@ def run_one(algo: str, scenario: str, n: int, seed: int, args: argparse.Namespac
         seconds = time.perf_counter() - start
         record.write_text(json.dumps({"train_seconds": seconds, "timesteps": timesteps}))
     info = json.loads(record.read_text())
-    # Model selection as SB3's EvalCallback does it: the best periodic evaluation (its own seeds,
-    # disjoint from the held-out ones below), else the final model.
-    model = run_dir / "best_model.zip" if (run_dir / "best_model.zip").exists() else run_dir / "model.zip"
+    model, validation = select_model(run_dir, args)
     loaded = load_model(model)
     metrics = evaluate(loaded.policy, n_episodes=args.episodes, seed=args.eval_seed, **scoring_env(loaded))
     return {"method": LABELS[algo], "algo": algo, "scenario": scenario, "n": n, "seed": seed, "run": str(run_dir),
-            "model": str(model),
+            "model": str(model), "validation": validation,
             "train_seconds": info["train_seconds"], "timesteps": info["timesteps"], **_summary(metrics)}
+
+
+def select_model(run_dir: Path, args: argparse.Namespace) -> tuple[Path, dict[str, Any] | None]:
+    """The run's model to test: with ``--select best``, its ``best_model.zip`` (the periodic
+    evaluation's choice, as SB3's ``EvalCallback`` makes it; else ``model.zip``); with ``--select
+    validation`` (default), the best of ``best_model.zip``, the kept checkpoints and ``model.zip``
+    on ``--val-episodes`` validation episodes from ``--val-seed`` (fewest collisions, then R̄).
+    Validation seeds are disjoint from the held-out test seeds, so the test stays unseen; the
+    periodic evaluation's 10 episodes proved too few to choose by in slowdown (docs/experiments.md, E5)."""
+    best = run_dir / "best_model.zip"
+    default = best if best.exists() else run_dir / "model.zip"
+    if args.select == "best":
+        return default, None
+    candidates = [p for p in [best, *sorted((run_dir / "checkpoints").glob("model_*_steps.zip")), run_dir / "model.zip"]
+                  if p.exists()]
+    scores = []
+    for path in candidates:
+        loaded = load_model(path)
+        m = evaluate(loaded.policy, n_episodes=args.val_episodes, seed=args.val_seed, **scoring_env(loaded))
+        scores.append(((m["collisions"], -m["mean_reward"]), path, m))
+    _, path, m = min(scores, key=lambda x: x[0])
+    return path, {"candidates": [str(p) for _, p, _ in scores], "collisions": m["collisions"],
+                  "mean_reward": m["mean_reward"], "episodes": args.val_episodes, "seed": args.val_seed}
 
 
 def previous_rows(args: argparse.Namespace, scenario: str, n: int) -> list[dict[str, Any]]:
@@ -379,6 +407,7 @@ def results_page(args: argparse.Namespace, table1: str, table2: str, figures: li
                           if args.teacher_gains != SCRIPTS / "teacher_gains.yaml" else []),
                         *([f"--previous {args.previous}"] if args.previous else []),
                         *(["--no-train"] if args.no_train else []),
+                        *([f"--select {args.select}"] if args.select != "validation" else []),
                         f"--episodes {args.episodes}", f"--eval-seed {args.eval_seed}",
                         *([f"--ship {args.ship}"] if args.ship else []),
                         *([f"--readme {args.readme}"] if args.readme else [])])
