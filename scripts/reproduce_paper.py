@@ -259,7 +259,8 @@ def curves(rows: list[dict[str, Any]], scenario: str, n: int, path: Path) -> Pat
     """Fig. 3: periodic-evaluation R̄ over platoon steps, mean over seeds, per learner."""
     fig, axes = _figure(1, size=(7.0, 4.0))
     ax, drawn = axes[0, 0], False
-    for algo in dict.fromkeys(r["algo"] for r in rows if r.get("run")):
+    rows = [r for r in rows if r.get("run") and not r.get("previous")]  # --previous rows: their runs are gone
+    for algo in dict.fromkeys(r["algo"] for r in rows):
         series = []
         for r in rows:
             log = Path(r.get("run") or "") / "eval_log.csv"
@@ -272,14 +273,15 @@ def curves(rows: list[dict[str, Any]], scenario: str, n: int, path: Path) -> Pat
         length = min(len(s) for s in series)
         steps = np.array([s[i][0] for i in range(length) for s in series[:1]])
         values = np.array([[s[i][1] for i in range(length)] for s in series])
-        ax.plot(steps, values.mean(axis=0), label=LABELS[algo])
+        label = LABELS[algo] + (f" (mean of {len(series)} seeds; band: min to max)" if len(series) > 1 else " (1 seed)")
+        ax.plot(steps, values.mean(axis=0), label=label)
         if len(series) > 1:
             ax.fill_between(steps, values.min(axis=0), values.max(axis=0), alpha=0.2)
         drawn = True
     if not drawn:
         return None
     ax.set_xlabel("platoon steps")
-    ax.set_ylabel("R̄ (evaluation)")
+    ax.set_ylabel("R̄ of the periodic evaluation (10 episodes)")
     ax.set_title(f"{scenario}, N = {n}, τ = 0.5 s")
     ax.grid(alpha=0.3)
     ax.legend()

@@ -1,0 +1,60 @@
+algo: damarl
+env:
+  scenario: slowdown
+  n_vehicles: 5
+  preset: liu2024
+  delay: null
+  sensor_delay: 0.0
+  comm_delay: 0.0
+  delay_aware: true
+  ovm_filter: true
+  alpha_range: [0.0, 1.0]
+  beta_range: [0.0, 1.0]
+  reward_shaping: null
+  collision_cost_to_go: true
+  comm_range: 1
+  overrides: {}
+learner:
+  policy: AttentionPolicy
+  learning_rate: 0.0001
+  critic_learning_rate: 0.0005
+  buffer_size: 200000
+  learning_starts: 5000
+  batch_size: 128
+  gamma: 0.99
+  tau: 0.005
+  noise_type: normal
+  noise_std: 0.1
+  policy_delay: 2
+  target_policy_noise: 0.2
+  target_noise_clip: 0.5
+  train_freq: 1
+  gradient_steps: 2
+  net_arch:
+    pi: []
+    qf: [128, 128]
+  share_parameters: true
+  critic_action: executed
+  n_steps: auto
+  reward_scale: 0.1
+  actor_reg: 0.01
+  policy_kwargs: {}
+  device: auto
+warm_start:
+  controller: null
+  controller_kwargs: {}
+  steps: 20000
+  noise_std: 0.1
+  actor_steps: 2000
+  critic_steps: 2000
+  learning_rate: 0.001
+  q_weight: null
+timesteps: 200000
+seed: 0
+n_platoons: 8
+eval_freq: 10000
+eval_episodes: 10
+eval_seed: 1000000
+checkpoint_freq: 20000
+log_freq: 1000
+final_eval_episodes: 50
