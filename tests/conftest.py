@@ -39,6 +39,17 @@ def reset_options(ep: dict[str, Any]) -> dict[str, list[float]]:
             "leader_velocities": ep["leader_velocities"]}
 
 
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """Torch on one thread for a module's tests (training runs beside each other on 2 cores)."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(scope="session")
 def reference() -> list[dict[str, Any]]:
     return REFERENCE

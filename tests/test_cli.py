@@ -15,7 +15,6 @@ import zipfile
 from pathlib import Path
 
 import pytest
-import torch
 import yaml
 
 from sb3_cacc.cli import build_parser, main
@@ -30,12 +29,7 @@ EVAL_TINY = ["--episodes", "3"]
 JSON_KEYS = {"episodes", "collisions", "avg_headway", "avg_velocity", "mean_reward"}
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # conftest.py
 
 
 def run_cli(*argv: str) -> int:

@@ -8,7 +8,6 @@ import io
 import re
 
 import pytest
-import torch
 
 from sb3_cacc.callbacks import PlatoonProgressBarCallback
 from sb3_cacc.cli import main
@@ -18,12 +17,7 @@ from sb3_cacc.run_config import load_train_config
 from sb3_cacc.training import build_model, make_train_env, train
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # conftest.py
 
 
 def tiny(algo: str, timesteps: int = 120):

@@ -26,12 +26,7 @@ TINY = ["--n-vehicles", "2", "--n-platoons", "2", "--set", "learner.net_arch=[16
         "learner.batch_size=32", "env.horizon=50", "eval_freq=0", "checkpoint_freq=100", "final_eval_episodes=0"]
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # conftest.py
 
 
 def snapshot(folder: Path) -> dict[str, tuple[int, str]]:

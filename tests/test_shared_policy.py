@@ -11,7 +11,6 @@ import sys
 
 import numpy as np
 import pytest
-import torch
 
 from sb3_cacc.callbacks import platoon_steps, read_csv
 from sb3_cacc.cli import main
@@ -29,12 +28,7 @@ TINY_ATTENTION = ("{features_extractor_class: AttentionExtractor, features_extra
                   "{encoder_arch: [8], attention_dim: 8, n_heads: 2, decoder_arch: [8]}}")
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # conftest.py
 
 
 def tiny_overrides(algo: str) -> dict[str, str]:
