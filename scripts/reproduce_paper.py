@@ -50,7 +50,10 @@ PAPER_STEPS = 1_000_000
 LABELS = {"damarl": "DAMARL", "maddpg": "MADDPG", "maddpg_ws": "MADDPG (warm start)",
           "damarl_ws": "DAMARL (warm start)", "ovm": "OVM (α=β=0.5)",
           "linear": "linear CACC", "linear_tuned": "linear CACC, tuned", "predictive": "predictive CACC (teacher)",
-          "consenet": "ConseNet", "neurcomm": "NeurComm", "ia2c": "IA2C"}
+          "consenet": "ConseNet", "neurcomm": "NeurComm", "ia2c": "IA2C",
+          # SB3 learners with one shared policy on DAMARL's env (sb3_cacc.wrappers.SharedPolicyVecEnv)
+          "ppo": "IPPO", "a2c": "IA2C (SB3)", "sac": "ISAC", "td3": "ITD3", "ddpg": "IDDPG", "tqc": "ITQC",
+          "recurrent_ppo": "IPPO-LSTM"}
 SCRIPTS = Path(__file__).resolve().parent
 # SPEC §10: the paper's numbers (τ = 0.5 s).
 PAPER = {
