@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import importlib
 import inspect
-import io
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -203,9 +202,8 @@ class SafeSB3Model:
 def safe_load_sb3(path: Path, meta: dict[str, Any]) -> SafeSB3Model:
     """Rebuild the SB3 policy of a zip from its ``sb3_cacc.json`` (class alias + keywords) and load
     ``policy.pth`` with ``torch.load(weights_only=True)``; ValueError (one line) otherwise."""
-    import torch
 
-    from .matd3.serialization import _decode, decode_space
+    from .matd3.serialization import _decode, decode_space, load_weights
 
     cls = sb3_class(CLASS_NAMES[meta["algo"]])
     policy_class = cls.policy_aliases.get(meta.get("policy"))
@@ -221,16 +219,8 @@ def safe_load_sb3(path: Path, meta: dict[str, Any]) -> SafeSB3Model:
     with zipfile.ZipFile(path) as zf:
         if "policy.pth" not in zf.namelist():
             raise ValueError(f"{path} is not a valid sb3_cacc model zip: missing policy.pth")
-        try:
-            state = torch.load(io.BytesIO(zf.read("policy.pth")), map_location="cpu", weights_only=True)
-        except Exception as exc:
-            raise ValueError(f"{path}: refusing policy.pth, it is not plain tensor data ({type(exc).__name__})") \
-                from None
-    try:
-        policy.load_state_dict(state)
-    except (RuntimeError, TypeError, AttributeError) as exc:
-        raise ValueError(f"{path}: the weights do not fit the described policy ({str(exc).splitlines()[0]})") from None
-    policy.set_training_mode(False)
+        weights = zf.read("policy.pth")
+    load_weights(policy, weights, str(path))
     return SafeSB3Model(policy, meta)
 
 

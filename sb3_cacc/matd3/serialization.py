@@ -255,19 +255,26 @@ def safe_load(path: PathLike, env: Any = None, device: th.device | str = "cpu") 
     if env is not None:
         check_env_spaces(observation_space, action_space, env, int(metadata["n_agents"]),
                          bool(metadata["share_parameters"]))
+    policy = policy_class(observation_space, action_space, lambda _: 0.0, **kwargs).to(device)
+    load_weights(policy, files[WEIGHTS_NAME], label, device)
+    return SafeModel(policy, metadata)
+
+
+def load_weights(policy: th.nn.Module, weights: bytes, label: str, device: th.device | str = "cpu") -> None:
+    """Load ``policy.pth`` bytes into ``policy`` with ``torch.load(weights_only=True)`` (never
+    unpickling objects) and put it in evaluation mode; a one-line ``ValueError`` for data that is
+    not plain tensors or does not fit the network. Every safe loader of the package uses it."""
     try:
-        state = th.load(io.BytesIO(files[WEIGHTS_NAME]), map_location=device, weights_only=True)
+        state = th.load(io.BytesIO(weights), map_location=device, weights_only=True)
     except Exception as e:  # weights_only refuses anything but tensors and plain containers
         raise ValueError(f"{label}: refusing {WEIGHTS_NAME}, it is not plain tensor data "
                          f"(torch.load(weights_only=True) failed: {type(e).__name__}: {e})") from None
-    policy = policy_class(observation_space, action_space, lambda _: 0.0, **kwargs).to(device)
     try:
         policy.load_state_dict(state)
     except (RuntimeError, TypeError, AttributeError) as e:
         raise ValueError(f"{label}: the weights do not fit the network described by {METADATA_NAME}: {e}") from None
     policy.set_training_mode(False)
-    return SafeModel(policy, metadata)
 
 
-__all__ = ["safe_load", "read_metadata", "model_metadata", "add_metadata", "SafeModel", "check_env_spaces",
+__all__ = ["safe_load", "load_weights", "read_metadata", "model_metadata", "add_metadata", "SafeModel", "check_env_spaces",
            "encode_space", "decode_space", "METADATA_NAME", "FORMAT"]
