@@ -163,3 +163,30 @@ def test_adam_is_fused_by_default_and_user_options_win(tmp_path):
     sgd = AttentionPolicy(env.observation_space, env.action_space, lambda _: 1e-3, n_agents=3,
                           optimizer_class=th.optim.SGD)
     assert isinstance(sgd.critic.optimizer, th.optim.SGD)
+
+
+@pytest.mark.parametrize("decoder_arch", [[], [32, 16]])
+def test_attention_fold_holds_for_other_decoders(decoder_arch):
+    """The value/out/decoder fold of ``forward`` for an empty and a two-layer decoder."""
+    env = make_vec_env(seed=0, **ENV)
+    obs = _obs(env)
+    ex = AttentionExtractor(env.observation_space, decoder_arch=decoder_arch)
+    ego, attended, _ = _reference_attend(ex, obs)
+    assert th.allclose(ex(obs), ex.decoder(th.cat([ego, attended], dim=-1)), atol=1e-5)
+
+
+def test_rollout_actions_are_the_policy_predictions_and_noise_is_drawn_per_slot():
+    env = make_vec_env(seed=0, **ENV)
+    model = MATD3("AttentionPolicy", env, learning_starts=0, exploration_noise=0.3, seed=0, device="cpu")
+    model.learn(2 * env.n_platoons)
+    from sb3_cacc.matd3.algo import SlotGaussianNoise
+
+    assert isinstance(model.action_noise, SlotGaussianNoise)
+    draws = np.stack([model.action_noise() for _ in range(400)])  # (400, slots, A)
+    assert draws.shape == (400, env.num_envs, 3)
+    assert np.allclose(draws.std(axis=(0, 1)), 0.3, rtol=0.05)
+    # without noise, the rollout action is the deterministic prediction
+    action, buffer_action = model._sample_action(0, None, env.num_envs)
+    predicted, _ = model.predict(model._last_obs, deterministic=True)
+    assert np.allclose(action, predicted, atol=1e-5)
+    assert np.allclose(buffer_action, model.policy.scale_action(predicted), atol=1e-5)

@@ -87,18 +87,20 @@ class AttentionExtractor(BaseFeaturesExtractor):
         self.out = nn.Linear(attention_dim, attention_dim)
         self.decoder = nn.Sequential(*create_mlp(enc_dim + attention_dim, -1, decoder_arch, activation_fn))
 
-    def _attend(self, observations: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        """``(ego encoding (B, E), attention output (B, D), weights (B, heads, tokens))``.
+    def _pool(self, observations: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """``(ego encoding (B, E), attention-pooled encodings (B, H, E), weights (B, H, T))``.
 
         Standard scaled dot-product attention, computed without projecting every token: with
         ``q_h`` the ego query of head ``h`` and ``K_h``, ``V_h``, ``c_h`` the head's key/value
         weights and value bias,
 
         * ``q_h · (K_h e_t + b_k,h) = (K_h^T q_h) · e_t + const``, and a per-query constant does
-          not change a softmax, so the scores are ``(K_h^T q_h) · e_t / sqrt(d)``;
-        * the weights sum to 1, so ``sum_t w_ht (V_h e_t + c_h) = V_h (sum_t w_ht e_t) + c_h``.
+          not change a softmax, so the scores are ``(K_h^T W_q,h) e_0 · e_t / sqrt(d)`` (plus a
+          term in the query bias): one ``E × E`` matrix per head, folded from the weights;
+        * the weights sum to 1, so ``sum_t w_ht (V_h e_t + c_h) = V_h p_h + c_h`` with the pooled
+          encoding ``p_h = sum_t w_ht e_t``; the value projection is applied by the caller.
 
-        Same function (and gradients) as projecting keys and values per token, fewer flops.
+        Same function (and gradients) as projecting queries, keys and values per token, fewer flops.
         """
         tokens = observations.reshape(-1, self.n_tokens, self.token_dim)
         absent = ~(tokens[..., self.presence_index] > 0.5)
@@ -109,23 +111,52 @@ class AttentionExtractor(BaseFeaturesExtractor):
         enc = self.encoder(tokens)  # (B, T, E), one shared MLP per token
         b, h, d = enc.shape[0], self.n_heads, self.head_dim
         ego = enc[:, 0]
-        w_k, w_v = self.key_value.weight.reshape(2, h, d, -1).unbind(0)  # (H, d, E) each
-        b_v = self.key_value.bias.reshape(2, h * d)[1]
-        q = self.query(ego).reshape(b, h, d)
-        q_k = th.einsum("bhd,hde->bhe", q, w_k) / math.sqrt(d)  # (B, H, E): queries in encoding space
+        w_k = self.key_value.weight[: h * d].reshape(h, d, -1)  # (H, d, E)
+        w_q, b_q = self.query.weight.reshape(h, d, -1), self.query.bias.reshape(h, d)
+        scale = 1.0 / math.sqrt(d)
+        # (H*E, E) and (H*E,): ego encoding -> each head's query in encoding space, K_h^T q_h / sqrt(d)
+        q_weight = th.einsum("hdf,hde->hef", w_q, w_k).reshape(-1, w_q.shape[-1]) * scale
+        q_bias = th.einsum("hd,hde->he", b_q, w_k).reshape(-1) * scale
+        q_k = nn.functional.linear(ego, q_weight, q_bias).reshape(b, h, -1)  # (B, H, E)
         # Broadcast products over the handful of tokens (not bmm/einsum: several times faster on
         # CPU); tokens on dim 1, where a softmax over 2-3 entries is much faster than on the last.
         scores = (enc[:, :, None] * q_k[:, None]).sum(-1)  # (B, T, H)
         weights = th.softmax(scores.masked_fill(absent[:, :, None], float("-inf")), dim=1)  # (B, T, H)
         pooled = (weights[..., None] * enc[:, :, None]).sum(1)  # (B, H, E): attention-weighted encodings
-        attended = th.einsum("bhe,hde->bhd", pooled, w_v).reshape(b, h * d) + b_v
-        weights = weights.transpose(1, 2)  # (B, H, T)
-        return ego, self.out(attended), weights
+        return ego, pooled, weights.transpose(1, 2)
+
+    def _value_out(self) -> tuple[th.Tensor, th.Tensor]:
+        """``(W, b)`` of the map from the pooled encodings ``(B, H*E)`` to the attention output:
+        the value projection of each head, then ``out``, folded into one ``(D, H*E)`` matrix."""
+        h, d = self.n_heads, self.head_dim
+        w_v = self.key_value.weight[h * d :].reshape(h, d, -1)  # (H, d, E)
+        b_v = self.key_value.bias[h * d :]
+        w_out = self.out.weight.reshape(-1, h, d)  # (D, H, d)
+        weight = th.einsum("ohd,hde->ohe", w_out, w_v).reshape(w_out.shape[0], -1)
+        return weight, self.out(b_v)
+
+    def _attend(self, observations: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """``(ego encoding (B, E), attention output (B, D), weights (B, heads, tokens))``."""
+        ego, pooled, weights = self._pool(observations)
+        weight, bias = self._value_out()
+        return ego, nn.functional.linear(pooled.flatten(1), weight, bias), weights
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
         lead = observations.shape[:-1]
-        ego, attended, _ = self._attend(observations)
-        return self.decoder(th.cat([ego, attended], dim=-1)).reshape(*lead, self.features_dim)
+        ego, pooled, _ = self._pool(observations)
+        weight, bias = self._value_out()
+        first = self.decoder[0] if len(self.decoder) else None
+        if isinstance(first, nn.Linear):
+            # The decoder's first layer is linear in [ego, attention output] and the attention
+            # output is linear in the pooled encodings: fold the two maps (per call, a few small
+            # matmuls) so that each row costs one (E + H*E) x F product instead of three layers.
+            w_ego, w_att = first.weight.split([ego.shape[-1], weight.shape[0]], dim=1)
+            folded = th.cat([w_ego, w_att @ weight], dim=1)
+            hidden = nn.functional.linear(th.cat([ego, pooled.flatten(1)], dim=-1), folded, first.bias + w_att @ bias)
+            features = self.decoder[1:](hidden)
+        else:
+            features = th.cat([ego, nn.functional.linear(pooled.flatten(1), weight, bias)], dim=-1)
+        return features.reshape(*lead, self.features_dim)
 
     def attention_weights(self, observations: th.Tensor) -> th.Tensor:
         """Attention weights ``(..., n_heads, n_tokens)``; each head's weights sum to 1 over present tokens."""

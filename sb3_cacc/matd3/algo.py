@@ -33,6 +33,7 @@ from typing import Any, ClassVar, Iterator, TypeVar
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3 import TD3
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
@@ -55,6 +56,17 @@ CRITIC_ACTIONS = ("proposal", "executed")
 Algorithm 1 read literally) or the command the env executes (the OVM filter's ``u*``)."""
 SATURATION = 0.99
 """An action component counts as saturated when ``|tanh(x)| > SATURATION`` (``train/actor_saturation_*``)."""
+
+class SlotGaussianNoise(VectorizedActionNoise):
+    """SB3's :class:`VectorizedActionNoise` of one :class:`NormalActionNoise`, drawn for all
+    slots in one ``np.random.normal`` call instead of one call per slot (the same distribution;
+    SB3's wrapper calls each slot's copy, ~64 calls per VecEnv step here)."""
+
+    def __call__(self) -> np.ndarray:
+        base = self.base_noise
+        shape = (self.n_envs, *np.shape(base._mu))
+        return np.random.normal(base._mu, base._sigma, size=shape).astype(base._dtype)
+
 
 SelfMATD3 = TypeVar("SelfMATD3", bound="MATD3")
 
@@ -226,7 +238,11 @@ class MATD3(TD3):
         if reset_num_timesteps or getattr(self, "_platoon_episodes", None) is None:
             self._platoon_episodes: deque = deque(maxlen=self._stats_window_size)
         self._filter_counts = np.zeros(2)  # (agent steps with the OVM branch, agent steps)
-        return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        noise = self.action_noise
+        if type(noise) is VectorizedActionNoise and type(noise.base_noise) is NormalActionNoise:
+            self.action_noise = SlotGaussianNoise(noise.base_noise, noise.n_envs)
+        return result
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         super().set_env(env, force_reset)
@@ -315,6 +331,18 @@ class MATD3(TD3):
                     self.dump_logs()
         callback.on_rollout_end()
         return RolloutReturn(steps * n_platoons, episodes, continue_training=True)
+
+    def _sample_action(self, learning_starts: int, action_noise: ActionNoise | None = None,
+                       n_envs: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """SB3's, with the policy's actions from one actor call (not ``predict``'s checks and
+        unscale/rescale round trip): the same actions, a fraction of the per-step overhead."""
+        if self.num_timesteps < learning_starts or not isinstance(self.action_space, spaces.Box):
+            return super()._sample_action(learning_starts, action_noise, n_envs)
+        with th.no_grad():
+            scaled = self.policy._predict(th.as_tensor(self._last_obs, device=self.device)).cpu().numpy()
+        if action_noise is not None:
+            scaled = np.clip(scaled + action_noise(), -1, 1)
+        return self.policy.unscale_action(scaled), scaled
 
     def store_platoon_transition(self, env: VecEnv, replay_buffer: ReplayBuffer, buffer_actions: np.ndarray,
                                  new_obs: np.ndarray, rewards: np.ndarray, dones: np.ndarray,
@@ -545,4 +573,4 @@ class MADDPG(MATD3):
         return super().learn(total_timesteps, callback, log_interval, tb_log_name, reset_num_timesteps, progress_bar)
 
 
-__all__ = ["MATD3", "MADDPG", "platoon_size"]
+__all__ = ["MATD3", "MADDPG", "SlotGaussianNoise", "platoon_size"]

@@ -34,16 +34,24 @@ class ExecutedCommand:
         else:
             low, high = [p.u_min], [p.u_max]
         self.low, self.high = np.array(low, dtype=np.float64), np.array(high, dtype=np.float64)
+        self._tensors: dict[tuple[th.dtype, th.device], tuple[th.Tensor, th.Tensor]] = {}
 
     @property
     def needs_state(self) -> bool:
         """Whether :meth:`__call__` reads the filter's state."""
         return self.ovm_filter
 
+    def _bounds(self, like: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """``(low, high)`` as tensors of ``like``'s dtype and device (made once per kind)."""
+        key = (like.dtype, like.device)
+        if key not in self._tensors:
+            self._tensors[key] = (th.as_tensor(self.low, dtype=like.dtype, device=like.device),
+                                  th.as_tensor(self.high, dtype=like.dtype, device=like.device))
+        return self._tensors[key]
+
     def _unscale(self, scaled: th.Tensor) -> th.Tensor:
         """SB3's ``unscale_action``: ``[-1, 1]`` → ``[low, high]``, then the env's clip."""
-        low = th.as_tensor(self.low, dtype=scaled.dtype, device=scaled.device)
-        high = th.as_tensor(self.high, dtype=scaled.dtype, device=scaled.device)
+        low, high = self._bounds(scaled)
         return th.minimum(th.maximum(low + 0.5 * (scaled + 1.0) * (high - low), low), high)
 
     def _reward(self, h: th.Tensor, v: th.Tensor, v_lead: th.Tensor, command: th.Tensor) -> th.Tensor:

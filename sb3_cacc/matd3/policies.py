@@ -305,9 +305,12 @@ class MATD3Policy(BasePolicy):
         return self.actor._predict(observation)  # TD3's actor is deterministic either way
 
     def set_training_mode(self, mode: bool) -> None:
-        self.actor.set_training_mode(mode)
-        self.critic.set_training_mode(mode)
-        self.training = mode
+        # Called twice per VecEnv step by the learner; the recursive ``train(mode)`` over every
+        # submodule is skipped when the actor and critic are already in that mode.
+        if self.actor.training != mode or self.critic.training != mode or self.training != mode:
+            self.actor.set_training_mode(mode)
+            self.critic.set_training_mode(mode)
+            self.training = mode
 
 
 class MlpPolicy(MATD3Policy):
