@@ -18,6 +18,8 @@ from typing import Any, Callable
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from .common.guards import TrainingDivergedError, require_finite  # noqa: F401 (TrainingDivergedError: re-exported)
+from .steps import platoon_steps, slot_factor
 from .utils import atomic_save_model
 
 EVAL_FIELDS = ("timesteps", "mean_reward", "reward_std", "collisions", "episodes", "collision_rate",
@@ -26,15 +28,6 @@ EVAL_FIELDS = ("timesteps", "mean_reward", "reward_std", "collisions", "episodes
 EPISODE_FIELDS = ("timesteps", "platoon", "reward", "length", "collision")
 """Columns of ``train_log.csv``: one row per finished training episode of one platoon; ``reward``
 is the platoon's ``(1/T) Σ_t Σ_i r_i`` over the executed steps (shaping included, no frozen fill)."""
-
-
-class TrainingDivergedError(RuntimeError):
-    """A NaN or infinity in the observations, rewards or network parameters during training."""
-
-
-def platoon_steps(model: Any) -> int:
-    """``model.num_timesteps`` in platoon steps (SB3 counts one per VecEnv slot and step)."""
-    return int(model.num_timesteps) // int(getattr(model, "_sb3_cacc_slot_factor", 1))
 
 
 class _PlatoonCallback(BaseCallback):
@@ -245,9 +238,9 @@ class FiniteGuard(BaseCallback):
     def _on_step(self) -> bool:
         for key in ("new_obs", "rewards"):
             value = self.locals.get(key)
-            if value is not None and not np.isfinite(value).all():
-                raise TrainingDivergedError(
-                    f"non-finite {key.replace('new_', '')} at platoon step {platoon_steps(self.model)}")
+            if value is not None:
+                require_finite(value, lambda: f"non-finite {key.replace('new_', '')} at platoon step "
+                                              f"{platoon_steps(self.model)}")
         if self.n_calls % self.param_check_freq == 0:
             check_parameters(self.model)
         return True
@@ -259,10 +252,8 @@ def check_parameters(model: Any) -> None:
 
     with torch.no_grad():
         for name, param in model.policy.named_parameters():
-            if not torch.isfinite(param).all():
-                raise TrainingDivergedError(
-                    f"non-finite network parameter {name} at platoon step {platoon_steps(model)} "
-                    "(the losses diverged; try a smaller learning rate)")
+            require_finite(param, lambda: f"non-finite network parameter {name} at platoon step "
+                                          f"{platoon_steps(model)} (the losses diverged; try a smaller learning rate)")
 
 
 class ProgressBar(_PlatoonCallback):
@@ -317,7 +308,7 @@ class PlatoonProgressBarCallback(_PlatoonCallback):
     total in the learner's own unit; MATD3 counts platoon steps, so its bar showed ``16,000/2,000``
     for 8 platoons of 8. This bar counts :func:`platoon_steps` against the total converted to
     platoon steps, so count and total agree for MATD3, MADDPG and SB3's TD3 (built by
-    :func:`sb3_cacc.training.build_model`) alike. On stderr by default.
+    :func:`sb3_cacc.model_io.build_model`) alike. On stderr by default.
     """
 
     def __init__(self, file: Any = None) -> None:
@@ -329,7 +320,7 @@ class PlatoonProgressBarCallback(_PlatoonCallback):
     def _on_training_start(self) -> None:
         from tqdm.auto import tqdm
 
-        factor = int(getattr(self.model, "_sb3_cacc_slot_factor", 1))
+        factor = slot_factor(self.model)
         self._shown = self.steps
         total = int(self.locals["total_timesteps"]) // factor  # the absolute target, in the model's unit
         self.bar = tqdm(total=total, initial=self._shown, unit="step", desc="platoon steps", file=self.file,

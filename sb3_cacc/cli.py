@@ -19,10 +19,9 @@ from typing import Any, Sequence
 from . import __version__
 from .controllers import CONTROLLERS
 from .envs.config import PRESETS, SCENARIOS
-from .run_config import ALGOS, EnvSettings, apply_env_overrides, parse_assignments, parse_value
+from .run_config import ALGOS, EnvSettings, evaluation_settings, parse_assignments, parse_value
 
 PROG = "sb3_cacc"
-TABLE_METRICS = ("collisions", "avg_headway", "avg_velocity", "mean_reward")
 
 
 class UserError(ValueError):
@@ -244,7 +243,8 @@ def _default_out(cfg: Any) -> Path:
 
 def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
     from .run_config import config_to_yaml, load_train_config
-    from .training import finished_steps, prepare_run_dir, read_run_config, train
+    from .run_folder import finished_steps, prepare_run_dir, read_run_config
+    from .training import train
     from .utils import set_torch_threads
 
     set_torch_threads(args.threads)
@@ -298,7 +298,7 @@ def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
         else:
             print(f"\n{PROG}: {why} before training started; nothing saved", file=sys.stderr)
         return 128 + signum
-    from .callbacks import platoon_steps
+    from .steps import platoon_steps
 
     if args.plot:
         from .plotting import plot_curves
@@ -311,41 +311,17 @@ def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
     print(f"done: {platoon_steps(model)} platoon steps; model: {out / 'model.zip'}", file=sys.stderr)
     if final.is_file():
         metrics = json.loads(final.read_text())
-        from .envs.config import REWARD_FIELDS
-
-        scored = EnvSettings(**{**vars(cfg.env), "overrides": {k: v for k, v in cfg.env.overrides.items()
-                                                                if k not in REWARD_FIELDS}})  # the preset's reward
-        print(format_table([(cfg.algo, metrics)], _describe(scored, metrics["episodes"], cfg.eval_seed)))
+        print(format_table([(cfg.algo, metrics)], _describe(cfg.env.scored(), metrics["episodes"], cfg.eval_seed)))
     return 0
 
 
 # -- evaluate -----------------------------------------------------------------------------
 
-def _settings(args: argparse.Namespace, base: EnvSettings, loaded: Any = None) -> EnvSettings:
-    """``base`` with the command's environment flags applied (training-only shaping off)."""
-    overrides: dict[str, Any] = {}
-    if getattr(args, "scenario", None):
-        overrides["scenario"] = args.scenario
-    if getattr(args, "preset", None):
-        overrides["preset"] = args.preset
-    n = getattr(args, "n_vehicles", None)
-    if n is not None:
-        overrides["n_vehicles"] = n
-    delay = _parse_delay(getattr(args, "delay", None))
-    if delay is not None:
-        overrides["delay"] = delay
-    elif n is not None and n != base.n_vehicles:
-        for key in ("delay", "sensor_delay", "comm_delay"):
-            if isinstance(getattr(base, key), list):
-                if key == "delay":
-                    raise UserError(f"the model was trained with per-vehicle delays {base.delay}; give --delay for "
-                                    f"{n} vehicles")
-                raise UserError(f"the model was trained with per-vehicle {key} {getattr(base, key)}; "
-                                f"give --set {key}=... for {n} vehicles")
-    overrides.update(parse_assignments(_flat(getattr(args, "set", []) or [])))
-    settings = apply_env_overrides(base, overrides)
-    settings.reward_shaping = False
-    return settings
+def _settings(args: argparse.Namespace, base: EnvSettings) -> EnvSettings:
+    """``base`` with the command's environment flags applied (:func:`~sb3_cacc.run_config.evaluation_settings`)."""
+    return evaluation_settings(base, scenario=getattr(args, "scenario", None), n_vehicles=getattr(args, "n_vehicles", None),
+                               delay=_parse_delay(getattr(args, "delay", None)), preset=getattr(args, "preset", None),
+                               overrides=parse_assignments(_flat(getattr(args, "set", []) or [])))
 
 
 def _make_check_env(loaded: Any, settings: EnvSettings) -> None:
@@ -355,14 +331,26 @@ def _make_check_env(loaded: Any, settings: EnvSettings) -> None:
     check_compatible(loaded, make_vec_env(n_platoons=1, seed=0, **settings.env_kwargs()))
 
 
+def _episodes(episodes: int, seed: int) -> str:
+    return f"{episodes} episodes, seeds {seed}..{seed + episodes - 1}"
+
+
 def _describe(settings: EnvSettings, episodes: int, seed: int) -> str:
-    delay = settings.delay
-    if delay is None:
-        delay = PRESETS[settings.preset].delay if settings.preset in PRESETS else "preset"
-    delay_txt = ",".join(f"{d:g}" for d in delay) if isinstance(delay, list) else f"{delay:g}"
-    extra = "".join(f", {k}={v}" for k, v in settings.overrides.items())
-    return (f"{settings.scenario}, N = {settings.n_vehicles}, delay {delay_txt} s, preset {settings.preset}{extra}; "
-            f"{episodes} episodes, seeds {seed}..{seed + episodes - 1}")
+    return f"{settings.describe()}; {_episodes(episodes, seed)}"
+
+
+def _write_csv(path: str | Path, rows: list[dict[str, Any]]) -> None:
+    """``rows`` as a CSV file (header from the first row), written atomically."""
+    import csv
+    import io
+
+    from .utils import atomic_write_text
+
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_text(path, buffer.getvalue())
 
 
 def format_table(rows: list[tuple[str, dict[str, Any]]], caption: str = "") -> str:
@@ -399,7 +387,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if args.episodes < 1:
         raise UserError(f"--episodes must be >= 1, got {args.episodes}")
     loaded = _load_policy(args)
-    settings = _settings(args, loaded.default_settings(), loaded)
+    settings = _settings(args, loaded.default_settings())
     _make_check_env(loaded, settings)
     kwargs = settings.env_kwargs()
     with _progress(args, args.episodes, loaded.label) as bar:
@@ -432,9 +420,6 @@ def _list(text: str | None, kind: type, flag: str) -> list[Any]:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    import csv
-    import io
-
     from .evaluation import evaluate
     from .loading import parse_entry
     from .utils import atomic_write_text
@@ -455,9 +440,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     results: list[dict[str, Any]] = []
     for scenario in scenarios:
         for n in sizes:
-            shared = argparse.Namespace(scenario=scenario, n_vehicles=n, delay=args.delay, preset=args.preset,
-                                        set=args.set)
-            setting = _settings(shared, common)
+            setting = evaluation_settings(common, scenario=scenario, n_vehicles=n, delay=_parse_delay(args.delay),
+                                          preset=args.preset, overrides=parse_assignments(_flat(args.set)))
             for method in methods:
                 own = method.default_settings()
                 settings = EnvSettings(**{**vars(setting), **{k: getattr(own, k) for k in STRUCTURAL}})
@@ -465,41 +449,31 @@ def cmd_compare(args: argparse.Namespace) -> int:
                 with _progress(args, args.episodes, f"{method.label} ({scenario}, N={n})") as bar:
                     m = evaluate(method.policy, n_episodes=args.episodes, seed=args.seed,
                                  n_platoons=min(args.episodes, 50), progress=bar.advance, **settings.env_kwargs())
-                delay = settings.delay if settings.delay is not None else PRESETS[settings.preset].delay
+                delay = settings.effective_delay()
                 results.append({"method": method.label, "scenario": scenario, "n_vehicles": n,
                                 "delay": delay if not isinstance(delay, list) else ",".join(map(str, delay)),
                                 "preset": settings.preset, **{k: m[k] for k in (
                                     "episodes", "collisions", "avg_headway", "avg_velocity", "mean_reward",
                                     "reward_std", "collision_rate", "min_headway")}})
     table = compare_table(results, labels, scenarios, sizes, args.episodes)
-    caption = _describe(setting, args.episodes, args.seed).split(";")[0].split(", ", 2)[2]
+    caption = setting.describe().split(", ", 2)[2]  # the delay, preset and overrides of every setting
     print(f"{', '.join(scenarios)}; N = {', '.join(map(str, sizes))}; {caption}; {args.episodes} episodes per "
           f"setting, seeds {args.seed}..{args.seed + args.episodes - 1}\n")
     print(table)
     if args.markdown:
         atomic_write_text(args.markdown, table + "\n")
     if args.csv:
-        buffer = io.StringIO()
-        writer = csv.DictWriter(buffer, fieldnames=list(results[0]))
-        writer.writeheader()
-        writer.writerows(results)
-        atomic_write_text(args.csv, buffer.getvalue())
+        _write_csv(args.csv, results)
     if args.plot:
+        import tempfile
+
         from .plotting import plot_compare
 
-        if args.csv:
-            plot_compare(args.csv, args.plot)
-        else:
-            import tempfile
-
-            with tempfile.TemporaryDirectory() as tmp:
-                path = Path(tmp) / "results.csv"
-                buffer = io.StringIO()
-                writer = csv.DictWriter(buffer, fieldnames=list(results[0]))
-                writer.writeheader()
-                writer.writerows(results)
-                path.write_text(buffer.getvalue())
-                plot_compare(path, args.plot)
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(args.csv) if args.csv else Path(tmp) / "results.csv"
+            if not args.csv:
+                _write_csv(path, results)
+            plot_compare(path, args.plot)
     return 0
 
 
@@ -536,7 +510,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
         if (args.model is None) == (args.controller is None):
             raise UserError("give either MODEL.zip or --controller {ovm,linear,predictive}")
         loaded = _load_policy(args)
-        settings = _settings(args, loaded.default_settings(), loaded)
+        settings = _settings(args, loaded.default_settings())
         _make_check_env(loaded, settings)
         trace = record_episode(loaded.policy, seed=args.seed, **settings.env_kwargs())
         path = plotting.plot_episode(trace, args.out, title=f"{loaded.label}: {settings.scenario}, "
@@ -572,7 +546,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version, usage errors
         return int(exc.code or 0) if not isinstance(exc.code, str) else 2
-    from .callbacks import TrainingDivergedError
+    from .common.guards import TrainingDivergedError
 
     try:
         if args.command == "train":

@@ -12,6 +12,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .envs import make_vec_env
+from .envs.config import metric_env_kwargs
 
 METRIC_KEYS = ("episodes", "collisions", "avg_headway", "avg_velocity", "mean_reward")
 
@@ -114,7 +115,7 @@ def evaluate(policy: Any, n_episodes: int = 50, seed: int = 0, deterministic: bo
     """
     if isinstance(n_episodes, bool) or not isinstance(n_episodes, (int, np.integer)) or n_episodes < 1:
         raise ValueError(f"n_episodes must be an integer >= 1, got {n_episodes!r}")
-    env_kwargs = dict(env_kwargs, reward_shaping=False, collision_cost_to_go=False)
+    env_kwargs = metric_env_kwargs(env_kwargs)
     batches = []
     done = 0
     while done < n_episodes:
@@ -158,7 +159,7 @@ def record_episode(policy: Any, seed: int = 0, deterministic: bool = True, **env
     (``(T', N)``), ``leader`` (``(T',)``) and ``collision_step`` (or ``None``); ``T'`` is the
     number of executed steps.
     """
-    env = make_vec_env(n_platoons=1, seed=seed, **dict(env_kwargs, reward_shaping=False, collision_cost_to_go=False))
+    env = make_vec_env(n_platoons=1, seed=seed, **metric_env_kwargs(env_kwargs))
     _bind(policy, env)
     out = _run_batch(policy, env, deterministic, record=True)
     steps = int(out["steps"][0])

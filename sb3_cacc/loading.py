@@ -1,30 +1,22 @@
 """Load what the command line evaluates: a saved model (safe by default) or a classical controller,
 together with the environment settings it was trained on.
 
-A model zip is recognized as ours by its ``sb3_cacc.json`` member (see
-:func:`sb3_cacc.training.save_model` and :meth:`sb3_cacc.MATD3.save`). The safe path never
-unpickles: MATD3/MADDPG zips go through :func:`sb3_cacc.matd3.serialization.safe_load`, the SB3
-learners' zips (TD3, PPO, SAC, ...) through :func:`sb3_cacc.sb3_algos.safe_load_sb3`, which
-rebuilds the policy from the JSON and reads ``policy.pth`` with ``torch.load(weights_only=True)``.
-``trust_pickle=True`` uses SB3's full ``load`` instead (only for files you trust).
+A model zip is recognized as ours by its ``sb3_cacc.json`` member; reading and rebuilding it
+is :mod:`sb3_cacc.model_io`'s job (:func:`~sb3_cacc.model_io.read_metadata`,
+:func:`~sb3_cacc.model_io.load_saved`: safe by default, never unpickling; ``trust_pickle=True``
+uses SB3's full ``load``, only for files you trust). This module wraps a model or a controller
+as a :class:`LoadedPolicy` with the settings it was trained on.
 """
 
 from __future__ import annotations
 
-import json
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from .controllers import CONTROLLERS, PredictiveController, make_controller
-from .envs.config import REWARD_FIELDS
 from .run_config import EnvSettings
-from .sb3_algos import CLASS_NAMES
-
-METADATA_MEMBER = "sb3_cacc.json"
-MODEL_CLASSES = ("MATD3", "MADDPG", *CLASS_NAMES, "IA2C", "ConseNet", "NeurComm")
-"""The ``algo`` entry of a model's metadata: the class that saved it."""
+from .model_io import load_saved, read_metadata
 
 
 @dataclass
@@ -46,66 +38,15 @@ class LoadedPolicy:
         default is the paper's setting without the action buffer or the filter, except that the
         predictive controller observes the queued commands it predicts with (delay-aware)."""
         if self.metadata:
-            settings = EnvSettings.from_platoon_config(self.metadata["env_config"])
-            settings.overrides = {k: v for k, v in settings.overrides.items() if k not in REWARD_FIELDS}
-        else:
-            settings = EnvSettings(delay_aware=isinstance(self.policy, PredictiveController), ovm_filter=False)
-        settings.reward_shaping = False
-        settings.collision_cost_to_go = False
-        return settings
-
-
-def read_metadata(path: str | Path) -> dict[str, Any]:
-    """The sb3_cacc JSON of a model zip; one-line ValueError/FileNotFoundError otherwise."""
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"model not found: {path}")
-    if path.is_dir():
-        hint = " (a run folder? pass RUN/model.zip)" if (path / "model.zip").exists() else ""
-        raise ValueError(f"{path} is a folder, not a model zip{hint}")
-    try:
-        with zipfile.ZipFile(path) as zf:
-            names = zf.namelist()
-            if METADATA_MEMBER not in names:
-                kind = "an SB3 model without sb3_cacc metadata" if "data" in names else "not a model zip"
-                raise ValueError(f"{path} is not an sb3_cacc model ({kind})")
-            meta = json.loads(zf.read(METADATA_MEMBER))
-    except zipfile.BadZipFile:
-        raise ValueError(f"{path} is not a valid model zip (corrupt or not a zip file)") from None
-    except (json.JSONDecodeError, UnicodeDecodeError, OSError, EOFError, zipfile.LargeZipFile) as exc:
-        raise ValueError(f"{path} is corrupt ({type(exc).__name__}: {exc})") from None
-    if not isinstance(meta, dict) or not meta.get("env_config") or meta.get("algo") not in MODEL_CLASSES:
-        raise ValueError(f"{path} is not a valid sb3_cacc model (its {METADATA_MEMBER} names no known algo or env)")
-    return meta
+            return EnvSettings.from_platoon_config(self.metadata["env_config"]).scored()
+        return EnvSettings(delay_aware=isinstance(self.policy, PredictiveController), ovm_filter=False).scored()
 
 
 def load_model(path: str | Path, trust_pickle: bool = False) -> LoadedPolicy:
     """A saved model as a :class:`LoadedPolicy` (see the module docstring for safe vs trusted)."""
     path = Path(path)
     meta = read_metadata(path)
-    algo = meta["algo"]
-    try:
-        if trust_pickle:
-            from .training import algo_class
-
-            model = algo_class(algo).load(path, device="cpu")
-        elif algo in CLASS_NAMES:
-            from .sb3_algos import safe_load_sb3
-
-            model = safe_load_sb3(path, meta)
-        elif algo in ("IA2C", "ConseNet", "NeurComm"):  # sb3_cacc.nc: its own loader never unpickles
-            from .nc.algo import load_model as load_nc
-
-            model = load_nc(path)
-        else:
-            from .matd3.serialization import safe_load
-
-            model = safe_load(str(path))
-    except (ValueError, FileNotFoundError):
-        raise
-    except Exception as exc:  # a damaged member inside a readable zip
-        message = str(exc).splitlines()[0] if str(exc) else ""
-        raise ValueError(f"cannot load {path}: {type(exc).__name__}: {message}") from None
+    model = load_saved(path, meta, trust_pickle)
     return LoadedPolicy(model, label=_label(path), metadata=meta)
 
 

@@ -44,8 +44,9 @@ from typing import Any, Union
 
 import yaml
 
+from .common.noise import DEFAULT_NOISE_STD, DEFAULT_NOISE_TYPE, NOISE_TYPES
 from .controllers import CONTROLLERS, make_controller
-from .envs.config import PRESETS, SCENARIOS, Preset, resolve_config
+from .envs.config import PRESETS, REWARD_FIELDS, SCENARIOS, Preset, resolve_config
 from .matd3.algo import CRITIC_ACTIONS
 from .nc.config import NC_ALGOS, A2CConfig
 from .sb3_algos import ON_POLICY, SB3_ALGOS, check_algo_kwargs, is_sb3, resolve_policy_kwargs
@@ -59,7 +60,6 @@ that SB3 / sb3-contrib algorithm with one policy for every agent slot
 ``consenet``, ``neurcomm`` = Chu et al.'s networked A2C family (:mod:`sb3_cacc.nc`, settings in
 the ``a2c`` section, which is not SB3's ``a2c`` algorithm)."""
 
-NOISE_TYPES: tuple[str, ...] = ("normal", "ornstein-uhlenbeck", "none")
 LR_SCHEDULES: tuple[str, ...] = ("constant", "linear")
 PRESET_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Preset) if f.name != "name")
 
@@ -114,6 +114,25 @@ class EnvSettings:
     def validate(self) -> None:
         """Raise ValueError (one line, naming the setting) if the environment cannot be built."""
         resolve_config(**self.env_kwargs())
+
+    def scored(self) -> "EnvSettings":
+        """A copy with the preset's own reward, what R̄ (SPEC §10) is measured with: no reward
+        overrides (``w1..w3``, ``reward_scale``, ``collision_reward``), no shaping, no collision
+        cost-to-go (:func:`~sb3_cacc.envs.config.scoring_env_kwargs`, the one rule)."""
+        return dataclasses.replace(self, reward_shaping=False, collision_cost_to_go=False,
+                                   overrides={k: v for k, v in self.overrides.items() if k not in REWARD_FIELDS},
+                                   alpha_range=list(self.alpha_range), beta_range=list(self.beta_range))
+
+    def effective_delay(self) -> float | list[float]:
+        """The action delay in seconds: ``delay``, or the preset's when it is ``None``."""
+        return self.delay if self.delay is not None else float(PRESETS[self.preset].delay)
+
+    def describe(self) -> str:
+        """One line for table captions: ``catchup, N = 8, delay 0.5 s, preset liu2024``."""
+        delay = self.effective_delay()
+        text = ",".join(f"{d:g}" for d in delay) if isinstance(delay, list) else f"{delay:g}"
+        extra = "".join(f", {k}={v}" for k, v in self.overrides.items())
+        return f"{self.scenario}, N = {self.n_vehicles}, delay {text} s, preset {self.preset}{extra}"
 
     @classmethod
     def from_platoon_config(cls, config: dict[str, Any]) -> "EnvSettings":
@@ -172,9 +191,9 @@ class LearnerConfig:
     """Discount factor (paper: 0.99)."""
     tau: float = 0.005
     """Polyak coefficient of the target networks."""
-    noise_type: str = "normal"
-    """Exploration noise: ``normal``, ``ornstein-uhlenbeck`` or ``none``."""
-    noise_std: float = 0.1
+    noise_type: str = DEFAULT_NOISE_TYPE
+    """Exploration noise: ``normal``, ``ornstein-uhlenbeck`` or ``none`` (:mod:`sb3_cacc.common.noise`)."""
+    noise_std: float = DEFAULT_NOISE_STD
     """Exploration noise std as a fraction of each action's half-range."""
     policy_delay: int = 2
     """Critic updates per actor update (TD3; 1 for DDPG-style)."""
@@ -440,6 +459,31 @@ def apply_env_overrides(settings: EnvSettings, overrides: dict[str, Any] | None)
     return out
 
 
+def evaluation_settings(base: EnvSettings, scenario: str | None = None, n_vehicles: int | None = None,
+                        delay: Delay = None, preset: str | None = None,
+                        overrides: dict[str, Any] | None = None) -> EnvSettings:
+    """The settings an evaluation runs in: ``base`` (a model's training env, already
+    :meth:`~EnvSettings.scored`, or a controller's default) with the given changes, validated.
+
+    A model trained with per-vehicle delays cannot guess them for another platoon size: changing
+    ``n_vehicles`` then needs the new per-vehicle ``delay`` (or ``sensor_delay``/``comm_delay``
+    in ``overrides``); a ``ValueError`` says which. Training-only shaping stays off.
+    """
+    changes: dict[str, Any] = {k: v for k, v in (("scenario", scenario), ("preset", preset),
+                                                  ("n_vehicles", n_vehicles), ("delay", delay)) if v is not None}
+    changes.update(overrides or {})
+    if n_vehicles is not None and n_vehicles != base.n_vehicles:
+        for key, flag in (("delay", "--delay"), ("sensor_delay", "--set sensor_delay=..."),
+                          ("comm_delay", "--set comm_delay=...")):
+            if isinstance(getattr(base, key), list) and key not in changes:
+                what = "delays" if key == "delay" else key
+                raise ValueError(f"the model was trained with per-vehicle {what} {getattr(base, key)}; give "
+                                 f"{flag} for {n_vehicles} vehicles")
+    settings = apply_env_overrides(base, changes)
+    settings.reward_shaping = False
+    return settings
+
+
 def parse_value(value: Any) -> Any:
     """A ``--set`` value: strings are parsed as YAML (``"1e-3"`` too); anything else is kept."""
     if not isinstance(value, str):
@@ -648,5 +692,5 @@ def config_to_yaml(cfg: TrainConfig) -> str:
 
 __all__ = [
     "ALGOS", "EnvSettings", "LearnerConfig", "WarmStartConfig", "TrainConfig", "load_train_config", "default_config_path",
-    "parse_assignments", "parse_value", "apply_env_overrides", "valid_keys", "config_to_yaml", "read_yaml", "SCENARIOS", "PRESETS",
+    "parse_assignments", "parse_value", "apply_env_overrides", "evaluation_settings", "valid_keys", "config_to_yaml", "read_yaml", "SCENARIOS", "PRESETS",
 ]

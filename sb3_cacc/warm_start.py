@@ -32,21 +32,11 @@ from .controllers import Controller
 from .run_config import check_warm_start_budget
 
 
-def _null_logger_if_unset(model: Any) -> bool:
-    """``train`` records scalars: give a model without a logger a silent one. True if set here."""
-    if getattr(model, "_logger", None) is not None:
-        return False
-    from stable_baselines3.common.logger import Logger
-
-    model.set_logger(Logger(folder=None, output_formats=[]))
-    return True
-
-
 def collect_demonstrations(model: Any, teacher: Controller, steps: int, noise_std: float,
                            rng: np.random.Generator) -> dict[str, float]:
     """Phase 1: ``steps`` platoon steps (rounded up to whole VecEnv steps) of the teacher."""
     env = model.get_env()
-    n_platoons, n_agents = model._env_platoon
+    n_platoons, n_agents = model.platoon_shape
     vec_steps = -(-steps // n_platoons)
     policy = model.policy
     obs = env.reset()
@@ -116,22 +106,18 @@ def warm_start(model: Any, teacher: Controller, steps: int = 20_000, noise_std: 
     :returns: ``demonstration_steps``, ``demonstration_episodes``, ``demonstration_return`` (mean
         platoon return of the finished demonstration episodes), ``bc_loss``, ``seconds``
     """
-    if getattr(model, "_env_platoon", None) is None:
+    if getattr(model, "platoon_shape", None) is None:
         raise ValueError("warm_start needs a multi-agent learner (MATD3/MADDPG) built with its training env")
     check_warm_start_budget(steps, actor_steps, critic_steps, noise_std, learning_rate, q_weight)
     start = time.time()
     teacher.bind(model.get_env())
     batch_size = batch_size or model.batch_size
-    set_here = _null_logger_if_unset(model)
-    try:
+    with model.silent_logger():  # train() records scalars; learn() builds its own logger afterwards
         stats = collect_demonstrations(model, teacher, steps, noise_std, np.random.default_rng(seed))
         stats["bc_loss"] = clone_teacher(model, teacher, actor_steps, batch_size, learning_rate)
         if critic_steps:
             warm_up_critic(model, critic_steps, batch_size)
         model.set_teacher(teacher, q_weight)
-    finally:
-        if set_here:  # let learn() build its own logger (TensorBoard) as usual
-            model._custom_logger = False
     stats["seconds"] = round(time.time() - start, 3)
     return stats
 

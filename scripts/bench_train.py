@@ -60,7 +60,8 @@ def make_matd3(warmup: int, n_platoons: int, n_vehicles: int, batch_size: int):
 def make_recipe(warmup: int, n_vehicles: int, steps: int):
     """The model ``sb3_cacc train --algo damarl --n-vehicles N`` builds, its buffer filled."""
     from sb3_cacc.run_config import load_train_config
-    from sb3_cacc.training import build_model, make_train_env
+    from sb3_cacc.model_io import build_model
+    from sb3_cacc.training import make_train_env
 
     cfg = load_train_config("damarl", overrides={"env.n_vehicles": n_vehicles, "learner.learning_starts": warmup,
                                                  "learner.buffer_size": 50_000, "learner.device": "cpu"})

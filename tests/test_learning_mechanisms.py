@@ -173,7 +173,7 @@ def test_queue_holds_clipped_commands():
 
 
 def test_executed_critic_refuses_an_env_without_the_filter_state():
-    from sb3_cacc.matd3 import make_supersuit_vec_env
+    from sb3_cacc.wrappers import make_supersuit_vec_env
 
     venv = make_supersuit_vec_env(n_platoons=1, seed=0, n_vehicles=2, delay=0.2, ovm_filter=True)
     with pytest.raises(ValueError, match="filter's state"):
@@ -216,7 +216,8 @@ def test_training_never_rewards_a_crash_by_default(algo):
 
 def test_default_damarl_config_is_the_from_scratch_recipe():
     from sb3_cacc.run_config import load_train_config
-    from sb3_cacc.training import build_model, make_train_env
+    from sb3_cacc.model_io import build_model
+    from sb3_cacc.training import make_train_env
 
     cfg = load_train_config("damarl", overrides={"env.n_vehicles": "3", "n_platoons": "2"})
     assert not cfg.warm_start.enabled

@@ -11,7 +11,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnvWrapper
 
 from sb3_cacc import MADDPG, MATD3
 from sb3_cacc.envs import make_vec_env
-from sb3_cacc.matd3 import PlatoonReplayBuffer, make_supersuit_vec_env, safe_load
+from sb3_cacc.matd3 import PlatoonReplayBuffer, safe_load
+from sb3_cacc.wrappers import make_supersuit_vec_env
 
 th.set_num_threads(1)  # a 2-core machine: intra-op threads only contend
 

@@ -14,7 +14,9 @@ from sb3_cacc.cli import main
 from sb3_cacc.controllers import OVMController
 from sb3_cacc.evaluation import evaluate
 from sb3_cacc.run_config import load_train_config
-from sb3_cacc.training import build_model, make_train_env, train
+from sb3_cacc.model_io import build_model
+from sb3_cacc.steps import slot_factor
+from sb3_cacc.training import make_train_env, train
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # conftest.py
@@ -47,7 +49,7 @@ def test_learn_with_the_platoon_progress_callback(algo) -> None:
     cfg = tiny(algo)
     model = build_model(cfg, make_train_env(cfg))
     out = io.StringIO()
-    model.learn(120 * model._sb3_cacc_slot_factor, callback=PlatoonProgressBarCallback(file=out))
+    model.learn(120 * slot_factor(model), callback=PlatoonProgressBarCallback(file=out))
     assert last_count(out.getvalue()) == (120, 120)
 
 

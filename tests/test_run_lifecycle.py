@@ -69,7 +69,7 @@ def test_resuming_a_finished_run_changes_no_file(finished_run: Path, capsys) -> 
     before = snapshot(finished_run)
     assert main(["train", "--resume", str(finished_run)]) == 0
     assert "already finished at 300 platoon steps" in capsys.readouterr().err
-    from sb3_cacc.training import read_run_config
+    from sb3_cacc.run_folder import read_run_config
 
     model = train(read_run_config(finished_run), finished_run, resume=True)  # the Python API too
     assert model.num_timesteps == 300 * 2  # SB3's TD3 counts agent slots
@@ -96,7 +96,8 @@ def test_resume_removes_a_killed_writes_temporaries(finished_run: Path, tmp_path
 def test_replay_checkpoint_holds_only_the_filled_rows(tmp_path: Path) -> None:
     """The default buffer preallocates 1M rows; its checkpoint after 300 steps stays small, and
     loads back equal; an old full pickle (SB3's save_replay_buffer) still loads."""
-    from sb3_cacc.training import build_model, make_train_env
+    from sb3_cacc.model_io import build_model
+    from sb3_cacc.training import make_train_env
     from sb3_cacc.utils import atomic_save_replay_buffer, load_replay_buffer
 
     cfg = load_train_config("damarl", overrides={

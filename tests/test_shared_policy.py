@@ -16,6 +16,7 @@ from sb3_cacc.callbacks import platoon_steps, read_csv
 from sb3_cacc.cli import main
 from sb3_cacc.envs import make_vec_env
 from sb3_cacc.loading import load_model, read_metadata
+from sb3_cacc.steps import slot_factor
 from sb3_cacc.run_config import load_train_config
 from sb3_cacc.sb3_algos import ON_POLICY, SB3_ALGOS, SafeSB3Model
 from sb3_cacc.wrappers import SharedPolicyVecEnv
@@ -87,12 +88,13 @@ def test_each_learner_trains_through_the_cli_and_loads_safely(algo, tmp_path, mo
 @pytest.mark.parametrize("algo", ALGOS)
 def test_shipped_config_builds_the_attention_learner(algo):
     from sb3_cacc.common.torch_layers import AttentionExtractor
-    from sb3_cacc.training import build_model, make_train_env
+    from sb3_cacc.model_io import build_model
+    from sb3_cacc.training import make_train_env
 
     cfg = load_train_config(algo, overrides={"env.n_vehicles": "2", "n_platoons": "2", "learner.device": "cpu"})
     env = make_train_env(cfg)
     model = build_model(cfg, env)
-    assert isinstance(env, SharedPolicyVecEnv) and model._sb3_cacc_slot_factor == 2
+    assert isinstance(env, SharedPolicyVecEnv) and slot_factor(model) == 2
     attention = any(isinstance(m, AttentionExtractor) for m in model.policy.modules())
     assert attention == (algo != "td3")  # td3.yaml keeps its MLP baseline (the extractor is a --set away)
     assert model.predict(env.reset(), deterministic=True)[0].shape == (4, env.action_space.shape[0])

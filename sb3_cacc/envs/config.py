@@ -101,11 +101,22 @@ REWARD_FIELDS: tuple[str, ...] = ("w1", "w2", "w3", "reward_scale", "collision_r
 them (tuning, shaping); evaluations of R̄ (SPEC §10) put the preset's own back."""
 
 
+METRIC_ENV: dict[str, Any] = {"reward_shaping": False, "collision_cost_to_go": False}
+"""The training-only reward terms, off whenever the paper's metrics are measured (SPEC §10)."""
+
+
+def metric_env_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """``env_kwargs`` without the training-only reward terms (:data:`METRIC_ENV`); what
+    :func:`sb3_cacc.evaluation.evaluate` always runs with."""
+    return {**env_kwargs, **METRIC_ENV}
+
+
 def scoring_env_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
-    """``env_kwargs`` with the preset's own reward: every :data:`REWARD_FIELDS` entry dropped, so
-    R̄ (SPEC §10) is the paper's metric whatever reward a model trained with (the one rule of
-    ``evaluate``, the tuner and the periodic evaluation inside ``train``)."""
-    return {k: v for k, v in env_kwargs.items() if k not in REWARD_FIELDS}
+    """``env_kwargs`` with the preset's own reward: every :data:`REWARD_FIELDS` entry dropped and
+    the training-only terms off, so R̄ (SPEC §10) is the paper's metric whatever reward a model
+    trained with (the one rule of ``evaluate``, the tuner and the periodic evaluation inside
+    ``train``; :meth:`sb3_cacc.run_config.EnvSettings.scored` for settings objects)."""
+    return metric_env_kwargs({k: v for k, v in env_kwargs.items() if k not in REWARD_FIELDS})
 
 
 @dataclass(frozen=True)
@@ -160,7 +171,7 @@ def _check_choice(name: str, value: Any, allowed: Sequence[str]) -> str:
     return value
 
 
-def _check_range(name: str, value: Sequence[float]) -> tuple[float, float]:
+def check_gain_range(name: str, value: Sequence[float]) -> tuple[float, float]:
     try:
         low, high = (float(x) for x in value)
     except (TypeError, ValueError):
@@ -226,7 +237,7 @@ def resolve_config(
         )
     for key in ("catchup_gap_factor", "slowdown_speed_factor"):
         if key in overrides:
-            overrides[key] = _check_range(key, overrides[key])
+            overrides[key] = check_gain_range(key, overrides[key])
     base = dataclasses.replace(base, **overrides) if overrides else base
     if base.u_min > base.u_max:
         raise ValueError(f"u_min={base.u_min} must not exceed u_max={base.u_max}")
@@ -254,7 +265,7 @@ def resolve_config(
         delay_aware=bool(delay_aware),
         ovm_filter=bool(ovm_filter),
         gain_action=bool(gain_action),
-        alpha_range=_check_range("alpha_range", alpha_range),
-        beta_range=_check_range("beta_range", beta_range),
+        alpha_range=check_gain_range("alpha_range", alpha_range),
+        beta_range=check_gain_range("beta_range", beta_range),
         comm_range=int(comm_range),
     )

@@ -4,7 +4,7 @@ from .algo import MADDPG, MATD3, platoon_size
 from .buffers import PlatoonReplayBuffer
 from .policies import AttentionPolicy, CentralizedCritic, MATD3Policy, MlpPolicy, MultiAgentActor
 from .serialization import SafeModel, read_metadata, safe_load
-from .supersuit import SuperSuitVecEnv, make_supersuit_vec_env
+from ..wrappers.supersuit import SuperSuitVecEnv, make_supersuit_vec_env  # the env adapter lives in wrappers
 
 __all__ = [
     "MATD3", "MADDPG", "MATD3Policy", "MlpPolicy", "AttentionPolicy", "MultiAgentActor", "CentralizedCritic",

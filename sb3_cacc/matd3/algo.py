@@ -3,9 +3,18 @@
 MATD3 (Ackermann et al. 2019, "Reducing Overestimation Bias in Multi-Agent Domains Using
 Double Centralized Critics", arXiv:1910.01465) is MADDPG (Lowe et al. 2017, arXiv:1706.02275)
 with TD3's three changes (Fujimoto et al. 2018, arXiv:1802.09477): clipped double Q, target
-policy smoothing and delayed actor updates. Subclassed from SB3's :class:`TD3`; only
-``_setup_model``, ``collect_rollouts`` (platoon counters and metrics), ``train`` (the
-update rule) and ``save`` (the JSON description) change, plus the smaller overrides around them.
+policy smoothing and delayed actor updates. Subclassed from SB3's :class:`TD3`. Of SB3's
+methods it overrides twelve: ``train`` (the update rule), ``collect_rollouts`` and
+``_sample_action`` (platoon counters and metrics, one actor call per step), ``save`` (the JSON
+description), ``_setup_model``, ``_setup_learn``, ``set_env`` (platoon shape, buffer, filter),
+``learn`` (docstring and log name), ``_init_callback`` (progress bar in platoon steps),
+``_update_learning_rate`` (separate actor and critic schedules), ``dump_logs`` and
+``_excluded_save_params``.
+
+Extension points, declared and documented on the class (the warm start of
+:mod:`sb3_cacc.warm_start` uses them, nothing reaches into private state): :meth:`set_teacher`
+and :meth:`teacher_actions` (a controller as actor regulariser), :attr:`freeze_actor` (critic-only
+updates), :attr:`platoon_shape`, :meth:`silent_logger` and :meth:`store_platoon_transition`.
 
 Learning from scratch needs four options beyond the paper's update rule (docs/learner.md has
 the evidence): the critic of the *executed* command (``critic_action="executed"``: the OVM
@@ -23,8 +32,8 @@ platoon transitions; ``train_freq`` counts ``VecEnv.step`` calls as in SB3; the 
 
 from __future__ import annotations
 
+import contextlib
 import io
-import math
 import os
 import pathlib
 import warnings
@@ -47,6 +56,8 @@ from stable_baselines3.common.utils import FloatSchedule, safe_mean, should_coll
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
+from ..common.guards import require_finite
+from ..common.noise import DEFAULT_NOISE_STD, DEFAULT_NOISE_TYPE, exploration_noise
 from .buffers import PlatoonReplayBuffer
 from .executed import ExecutedCommand
 from .policies import AttentionPolicy, MATD3Policy, MlpPolicy
@@ -119,7 +130,8 @@ class MATD3(TD3):
     :param target_noise_clip: clip of the smoothing noise
     :param share_parameters: one actor and one critic set for all agents (default), or one per agent
     :param n_agents: platoon size, when the env has no ``n_agents`` attribute
-    :param check_finite: stop with a ``FloatingPointError`` on NaN/inf observations, rewards or losses
+    :param check_finite: stop with :class:`~sb3_cacc.common.guards.TrainingDivergedError` (a
+        ``FloatingPointError``) on NaN/inf observations, rewards or losses
     :param critic_action: ``"proposal"`` (the critics see the policy's action) or ``"executed"``
         (they see the executed command ``u*/u_max``; the actor's gradient flows through the
         filter). ``"executed"`` needs an env with ``config`` and ``last_info`` (``make_vec_env``)
@@ -132,6 +144,13 @@ class MATD3(TD3):
                                                              "AttentionPolicy": AttentionPolicy}
     policy: MATD3Policy
     replay_buffer: PlatoonReplayBuffer
+    counts_platoon_steps: ClassVar[bool] = True
+    """``num_timesteps`` counts platoon steps (:mod:`sb3_cacc.steps`)."""
+    teacher: Any
+    """The controller of :meth:`set_teacher` (``None``: plain MATD3)."""
+    teacher_q_weight: float | None
+    freeze_actor: bool
+    """While True, :meth:`train` updates the critics and the targets only (a critic warm-up)."""
 
     def __init__(
         self,
@@ -147,7 +166,7 @@ class MATD3(TD3):
         train_freq: int | tuple[int, str] = 1,
         gradient_steps: int = -1,
         action_noise: ActionNoise | None = None,
-        exploration_noise: float = 0.1,
+        exploration_noise: float = DEFAULT_NOISE_STD,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
@@ -184,6 +203,7 @@ class MATD3(TD3):
                              f"{reward_scale}, {actor_reg}")
         self.critic_action = critic_action
         self.reward_scale, self.actor_reg = float(reward_scale), float(actor_reg)
+        self.teacher, self.teacher_q_weight, self.freeze_actor = None, None, False
         self.critic_learning_rate = critic_learning_rate
         self.exploration_noise = exploration_noise
         self.check_finite = check_finite
@@ -220,9 +240,9 @@ class MATD3(TD3):
             super()._setup_model()
         self.critic_lr_schedule = FloatSchedule(self.critic_learning_rate)
         update_learning_rate(self.critic.optimizer, self.critic_lr_schedule(1.0))
-        if self.action_noise is None and self.exploration_noise > 0:
-            dim = int(np.prod(self.action_space.shape))
-            self.action_noise = NormalActionNoise(np.zeros(dim), self.exploration_noise * np.ones(dim))
+        if self.action_noise is None:
+            self.action_noise = exploration_noise(DEFAULT_NOISE_TYPE, self.exploration_noise,
+                                                  int(np.prod(self.action_space.shape)))
 
     def _setup_learn(self, total_timesteps: int, callback: MaybeCallback = None, reset_num_timesteps: bool = True,
                      tb_log_name: str = "run", progress_bar: bool = False) -> tuple[int, BaseCallback]:
@@ -281,6 +301,27 @@ class MATD3(TD3):
         action, _ = (teacher or self.teacher).predict(flat, deterministic=True)
         scaled = self.policy.scale_action(np.asarray(action, dtype=np.float32))
         return th.as_tensor(scaled, device=obs.device).reshape(obs.shape[:-1] + (-1,))
+
+    @property
+    def platoon_shape(self) -> tuple[int, int] | None:
+        """``(n_platoons, n_agents)`` of the env the model runs on (``None`` without an env)."""
+        return self._env_platoon
+
+    @contextlib.contextmanager
+    def silent_logger(self) -> Iterator[None]:
+        """Give a model that has no logger yet a silent one while the block runs (updates outside
+        :meth:`learn`, e.g. a warm start, record scalars); afterwards :meth:`learn` builds its own
+        (TensorBoard) logger as usual. A logger the user set stays as it is."""
+        if getattr(self, "_logger", None) is not None:
+            yield
+            return
+        from stable_baselines3.common.logger import Logger
+
+        self.set_logger(Logger(folder=None, output_formats=[]))
+        try:
+            yield
+        finally:
+            self._custom_logger = False  # SB3's flag: learn() configures its logger again
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
         """SB3's, with the progress bar in platoon steps (SB3's own adds agent slots per step)."""
@@ -369,12 +410,10 @@ class MATD3(TD3):
             self._platoon_episodes.append({"r": returns, "collision": collision})
 
     def _check_finite(self, what: str, value: np.ndarray | th.Tensor | float) -> None:
-        finite = math.isfinite(value) if isinstance(value, float) else bool(
-            th.isfinite(value).all() if isinstance(value, th.Tensor) else np.isfinite(value).all())
-        if not finite:
-            raise FloatingPointError(
-                f"MATD3 stopped: NaN or inf in {what} at platoon step {self.num_timesteps} (update "
-                f"{self._n_updates}); the parameters and any saved checkpoint are from before this step")
+        """The package's NaN guard (:func:`~sb3_cacc.common.guards.require_finite`), with where it happened."""
+        require_finite(value, lambda: f"MATD3 stopped: NaN or inf in {what} at platoon step {self.num_timesteps} "
+                                      f"(update {self._n_updates}); the parameters and any saved checkpoint are "
+                                      "from before this step")
 
     def record_rollout_stats(self) -> None:
         """Record the rollout metrics (platoon returns, collision rate, filter override rate) in
@@ -396,13 +435,15 @@ class MATD3(TD3):
         super().dump_logs()
 
     # -- the update rule ----------------------------------------------------------------------
-    def _update_learning_rate(self, optimizers: Any = None) -> None:
+    def _update_learning_rate(self, optimizers: list[th.optim.Optimizer] | th.optim.Optimizer) -> None:
+        """SB3's, with two schedules: the critic's optimizer follows ``critic_learning_rate``,
+        every other one the actor's ``learning_rate``."""
         progress = self._current_progress_remaining
         actor_lr, critic_lr = self.lr_schedule(progress), self.critic_lr_schedule(progress)
         self.logger.record("train/learning_rate", actor_lr)
         self.logger.record("train/critic_learning_rate", critic_lr)
-        update_learning_rate(self.actor.optimizer, actor_lr)
-        update_learning_rate(self.critic.optimizer, critic_lr)
+        for optimizer in optimizers if isinstance(optimizers, list) else [optimizers]:
+            update_learning_rate(optimizer, critic_lr if optimizer is self.critic.optimizer else actor_lr)
 
     _SAMPLE_ROWS = 4096
     """Most platoon transitions drawn from the replay buffer in one call (several gradient steps' batches)."""
@@ -461,7 +502,7 @@ class MATD3(TD3):
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         self.policy.set_training_mode(True)
-        self._update_learning_rate()
+        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
         if self.critic_action == "executed" and self._executed is None:
             raise ValueError("critic_action='executed' needs the env to train on: pass env= to the constructor or load()")
         actor_losses, critic_losses, q_values, saturation = [], [], [], []
@@ -494,14 +535,14 @@ class MATD3(TD3):
                 q_values.append(current_q[0].detach().mean(dim=0))
 
                 if self._n_updates % self.policy_delay == 0:  # delayed actor and target updates (TD3)
-                    if not getattr(self, "freeze_actor", False):  # frozen: the critic warm-up of sb3_cacc.warm_start
+                    if not self.freeze_actor:  # frozen: a critic warm-up (sb3_cacc.warm_start)
                         # MADDPG gradient: ∇θ Q_1,i(x, a_1..μ_i(o_i)..a_N), the others' actions from the buffer
                         pre = self.actor.pre_tanh(obs)
                         pi = th.tanh(pre)
                         states = getattr(group, "states", None)
                         states = None if states is None else states[rows]
                         q_own = self.critic.q1_own(obs, actions, self._critic_actions(pi, states))
-                        if getattr(self, "teacher", None) is None:
+                        if self.teacher is None:
                             actor_loss = -q_own.mean()
                         else:  # TD3+BC form (Fujimoto & Gu 2021): -λ Q / mean|Q| + ‖μ(o) − teacher(o)‖²
                             lam = self.teacher_q_weight / q_own.abs().mean().detach().clamp_min(1e-6)

@@ -35,7 +35,8 @@ FORMAT = 1
 METADATA_NAME = "sb3_cacc.json"
 WEIGHTS_NAME = "policy.pth"
 MAX_METADATA_BYTES = 1 << 20
-ALGOS = ("MATD3", "MADDPG")
+MATD3_CLASSES = ("MATD3", "MADDPG")
+"""The ``algo`` entries this module's safe loader rebuilds (the others: :mod:`sb3_cacc.model_io`)."""
 POLICIES: dict[str, type[MATD3Policy]] = {"AttentionPolicy": AttentionPolicy, "MlpPolicy": MlpPolicy}
 
 
@@ -183,11 +184,11 @@ def _read_entries(path: PathLike, names: tuple[str, ...]) -> tuple[dict[str, Any
             files = {n: archive.read(n) for n in names}
     except (zipfile.BadZipFile, zlib.error, EOFError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ValueError(f"{label} is not a valid sb3_cacc model zip: {e}") from None
-    if not isinstance(metadata, dict) or metadata.get("format") != FORMAT or metadata.get("algo") not in ALGOS:
+    if not isinstance(metadata, dict) or metadata.get("format") != FORMAT or metadata.get("algo") not in MATD3_CLASSES:
         raise ValueError(f"{label} is not a valid sb3_cacc model zip: {METADATA_NAME} has format "
                          f"{metadata.get('format') if isinstance(metadata, dict) else None!r}, algo "
                          f"{metadata.get('algo') if isinstance(metadata, dict) else None!r}; expected format "
-                         f"{FORMAT} and one of {ALGOS}")
+                         f"{FORMAT} and one of {MATD3_CLASSES}")
     return metadata, files
 
 

@@ -90,6 +90,8 @@ class NetworkedA2C:
     """
 
     algo_name = "NetworkedA2C"
+    counts_platoon_steps = True
+    """``num_timesteps`` counts platoon steps (:mod:`sb3_cacc.steps`)."""
     communication = False
     consensus = False
     default_share_parameters = True

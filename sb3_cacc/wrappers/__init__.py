@@ -1,9 +1,11 @@
 """Wrappers: MADA-MDP delays and the OVM filter for the platoon env, and a generic Gymnasium
 action delay for any single-agent env with a Box action space, and the shared-policy view of the
-batched platoon VecEnv for any SB3 algorithm."""
+batched platoon VecEnv for any SB3 algorithm; the SuperSuit adapter."""
 
 from .gym_delay import GymActionDelay
 from .platoon import ActionDelay, ObservationDelay, OVMFilter, OVMGainAction
 from .shared_policy import SharedPolicyVecEnv
+from .supersuit import SuperSuitVecEnv, make_supersuit_vec_env
 
-__all__ = ["ActionDelay", "ObservationDelay", "OVMFilter", "OVMGainAction", "GymActionDelay", "SharedPolicyVecEnv"]
+__all__ = ["ActionDelay", "ObservationDelay", "OVMFilter", "OVMGainAction", "GymActionDelay", "SharedPolicyVecEnv",
+           "SuperSuitVecEnv", "make_supersuit_vec_env"]

@@ -15,7 +15,7 @@ import numpy as np
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
-from ..envs.config import DelayConfig, DelaySpec, _check_range, delay_steps
+from ..envs.config import DelayConfig, DelaySpec, check_gain_range, delay_steps
 from ..envs.platoon_env import PipelineParallelMixin
 from ..envs.pipeline import (
     ActionDelayStage,
@@ -99,7 +99,7 @@ class OVMFilter(_StageWrapper):
     def __init__(self, env: ParallelEnv, alpha_range: Sequence[float] = (0.0, 1.0),
                  beta_range: Sequence[float] = (0.0, 1.0)) -> None:
         inner = self._inner_pipeline(env, "OVMFilter")
-        alpha_range, beta_range = _check_range("alpha_range", alpha_range), _check_range("beta_range", beta_range)
+        alpha_range, beta_range = check_gain_range("alpha_range", alpha_range), check_gain_range("beta_range", beta_range)
         stage = OVMFilterStage(inner.top, alpha_range, beta_range)
         super().__init__(env, stage, ovm_filter=True, alpha_range=alpha_range, beta_range=beta_range)
 
@@ -111,6 +111,6 @@ class OVMGainAction(_StageWrapper):
     def __init__(self, env: ParallelEnv, alpha_range: Sequence[float] = (0.0, 1.0),
                  beta_range: Sequence[float] = (0.0, 1.0)) -> None:
         inner = self._inner_pipeline(env, "OVMGainAction")
-        alpha_range, beta_range = _check_range("alpha_range", alpha_range), _check_range("beta_range", beta_range)
+        alpha_range, beta_range = check_gain_range("alpha_range", alpha_range), check_gain_range("beta_range", beta_range)
         stage = OVMGainStage(inner.top, alpha_range, beta_range)
         super().__init__(env, stage, gain_action=True, alpha_range=alpha_range, beta_range=beta_range)

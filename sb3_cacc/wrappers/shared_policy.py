@@ -20,9 +20,8 @@ What the wrapper guarantees, slot by slot (slot ``p * N + i`` is agent ``i`` of 
   and ``infos[k]["platoon_episode"]`` the platoon's: ``r`` (sum over its agents), ``l``,
   ``collision`` and ``platoon``;
 * **step counts**: SB3 counts one timestep per slot, ``N`` per platoon step. This wrapper is the
-  one edge where that is converted: :attr:`slot_factor` (``N``), :meth:`platoon_steps` and
-  :meth:`agent_steps`. :func:`sb3_cacc.training.build_model` reads ``slot_factor`` from it, and
-  :func:`sb3_cacc.callbacks.platoon_steps` reports every SB3 learner's progress in platoon steps.
+  factor is :attr:`slot_factor` (``N``, with :meth:`platoon_steps` and :meth:`agent_steps`);
+  :func:`sb3_cacc.steps.slot_factor` reads it, the package's one conversion edge.
 
 Everything else (``config``, ``n_platoons``, ``last_info``, ``pipeline``, ``seed``) is the wrapped
 VecEnv's. A model trained on it acts on any platoon size of the same per-agent spaces.

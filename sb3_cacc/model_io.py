@@ -1,0 +1,210 @@
+"""Model files: the one module that builds learners from a config, saves them with their
+``sb3_cacc.json`` description and loads them back (safely or trusted).
+
+* **Names.** :data:`LEARNER_CLASSES` maps every ``--algo`` name (:data:`~sb3_cacc.run_config.ALGOS`)
+  to the class that trains it; a model's metadata stores that class name (``algo``), and
+  :func:`algo_class` takes either.
+* **Building.** :func:`build_model` turns a :class:`~sb3_cacc.run_config.TrainConfig` into a
+  fresh learner on its VecEnv; step counts are converted once, by :func:`sb3_cacc.steps.slot_factor`.
+* **Saving.** :func:`save_model` writes the zip atomically; MATD3/MADDPG and the networked A2C
+  family write their ``sb3_cacc.json`` themselves, SB3's learners get :func:`model_metadata`.
+* **Loading.** :func:`read_metadata` reads the JSON of any model zip; :func:`load_saved` rebuilds
+  a model for acting: safely (never unpickling) through the learner family's own safe loader
+  (:func:`sb3_cacc.matd3.serialization.safe_load`, :func:`sb3_cacc.sb3_algos.safe_load_sb3`,
+  :func:`sb3_cacc.nc.algo.load_model`), or with SB3's full ``load`` when ``trust_pickle``.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+from typing import Any
+
+from . import __version__
+from .callbacks import check_parameters
+from .common.noise import exploration_noise
+from .matd3.serialization import FORMAT, METADATA_NAME, encode_space
+from .nc.config import NC_ALGOS
+from .run_config import ALGOS, TrainConfig
+from .sb3_algos import SB3_ALGOS, is_sb3
+from .steps import platoon_steps, slot_factor
+from .utils import atomic_write_with
+
+NC_CLASSES = {"ia2c": "IA2C", "consenet": "ConseNet", "neurcomm": "NeurComm"}
+LEARNER_CLASSES: dict[str, str] = {"damarl": "MATD3", "maddpg": "MADDPG",
+                                   **{algo: cls for algo, (_, cls) in SB3_ALGOS.items()},
+                                   **{algo: NC_CLASSES[algo] for algo in NC_ALGOS}}
+"""``--algo`` name -> the class that trains it, as a model's metadata names it (``algo``)."""
+MODEL_CLASSES: tuple[str, ...] = tuple(dict.fromkeys(LEARNER_CLASSES.values()))
+"""The ``algo`` entry of a model's metadata: the class that saved it."""
+_ALGO_OF_CLASS = {cls: algo for algo, cls in LEARNER_CLASSES.items()}
+
+
+# -- names ------------------------------------------------------------------------------------
+
+def algo_name(algo: str) -> str:
+    """The ``--algo`` name of ``algo`` (itself, or a class name of a model's metadata)."""
+    name = _ALGO_OF_CLASS.get(algo, algo)
+    if name not in LEARNER_CLASSES:
+        raise ValueError(f"algo={algo!r} is not known; allowed values: {', '.join(ALGOS)}")
+    return name
+
+
+def algo_class(algo: str) -> type:
+    """The learner class of ``algo``: an ``--algo`` name or a class name (``MATD3``, ``PPO``, ``ConseNet``, ...)."""
+    name = algo_name(algo)
+    if name in NC_CLASSES:
+        from .nc.algo import NC_CLASSES as classes  # keyed by class name
+
+        return classes[NC_CLASSES[name]]
+    if is_sb3(name):
+        from .sb3_algos import sb3_class
+
+        return sb3_class(name)
+    from .matd3 import MADDPG, MATD3
+
+    return MATD3 if name == "damarl" else MADDPG
+
+
+# -- building ---------------------------------------------------------------------------------
+
+def resolve_n_steps(n_steps: int | str, env: Any) -> int:
+    """``learner.n_steps``: ``auto`` is the env's largest action delay in steps + 1, so the TD
+    target of an action reaches past its execution; an integer is used as it is."""
+    return int(env.config.delays.max_action) + 1 if n_steps == "auto" else int(n_steps)
+
+
+def _schedule(rate: float | None, kind: str) -> Any:
+    """A learning rate for SB3: the float, or ``rate · progress_remaining`` (``linear``)."""
+    if rate is None or kind == "constant":
+        return rate
+    from stable_baselines3.common.utils import LinearSchedule
+
+    return LinearSchedule(rate, 0.0, 1.0)
+
+
+def _action_noise(cfg: TrainConfig, env: Any) -> Any:
+    return exploration_noise(cfg.learner.noise_type, cfg.learner.noise_std, env.action_space.shape[0])
+
+
+def build_model(cfg: TrainConfig, env: Any, verbose: int = 0) -> Any:
+    """A fresh learner for ``cfg`` on ``env`` (:func:`sb3_cacc.training.make_train_env`); replay
+    capacity and ``learning_starts`` are converted from platoon steps to the learner's unit."""
+    cls = algo_class(cfg.algo)
+    if cfg.algo in NC_CLASSES:  # the networked A2C family has its own config section
+        from .nc.algo import build_from_config
+
+        return build_from_config(cfg, env, verbose)
+    lr = cfg.learner
+    factor = slot_factor(cls, env)
+    if is_sb3(cfg.algo):
+        from .sb3_algos import constructor_kwargs
+
+        kwargs = constructor_kwargs(cfg.algo, lr, factor, _schedule(lr.learning_rate, lr.lr_schedule),
+                                    _action_noise(cfg, env), resolve_n_steps(lr.n_steps, env))
+        return cls(lr.policy, env, seed=cfg.seed, device=lr.device, verbose=verbose, **kwargs)
+    policy_kwargs = dict(lr.policy_kwargs)
+    if lr.net_arch is not None:
+        policy_kwargs.setdefault("net_arch", lr.net_arch)
+    return cls(lr.policy, env, learning_rate=_schedule(lr.learning_rate, lr.lr_schedule),
+               critic_learning_rate=_schedule(lr.critic_learning_rate, lr.lr_schedule),
+               buffer_size=lr.buffer_size * factor, learning_starts=lr.learning_starts * factor,
+               batch_size=lr.batch_size, tau=lr.tau, gamma=lr.gamma, train_freq=lr.train_freq,
+               gradient_steps=lr.gradient_steps, action_noise=_action_noise(cfg, env), policy_delay=lr.policy_delay,
+               target_policy_noise=lr.target_policy_noise, target_noise_clip=lr.target_noise_clip,
+               policy_kwargs=policy_kwargs, seed=cfg.seed, device=lr.device, verbose=verbose,
+               n_steps=resolve_n_steps(lr.n_steps, env), share_parameters=lr.share_parameters,
+               critic_action=lr.critic_action, reward_scale=lr.reward_scale, actor_reg=lr.actor_reg)
+
+
+# -- saving -----------------------------------------------------------------------------------
+
+def model_metadata(model: Any, cfg: TrainConfig, env: Any) -> dict[str, Any]:
+    """``sb3_cacc.json`` of an SB3 model, in the learner's format
+    (:func:`sb3_cacc.matd3.serialization.model_metadata`; the policy as its alias and constructor
+    keywords, :func:`sb3_cacc.sb3_algos.policy_description`) plus the run's ``train_config``."""
+    from .sb3_algos import policy_description
+
+    policy, policy_kwargs = policy_description(model)
+    return {
+        "format": FORMAT, "algo": type(model).__name__, "policy": policy,
+        "policy_kwargs": policy_kwargs, "share_parameters": True, "n_agents": env.n_agents,
+        "observation_space": encode_space(model.observation_space), "action_space": encode_space(model.action_space),
+        "env_config": json.loads(json.dumps(env.config.to_dict(), default=str)),
+        "num_timesteps": platoon_steps(model), "timesteps_unit": "platoon steps",
+        "sb3_num_timesteps": int(model.num_timesteps), "sb3_cacc_version": __version__,
+        "train_config": cfg.to_dict(),
+    }
+
+
+def save_model(model: Any, path: str | Path, cfg: TrainConfig, env: Any) -> None:
+    """``model.save`` plus the sb3_cacc JSON (``sb3_cacc.json`` in the zip), atomically; refuses
+    (:class:`~sb3_cacc.common.guards.TrainingDivergedError`) a model with NaN/inf parameters."""
+    check_parameters(model)
+    meta = model_metadata(model, cfg, env) if is_sb3(cfg.algo) else None
+
+    def write(tmp: Path) -> None:
+        model.save(tmp)
+        with zipfile.ZipFile(tmp, "a") as zf:
+            if meta is not None and METADATA_NAME not in zf.namelist():
+                zf.writestr(METADATA_NAME, json.dumps(meta, indent=2))
+
+    atomic_write_with(path, write, suffix=".zip")
+
+
+# -- loading ----------------------------------------------------------------------------------
+
+def read_metadata(path: str | Path) -> dict[str, Any]:
+    """The sb3_cacc JSON of a model zip; a one-line ``ValueError`` / ``FileNotFoundError`` otherwise."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"model not found: {path}")
+    if path.is_dir():
+        hint = " (a run folder? pass RUN/model.zip)" if (path / "model.zip").exists() else ""
+        raise ValueError(f"{path} is a folder, not a model zip{hint}")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = zf.namelist()
+            if METADATA_NAME not in names:
+                kind = "an SB3 model without sb3_cacc metadata" if "data" in names else "not a model zip"
+                raise ValueError(f"{path} is not an sb3_cacc model ({kind})")
+            meta = json.loads(zf.read(METADATA_NAME))
+    except zipfile.BadZipFile:
+        raise ValueError(f"{path} is not a valid model zip (corrupt or not a zip file)") from None
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError, EOFError, zipfile.LargeZipFile) as exc:
+        raise ValueError(f"{path} is corrupt ({type(exc).__name__}: {exc})") from None
+    if not isinstance(meta, dict) or not meta.get("env_config") or meta.get("algo") not in MODEL_CLASSES:
+        raise ValueError(f"{path} is not a valid sb3_cacc model (its {METADATA_NAME} names no known algo or env)")
+    return meta
+
+
+def load_saved(path: str | Path, meta: dict[str, Any] | None = None, trust_pickle: bool = False) -> Any:
+    """The model of a zip, rebuilt for acting (``predict``): by the safe loader of its learner
+    family (never unpickling), or by SB3's full ``load`` with ``trust_pickle`` (files you trust)."""
+    path = Path(path)
+    meta = read_metadata(path) if meta is None else meta
+    name = algo_name(meta["algo"])
+    try:
+        if trust_pickle:
+            return algo_class(name).load(path, device="cpu")
+        if is_sb3(name):
+            from .sb3_algos import safe_load_sb3
+
+            return safe_load_sb3(path, meta)
+        if name in NC_CLASSES:
+            from .nc.algo import load_model as load_nc
+
+            return load_nc(path)
+        from .matd3.serialization import safe_load
+
+        return safe_load(str(path))
+    except (ValueError, FileNotFoundError):
+        raise
+    except Exception as exc:  # a damaged member inside a readable zip
+        message = str(exc).splitlines()[0] if str(exc) else ""
+        raise ValueError(f"cannot load {path}: {type(exc).__name__}: {message}") from None
+
+
+__all__ = ["LEARNER_CLASSES", "MODEL_CLASSES", "algo_name", "algo_class", "resolve_n_steps", "build_model",
+           "model_metadata", "save_model", "read_metadata", "load_saved", "METADATA_NAME"]

@@ -1,0 +1,202 @@
+"""The run folder of :func:`sb3_cacc.training.train` (the rl-baselines3-zoo's habits).
+
+Layout (every write atomic except the two append-only CSV logs)::
+
+    RUN/
+      config.yml          resolved TrainConfig (load with read_run_config)
+      command.txt         the command line that started (or resumed) the run, one per line
+      metadata.json       status (running / interrupted / finished / failed), platoon steps,
+                          package, python, torch, SB3, numpy versions, start / end times
+      model.zip           the final model (or the model at the interruption), with sb3_cacc metadata
+      best_model.zip      the model of the best periodic evaluation
+      checkpoints/        model_<steps>_steps.zip (the last ``checkpoint_keep``), replay_buffer_<steps>_steps.pkl
+                          (the latest; filled rows only, gzip) and latest.json (the checkpoint --resume
+                          continues from)
+      tb/                 TensorBoard logs: SB3's and the learner's scalars every log_freq platoon steps, eval/*
+      eval_log.csv        periodic evaluations: timesteps (platoon steps), mean_reward, collisions, ...
+      train_log.csv       every finished training episode: timesteps, platoon, reward, length, collision
+      diagnostics.csv     every log_freq platoon steps: critic/actor loss, Q mean per agent, actor
+                          saturation per action dimension, filter override rate, training collision rate
+      final_eval.json     the final evaluation (sb3_cacc.evaluation.evaluate's metrics + settings)
+      warm_start.json     with a warm start: demonstration steps and return, cloning loss, seconds
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .model_io import algo_class, save_model
+from .run_config import TrainConfig, config_to_yaml, read_yaml
+from .steps import platoon_steps
+from .utils import atomic_save_replay_buffer, atomic_write_json, atomic_write_text, load_replay_buffer
+
+RUN_ENTRIES = ("config.yml", "command.txt", "metadata.json", "model.zip", "best_model.zip", "checkpoints", "tb",
+               "eval_log.csv", "train_log.csv", "diagnostics.csv", "final_eval.json", "curves.png", "warm_start.json")
+"""What a run folder may hold (``--force`` removes exactly these)."""
+
+
+class RunFolderError(ValueError):
+    """The output folder cannot take this run (holds another run, or no run to resume)."""
+
+
+def versions() -> dict[str, str]:
+    """Versions of the package and of what it runs on (``metadata.json``)."""
+    import gymnasium
+    import stable_baselines3
+    import torch
+
+    return {"sb3_cacc": __version__, "python": platform.python_version(), "torch": torch.__version__,
+            "stable_baselines3": stable_baselines3.__version__, "gymnasium": gymnasium.__version__,
+            "numpy": np.__version__, "platform": platform.platform()}
+
+
+def read_run_config(run_dir: str | Path) -> TrainConfig:
+    """The :class:`TrainConfig` of a run folder (its ``config.yml``)."""
+    path = Path(run_dir) / "config.yml"
+    if not path.is_file():
+        raise RunFolderError(f"{run_dir} is not a run folder (no config.yml)")
+    return TrainConfig.from_dict(read_yaml(path))
+
+
+def prepare_run_dir(out_dir: Path, cfg: TrainConfig, force: bool = False) -> None:
+    """Refuse a folder that holds another run (or other files) unless ``force``; ``force`` removes
+    the run files (:data:`RUN_ENTRIES`) only."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise RunFolderError(f"{out_dir} exists and is not a folder")
+    if not out_dir.exists() or not any(out_dir.iterdir()):
+        return
+    if force:
+        for name in RUN_ENTRIES:
+            entry = out_dir / name
+            if entry.is_dir():
+                shutil.rmtree(entry)
+            elif entry.exists():
+                entry.unlink()
+        return
+    if (out_dir / "config.yml").is_file():
+        try:
+            old = read_run_config(out_dir)
+        except (ValueError, OSError):
+            old = None
+        if old is not None and old.to_dict() == cfg.to_dict():
+            raise RunFolderError(f"{out_dir} already holds this run; --resume {out_dir} continues it, "
+                                 "--force starts it over")
+        diff = first_difference(old.to_dict(), cfg.to_dict()) if old is not None else "unreadable config.yml"
+        raise RunFolderError(f"{out_dir} already holds a different run ({diff}); choose another --out or --force")
+    raise RunFolderError(f"{out_dir} is not empty and holds no sb3_cacc run; choose another --out or --force")
+
+
+def first_difference(a: dict, b: dict, prefix: str = "") -> str:
+    for key in list(a) + [k for k in b if k not in a]:
+        va, vb = a.get(key), b.get(key)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            found = first_difference(va, vb, f"{prefix}{key}.")
+            if found:
+                return found
+        elif va != vb:
+            return f"{prefix}{key}: {va!r} there, {vb!r} now"
+    return ""
+
+
+class RunFolder:
+    """The files of one run; every write is atomic except the two append-only CSV logs."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.checkpoints = path / "checkpoints"
+        self.started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+
+    def start(self, cfg: TrainConfig, command: str | None, resume: bool) -> None:
+        self.path.mkdir(parents=True, exist_ok=True)
+        self.checkpoints.mkdir(exist_ok=True)
+        if not resume:
+            atomic_write_text(self.path / "config.yml", config_to_yaml(cfg))
+        if command:
+            old = (self.path / "command.txt").read_text() if resume and (self.path / "command.txt").exists() else ""
+            atomic_write_text(self.path / "command.txt", old + command + "\n")
+        self.write_metadata("running", None, cfg)
+
+    def write_metadata(self, status: str, model: Any, cfg: TrainConfig, error: str | None = None) -> None:
+        path = self.path / "metadata.json"
+        meta = json.loads(path.read_text()) if path.exists() else {"created": self.started}
+        meta.update(status=status, algo=cfg.algo, timesteps_requested=cfg.timesteps, versions=versions(),
+                    last_start=self.started, updated=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+        if model is not None:
+            meta["num_timesteps"] = platoon_steps(model)
+        if error is not None:
+            meta["error"] = error
+        else:
+            meta.pop("error", None)
+        atomic_write_json(path, meta)
+
+    def checkpoint(self, model: Any, cfg: TrainConfig, env: Any, logs: list[Any]) -> None:
+        """Model + replay buffer + ``latest.json`` (written last, so it names complete files only)."""
+        steps = platoon_steps(model)
+        name = f"model_{steps}_steps.zip"
+        save_model(model, self.checkpoints / name, cfg, env)
+        # the buffer of the previous checkpoint stays until latest.json names the new one
+        off_policy = getattr(model, "replay_buffer", None) is not None  # on-policy learners keep no buffer
+        latest = {"model": name, "replay_buffer": f"replay_buffer_{steps}_steps.pkl" if off_policy else None,
+                  "num_timesteps": steps,
+                  "sb3_num_timesteps": int(model.num_timesteps), "time": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+        if off_policy:
+            atomic_save_replay_buffer(model, self.checkpoints / latest["replay_buffer"])
+        for log in logs:
+            log.flush()
+        atomic_write_json(self.checkpoints / "latest.json", latest)
+        for old in self.checkpoints.glob("replay_buffer_*_steps.pkl"):
+            if old.name != latest["replay_buffer"]:
+                old.unlink()
+        if cfg.checkpoint_keep:
+            models = sorted(self.checkpoints.glob("model_*_steps.zip"), key=_checkpoint_steps)
+            for old in models[: -cfg.checkpoint_keep]:
+                if old.name != name:
+                    old.unlink()
+
+
+def _checkpoint_steps(path: Path) -> int:
+    """The platoon steps in a checkpoint's name (``model_<steps>_steps.zip``)."""
+    try:
+        return int(path.name.split("_")[1])
+    except (IndexError, ValueError):
+        return -1
+
+
+def finished_steps(run_dir: str | Path, timesteps: int) -> int | None:
+    """The platoon steps of ``run_dir`` if it finished at or beyond ``timesteps``, else ``None``."""
+    run_dir = Path(run_dir)
+    try:
+        meta = json.loads((run_dir / "metadata.json").read_text())
+    except (OSError, ValueError):
+        return None
+    steps = meta.get("num_timesteps")
+    if meta.get("status") == "finished" and isinstance(steps, int) and steps >= timesteps \
+            and (run_dir / "model.zip").is_file():
+        return steps
+    return None
+
+
+def load_checkpoint(cfg: TrainConfig, run_dir: Path, env: Any, verbose: int = 0) -> Any:
+    """The model and replay buffer of ``run_dir/checkpoints/latest.json`` (our own files: full load)."""
+    latest = run_dir / "checkpoints" / "latest.json"
+    if not latest.is_file():
+        raise RunFolderError(f"{run_dir} has no checkpoint to resume from (checkpoints/latest.json is missing)")
+    info = json.loads(latest.read_text())
+    model = algo_class(cfg.algo).load(run_dir / "checkpoints" / info["model"], env=env, verbose=verbose,
+                                      device=cfg.learner.device)
+    buffer = run_dir / "checkpoints" / (info.get("replay_buffer") or "")  # none for on-policy learners
+    if buffer.is_file():
+        load_replay_buffer(model, buffer)  # the compact format, or an older full pickle
+    return model
+
+
+__all__ = ["RunFolder", "RunFolderError", "RUN_ENTRIES", "read_run_config", "prepare_run_dir", "finished_steps",
+           "load_checkpoint", "first_difference", "versions"]
