@@ -324,11 +324,11 @@ def _settings(args: argparse.Namespace, base: EnvSettings) -> EnvSettings:
                                overrides=parse_assignments(_flat(getattr(args, "set", []) or [])))
 
 
-def _make_check_env(loaded: Any, settings: EnvSettings) -> None:
-    from .envs import make_vec_env
+def _checker(loaded: Any) -> Any:
+    """The ``check`` of :func:`~sb3_cacc.evaluation.evaluate`: ``loaded`` must fit the env it is given."""
     from .loading import check_compatible
 
-    check_compatible(loaded, make_vec_env(n_platoons=1, seed=0, **settings.env_kwargs()))
+    return lambda env: check_compatible(loaded, env)
 
 
 def _episodes(episodes: int, seed: int) -> str:
@@ -388,11 +388,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         raise UserError(f"--episodes must be >= 1, got {args.episodes}")
     loaded = _load_policy(args)
     settings = _settings(args, loaded.default_settings())
-    _make_check_env(loaded, settings)
     kwargs = settings.env_kwargs()
     with _progress(args, args.episodes, loaded.label) as bar:
-        metrics = evaluate(loaded.policy, n_episodes=args.episodes, seed=args.seed,
-                           n_platoons=min(args.episodes, 50), progress=bar.advance, **kwargs)
+        metrics = evaluate(loaded.policy, n_episodes=args.episodes, seed=args.seed, n_platoons=min(args.episodes, 50),
+                           progress=bar.advance, check=_checker(loaded), **kwargs)
     print(format_table([(loaded.label, metrics)], _describe(settings, args.episodes, args.seed)))
     if args.json:
         out = dict(metrics, policy=loaded.label, model=args.model, controller=args.controller,
@@ -445,10 +444,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
             for method in methods:
                 own = method.default_settings()
                 settings = EnvSettings(**{**vars(setting), **{k: getattr(own, k) for k in STRUCTURAL}})
-                _make_check_env(method, settings)
                 with _progress(args, args.episodes, f"{method.label} ({scenario}, N={n})") as bar:
                     m = evaluate(method.policy, n_episodes=args.episodes, seed=args.seed,
-                                 n_platoons=min(args.episodes, 50), progress=bar.advance, **settings.env_kwargs())
+                                 n_platoons=min(args.episodes, 50), progress=bar.advance, check=_checker(method),
+                                 **settings.env_kwargs())
                 delay = settings.effective_delay()
                 results.append({"method": method.label, "scenario": scenario, "n_vehicles": n,
                                 "delay": delay if not isinstance(delay, list) else ",".join(map(str, delay)),
@@ -511,8 +510,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
             raise UserError("give either MODEL.zip or --controller {ovm,linear,predictive}")
         loaded = _load_policy(args)
         settings = _settings(args, loaded.default_settings())
-        _make_check_env(loaded, settings)
-        trace = record_episode(loaded.policy, seed=args.seed, **settings.env_kwargs())
+        trace = record_episode(loaded.policy, seed=args.seed, check=_checker(loaded), **settings.env_kwargs())
         path = plotting.plot_episode(trace, args.out, title=f"{loaded.label}: {settings.scenario}, "
                                                             f"N = {settings.n_vehicles}, seed {args.seed}")
     elif args.figure == "curves":

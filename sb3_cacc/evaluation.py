@@ -93,7 +93,7 @@ def _run_batch(policy, env, deterministic: bool, record: bool = False,
 
 def evaluate(policy: Any, n_episodes: int = 50, seed: int = 0, deterministic: bool = True,
              n_platoons: int = 50, progress: Callable[[float], None] | None = None,
-             **env_kwargs: Any) -> dict[str, Any]:
+             check: Callable[[Any], None] | None = None, **env_kwargs: Any) -> dict[str, Any]:
     """Evaluate ``policy`` (anything with SB3's ``predict``) on ``n_episodes`` episodes.
 
     ``env_kwargs`` go to :func:`sb3_cacc.envs.make_vec_env` (scenario, n_vehicles, preset, delay,
@@ -112,6 +112,8 @@ def evaluate(policy: Any, n_episodes: int = 50, seed: int = 0, deterministic: bo
 
     ``progress``, if given, is called with the episodes completed since its last call (fractions
     of an episode as its steps run; e.g. a tqdm bar's ``update``); the calls add up to ``n_episodes``.
+    ``check``, if given, is called with the first VecEnv before any step (e.g.
+    :func:`sb3_cacc.loading.check_compatible`), so a mismatch fails before the work starts.
     """
     if isinstance(n_episodes, bool) or not isinstance(n_episodes, (int, np.integer)) or n_episodes < 1:
         raise ValueError(f"n_episodes must be an integer >= 1, got {n_episodes!r}")
@@ -121,6 +123,8 @@ def evaluate(policy: Any, n_episodes: int = 50, seed: int = 0, deterministic: bo
     while done < n_episodes:
         size = min(n_platoons, n_episodes - done)
         env = make_vec_env(n_platoons=size, seed=seed + done, **env_kwargs)
+        if check is not None and done == 0:
+            check(env)
         _bind(policy, env)
         batches.append(_run_batch(policy, env, deterministic, progress=progress))
         done += size
@@ -152,7 +156,8 @@ def evaluate(policy: Any, n_episodes: int = 50, seed: int = 0, deterministic: bo
     }
 
 
-def record_episode(policy: Any, seed: int = 0, deterministic: bool = True, **env_kwargs: Any) -> dict[str, Any]:
+def record_episode(policy: Any, seed: int = 0, deterministic: bool = True,
+                   check: Callable[[Any], None] | None = None, **env_kwargs: Any) -> dict[str, Any]:
     """One episode's trajectories for plots (the paper's Fig. 4).
 
     Returns ``time`` (s, ``(T',)``), ``headway``, ``velocity``, ``acceleration``, ``command``
@@ -160,6 +165,8 @@ def record_episode(policy: Any, seed: int = 0, deterministic: bool = True, **env
     number of executed steps.
     """
     env = make_vec_env(n_platoons=1, seed=seed, **metric_env_kwargs(env_kwargs))
+    if check is not None:
+        check(env)
     _bind(policy, env)
     out = _run_batch(policy, env, deterministic, record=True)
     steps = int(out["steps"][0])
