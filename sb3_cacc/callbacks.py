@@ -19,7 +19,8 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from .common.guards import TrainingDivergedError, require_finite  # noqa: F401 (TrainingDivergedError: re-exported)
-from .steps import platoon_steps, slot_factor
+from .steps import PlatoonProgressBarCallback, platoon_steps  # noqa: F401 (the bar: re-exported)
+from .steps import PlatoonStepCallback as _PlatoonCallback
 from .utils import atomic_save_model
 
 EVAL_FIELDS = ("timesteps", "mean_reward", "reward_std", "collisions", "episodes", "collision_rate",
@@ -28,15 +29,6 @@ EVAL_FIELDS = ("timesteps", "mean_reward", "reward_std", "collisions", "episodes
 EPISODE_FIELDS = ("timesteps", "platoon", "reward", "length", "collision")
 """Columns of ``train_log.csv``: one row per finished training episode of one platoon; ``reward``
 is the platoon's ``(1/T) Σ_t Σ_i r_i`` over the executed steps (shaping included, no frozen fill)."""
-
-
-class _PlatoonCallback(BaseCallback):
-    @property
-    def steps(self) -> int:
-        return platoon_steps(self.model)
-
-    def _crossed(self, freq: int, last: int) -> bool:
-        return freq > 0 and self.steps // freq > last // freq
 
 
 class EpisodeLog(_PlatoonCallback):
@@ -299,43 +291,6 @@ class ProgressBar(_PlatoonCallback):
         if self.bar is not None:
             self.bar.close()
             self.bar = None
-
-
-class PlatoonProgressBarCallback(_PlatoonCallback):
-    """``model.learn(total, progress_bar=True)``'s bar, counted in platoon steps.
-
-    SB3's ``ProgressBarCallback`` adds ``training_env.num_envs`` (agent slots) per step against a
-    total in the learner's own unit; MATD3 counts platoon steps, so its bar showed ``16,000/2,000``
-    for 8 platoons of 8. This bar counts :func:`platoon_steps` against the total converted to
-    platoon steps, so count and total agree for MATD3, MADDPG and SB3's TD3 (built by
-    :func:`sb3_cacc.model_io.build_model`) alike. On stderr by default.
-    """
-
-    def __init__(self, file: Any = None) -> None:
-        super().__init__()
-        self.file = file if file is not None else sys.stderr
-        self.bar = None
-        self._shown = 0
-
-    def _on_training_start(self) -> None:
-        from tqdm.auto import tqdm
-
-        factor = slot_factor(self.model)
-        self._shown = self.steps
-        total = int(self.locals["total_timesteps"]) // factor  # the absolute target, in the model's unit
-        self.bar = tqdm(total=total, initial=self._shown, unit="step", desc="platoon steps", file=self.file,
-                        dynamic_ncols=True)
-
-    def _on_step(self) -> bool:
-        steps = min(self.steps, self.bar.total)
-        self.bar.update(steps - self._shown)
-        self._shown = steps
-        return True
-
-    def _on_training_end(self) -> None:
-        if self.bar is not None:
-            self.bar.refresh()
-            self.bar.close()
 
 
 def read_csv(path: str | Path) -> list[dict[str, str]]:

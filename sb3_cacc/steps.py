@@ -11,12 +11,17 @@ their ``num_timesteps`` in one of two ways, declared by the class attribute
   on a :class:`~sb3_cacc.wrappers.SharedPolicyVecEnv`, ``N`` per platoon step.
 
 :func:`slot_factor` is the conversion; nothing else in the package multiplies or divides by
-the platoon size to convert step counts.
+the platoon size to convert step counts. :class:`PlatoonStepCallback` is the base of the
+callbacks that count in platoon steps, :class:`PlatoonProgressBarCallback` the progress bar of
+``learn(progress_bar=True)``.
 """
 
 from __future__ import annotations
 
+import sys
 from typing import Any
+
+from stable_baselines3.common.callbacks import BaseCallback
 
 
 def slot_factor(learner: Any, env: Any = None) -> int:
@@ -45,4 +50,52 @@ def platoon_steps(model: Any) -> int:
     return int(model.num_timesteps) // slot_factor(model)
 
 
-__all__ = ["slot_factor", "platoon_steps"]
+class PlatoonStepCallback(BaseCallback):
+    """An SB3 callback that knows its model's progress in platoon steps (:attr:`steps`)."""
+
+    @property
+    def steps(self) -> int:
+        return platoon_steps(self.model)
+
+    def _crossed(self, freq: int, last: int) -> bool:
+        return freq > 0 and self.steps // freq > last // freq
+
+
+class PlatoonProgressBarCallback(PlatoonStepCallback):
+    """``model.learn(total, progress_bar=True)``'s bar, counted in platoon steps.
+
+    SB3's ``ProgressBarCallback`` adds ``training_env.num_envs`` (agent slots) per step against a
+    total in the learner's own unit; MATD3 counts platoon steps, so its bar showed ``16,000/2,000``
+    for 8 platoons of 8. This bar counts :func:`platoon_steps` against the total converted to
+    platoon steps, so count and total agree for MATD3, MADDPG and SB3's TD3 (built by
+    :func:`sb3_cacc.model_io.build_model`) alike. On stderr by default.
+    """
+
+    def __init__(self, file: Any = None) -> None:
+        super().__init__()
+        self.file = file if file is not None else sys.stderr
+        self.bar = None
+        self._shown = 0
+
+    def _on_training_start(self) -> None:
+        from tqdm.auto import tqdm
+
+        factor = slot_factor(self.model)
+        self._shown = self.steps
+        total = int(self.locals["total_timesteps"]) // factor  # the absolute target, in the model's unit
+        self.bar = tqdm(total=total, initial=self._shown, unit="step", desc="platoon steps", file=self.file,
+                        dynamic_ncols=True)
+
+    def _on_step(self) -> bool:
+        steps = min(self.steps, self.bar.total)
+        self.bar.update(steps - self._shown)
+        self._shown = steps
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.bar is not None:
+            self.bar.refresh()
+            self.bar.close()
+
+
+__all__ = ["slot_factor", "platoon_steps", "PlatoonStepCallback", "PlatoonProgressBarCallback"]

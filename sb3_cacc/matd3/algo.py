@@ -328,7 +328,7 @@ class MATD3(TD3):
         if progress_bar:
             from stable_baselines3.common.callbacks import ConvertCallback
 
-            from ..callbacks import PlatoonProgressBarCallback
+            from ..steps import PlatoonProgressBarCallback
 
             if callback is None or isinstance(callback, list):
                 items = list(callback or [])

@@ -1,0 +1,65 @@
+"""No import runs back up: each module of the package imports only its own floor or lower ones
+(docs/architecture.md). Checked on the source (every import statement, lazy ones included)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import sb3_cacc
+
+PACKAGE = Path(sb3_cacc.__file__).parent
+FLOORS = {
+    "common": 0, "steps": 0, "utils": 0,
+    "envs": 1, "wrappers": 1, "controllers": 1,
+    "matd3": 2, "nc": 2, "sb3_algos": 2,
+    "run_config": 3, "evaluation": 3, "plotting": 3,
+    "model_io": 4, "callbacks": 4, "warm_start": 4,
+    "run_folder": 5, "training": 5, "loading": 5,
+    "cli": 6, "tuning": 6, "__main__": 6,
+}
+"""The floor of each top-level module or subpackage of sb3_cacc (``__init__``: the package itself)."""
+
+
+def _top(module: str) -> str | None:
+    """``sb3_cacc.envs.core`` -> ``envs``; ``None`` for the package root or another package."""
+    parts = module.split(".")
+    return parts[1] if parts[0] == "sb3_cacc" and len(parts) > 1 else None
+
+
+def _imports(path: Path) -> set[str]:
+    """Absolute names of the sb3_cacc modules ``path`` imports."""
+    module = ".".join(("sb3_cacc", *path.relative_to(PACKAGE).with_suffix("").parts))
+    package = module if path.name == "__init__.py" else module.rsplit(".", 1)[0]
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names if a.name.startswith("sb3_cacc")}
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                name = ".".join(base + ([node.module] if node.module else []))
+                names = [name] if node.module else [f"{name}.{a.name}" for a in node.names]
+            else:
+                names = [node.module] if node.module and node.module.startswith("sb3_cacc") else []
+            out |= set(names)
+    return out
+
+
+def test_every_module_has_a_floor() -> None:
+    tops = {p.relative_to(PACKAGE).parts[0].removesuffix(".py") for p in PACKAGE.rglob("*.py")}
+    assert tops - {"__init__"} <= set(FLOORS), sorted(tops - set(FLOORS) - {"__init__"})
+
+
+def test_no_import_runs_back_up() -> None:
+    violations = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        own = path.relative_to(PACKAGE).parts[0].removesuffix(".py")
+        if own == "__init__":
+            continue
+        for name in _imports(path):
+            top = _top(name)
+            if top is not None and top in FLOORS and FLOORS[top] > FLOORS[own]:
+                violations.append(f"{path.relative_to(PACKAGE)} (floor {FLOORS[own]}) imports {name} "
+                                  f"(floor {FLOORS[top]})")
+    assert not violations, "\n".join(violations)
