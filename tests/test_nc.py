@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch as th
 
+from sb3_cacc.callbacks import read_csv
 from sb3_cacc.cli import main
 from sb3_cacc.envs import core, make_vec_env, parallel_env
 from sb3_cacc.evaluation import evaluate
@@ -238,11 +239,13 @@ def test_cli_trains_ia2c_and_evaluates_the_zip(tmp_path, capsys) -> None:
     out = tmp_path / "run"
     assert main(["train", "--algo", "ia2c", "--n-vehicles", "3", "--n-platoons", "2", "--timesteps", "120",
                  "--set", "env.horizon=30", "a2c.n_steps=10", "a2c.n_fc=8", "a2c.n_lstm=8", "eval_freq=60",
-                 "eval_episodes=2", "checkpoint_freq=60", "final_eval_episodes=2", "--no-progress", "--no-plot",
-                 "--out", str(out)]) == 0
+                 "eval_episodes=2", "checkpoint_freq=60", "final_eval_episodes=2", "log_freq=40", "--no-progress",
+                 "--no-plot", "--out", str(out)]) == 0
     for name in ("config.yml", "model.zip", "best_model.zip", "eval_log.csv", "final_eval.json",
-                 "checkpoints/latest.json"):
+                 "checkpoints/latest.json", "diagnostics.csv"):
         assert (out / name).exists(), name
+    rows = read_csv(out / "diagnostics.csv")  # the fixed-interval log works for this learner family too
+    assert [int(r["timesteps"]) for r in rows] == [40, 80, 120] and "train/value_loss" in rows[-1]
     assert main(["evaluate", str(out / "model.zip"), "--episodes", "3", "--json", str(tmp_path / "e.json")]) == 0
     metrics = json.loads((tmp_path / "e.json").read_text())
     assert metrics["episodes"] == 3 and metrics["settings"]["gain_action"] is True

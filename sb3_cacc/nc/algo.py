@@ -314,7 +314,7 @@ class NetworkedA2C:
             if batch is not None:
                 self._update(batch, n)
                 if self._n_updates % interval == 0:
-                    self._dump_logs()
+                    self.dump_logs()
         callback.on_training_end()
         return self
 
@@ -421,7 +421,10 @@ class NetworkedA2C:
         lg.record("train/value_mean", value.mean().item())
         lg.record("train/n_updates", self._n_updates)
 
-    def _dump_logs(self) -> None:
+    def record_rollout_stats(self) -> None:
+        """Record the rollout metrics (platoon return and collision rate of the recent training
+        episodes, throughput) in the logger; :meth:`dump_logs` calls it, a fixed-interval logging
+        callback (:class:`sb3_cacc.callbacks.DiagnosticsLog`) may too. The same protocol as MATD3's."""
         lg = self.logger
         if self.ep_info_buffer:
             rewards, collisions = zip(*self.ep_info_buffer)
@@ -430,7 +433,11 @@ class NetworkedA2C:
         elapsed = max(time.time() - self._start_time, 1e-9)
         lg.record("time/platoon_steps_per_s", (self.num_timesteps - self._start_steps) / elapsed)
         lg.record("time/total_timesteps", self.num_timesteps)
-        lg.dump(step=self.num_timesteps)
+
+    def dump_logs(self) -> None:
+        """Write the logger's values (step = platoon steps), after :meth:`record_rollout_stats` (SB3's name)."""
+        self.record_rollout_stats()
+        self.logger.dump(step=self.num_timesteps)
 
     # -- saving --------------------------------------------------------------------------------
     def metadata(self) -> dict[str, Any]:
