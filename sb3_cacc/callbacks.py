@@ -231,8 +231,8 @@ class FiniteGuard(BaseCallback):
         for key in ("new_obs", "rewards"):
             value = self.locals.get(key)
             if value is not None:
-                require_finite(value, lambda: f"non-finite {key.replace('new_', '')} at platoon step "
-                                              f"{platoon_steps(self.model)}")
+                require_finite(value, lambda key=key: f"non-finite {key.replace('new_', '')} at platoon step "
+                                                      f"{platoon_steps(self.model)}")
         if self.n_calls % self.param_check_freq == 0:
             check_parameters(self.model)
         return True
@@ -244,8 +244,9 @@ def check_parameters(model: Any) -> None:
 
     with torch.no_grad():
         for name, param in model.policy.named_parameters():
-            require_finite(param, lambda: f"non-finite network parameter {name} at platoon step "
-                                          f"{platoon_steps(model)} (the losses diverged; try a smaller learning rate)")
+            require_finite(param, lambda name=name: f"non-finite network parameter {name} at platoon step "
+                                                    f"{platoon_steps(model)} (the losses diverged; try a smaller "
+                                                    "learning rate)")
 
 
 class ProgressBar(_PlatoonCallback):
