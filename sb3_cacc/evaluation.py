@@ -115,6 +115,9 @@ def evaluate(policy: Any, n_episodes: int = 50, seed: int = 0, deterministic: bo
     if isinstance(n_episodes, bool) or not isinstance(n_episodes, (int, np.integer)) or n_episodes < 1:
         raise ValueError(f"n_episodes must be an integer >= 1, got {n_episodes!r}")
     env_kwargs = dict(env_kwargs, reward_shaping=False, collision_cost_to_go=False)
+    if env_kwargs.get("randomize"):
+        raise ValueError("evaluate runs one fixed setting: drop randomize and evaluate each platoon size, "
+                         "scenario and delay of interest (e.g. a grid)")
     batches = []
     done = 0
     while done < n_episodes:

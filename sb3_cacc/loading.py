@@ -48,6 +48,9 @@ class LoadedPolicy:
         if self.metadata:
             settings = EnvSettings.from_platoon_config(self.metadata["env_config"])
             settings.overrides = {k: v for k, v in settings.overrides.items() if k not in REWARD_FIELDS}
+            # A model trained on randomised episodes is evaluated on one fixed setting: its slot
+            # count N_max and its base delays, unless the command line says otherwise (issue 14).
+            settings.randomize = None
         else:
             settings = EnvSettings(delay_aware=isinstance(self.policy, PredictiveController), ovm_filter=False)
         settings.reward_shaping = False
@@ -145,8 +148,10 @@ def check_compatible(loaded: LoadedPolicy, env: Any) -> None:
         check_env_spaces(decode_space(meta["observation_space"]), decode_space(meta["action_space"]), env,
                          int(meta.get("n_agents", env.n_agents)), bool(meta.get("share_parameters", True)))
     except ValueError as exc:
+        hint = "" if meta["env_config"].get("max_delay") is not None else (
+            "; a model trained with max_delay runs at any delay up to it")
         raise ValueError(f"{loaded.label} cannot run in these settings (the delay changes the observation of a "
-                         f"delay-aware model, the OVM filter the action): {exc}") from None
+                         f"delay-aware model, the OVM filter the action): {exc}{hint}") from None
 
 
 def _label(path: Path) -> str:

@@ -100,6 +100,14 @@ class EnvSettings:
     crash costs ``-G/C`` once and an early crash can be the best return. Evaluations never use it."""
     comm_range: int = 1
     """Neighbours on each side whose tokens an agent receives."""
+    max_delay: Union[float, None] = None
+    """Longest delay (s) the observation holds: pending commands padded to it with validity masks,
+    one observation width for every delay up to it (issue 14); ``None`` = the width follows the delay."""
+    delay_aware_filter: bool = False
+    """The OVM filter compares its candidates on the state predicted at execution time (issue 14)."""
+    randomize: Union[dict[str, Any], None] = None
+    """Per-episode draws, e.g. ``{n_vehicles: [3, 16], scenarios: [catchup, slowdown], delay: [0, 1.0],
+    sensor_delay: [0, 0.2], comm_delay: [0, 0.2], heterogeneous: true}`` (delays in s; training only)."""
     overrides: dict[str, Any] = field(default_factory=dict)
     """Preset fields to override (``w1``, ``w2``, ``w3``, ``reward_scale``, ``horizon``, ...)."""
 
@@ -146,7 +154,25 @@ class EnvSettings:
             beta_range=tuple(config.get("beta_range", (0.0, 1.0))),
             reward_shaping=config.get("reward_shaping"), comm_range=int(config.get("comm_range", 1)),
             collision_cost_to_go=bool(overrides.pop("collision_cost_to_go", False)), overrides=overrides,
+            max_delay=None if config.get("max_delay") is None else round(int(config["max_delay"]) * dt, 10),
+            delay_aware_filter=bool(config.get("delay_aware_filter", False)),
+            randomize=_randomize_seconds(config.get("randomize"), dt),
         )
+
+
+def _randomize_seconds(randomize: dict[str, Any] | None, dt: float) -> dict[str, Any] | None:
+    """``PlatoonConfig.randomize`` (steps) as the ``randomize`` keyword (seconds)."""
+    if not randomize:
+        return None
+    out: dict[str, Any] = {"heterogeneous": bool(randomize.get("heterogeneous", True))}
+    if randomize.get("n_vehicles") is not None:
+        out["n_vehicles"] = [int(x) for x in randomize["n_vehicles"]]
+    if randomize.get("scenarios") is not None:
+        out["scenarios"] = list(randomize["scenarios"])
+    for kind, key in (("action", "delay"), ("sensor", "sensor_delay"), ("comm", "comm_delay")):
+        if randomize.get(kind) is not None:
+            out[key] = [round(int(x) * dt, 10) for x in randomize[kind]]
+    return out
 
 
 @dataclass

@@ -94,9 +94,10 @@ def make_train_env(cfg: TrainConfig, seed: int | None = None) -> Any:
 
 
 def resolve_n_steps(n_steps: int | str, env: CACCVecEnv) -> int:
-    """``learner.n_steps``: ``auto`` is the env's largest action delay in steps + 1, so the TD
-    target of an action reaches past its execution; an integer is used as it is."""
-    return int(env.config.delays.max_action) + 1 if n_steps == "auto" else int(n_steps)
+    """``learner.n_steps``: ``auto`` is the env's largest action delay in steps + 1 (randomised
+    draws included), so the TD target of an action reaches past its execution; an integer is used
+    as it is."""
+    return int(env.config.max_action_steps) + 1 if n_steps == "auto" else int(n_steps)
 
 
 def algo_class(algo: str) -> type:

@@ -45,6 +45,29 @@ def read_token_layout(space: gym.spaces.Box, n_tokens: int | None = None,
     return n_tokens, token_dim, presence_index
 
 
+def read_pending_layout(space: gym.spaces.Box, token_dim: int,
+                        pending_layout: Sequence[int] | None = None) -> tuple[int, int, int] | None:
+    """``(pending_index, pending_mask_index, n_pending)`` of the padded delay layout (issue 14), or
+    ``None`` when the tokens have no masked pending block.
+
+    The space's ``pending_index`` / ``pending_mask_index`` / ``n_pending`` attributes (a TokenBox's)
+    win; ``pending_layout`` is the fallback for a plain ``Box``.
+    """
+    n = getattr(space, "n_pending", None)
+    if n is not None:
+        layout = (space.pending_index, space.pending_mask_index, n) if n else None
+    else:
+        layout = None if pending_layout is None else tuple(int(x) for x in pending_layout)
+    if layout is None:
+        return None
+    start, mask_start, n = layout
+    if n < 1 or start < 0 or mask_start < 0 or max(start, mask_start) + n > token_dim \
+            or abs(start - mask_start) < n:
+        raise ValueError(f"pending layout {layout} (pending_index, pending_mask_index, n_pending) does not fit a "
+                         f"token of width {token_dim} as two disjoint blocks")
+    return start, mask_start, n
+
+
 class AttentionExtractor(BaseFeaturesExtractor):
     """Ego-query multi-head attention over an agent's tokens (SPEC §9, DAMARL's actor).
 
@@ -64,13 +87,16 @@ class AttentionExtractor(BaseFeaturesExtractor):
     :param activation_fn: activation of the encoder and decoder
     :param n_tokens: token count when the space does not carry it
     :param presence_index: presence column when the space does not carry it
+    :param pending_layout: ``(pending_index, pending_mask_index, n_pending)`` when the space does
+        not carry it: pending entries whose mask is 0 are zeroed before the encoder (issue 14)
     """
 
     def __init__(self, observation_space: gym.spaces.Box, encoder_arch: Sequence[int] = (64, 64),
                  attention_dim: int = 128, n_heads: int = 2, decoder_arch: Sequence[int] = (128,),
                  activation_fn: type[nn.Module] = nn.ReLU, n_tokens: int | None = None,
-                 presence_index: int | None = None) -> None:
+                 presence_index: int | None = None, pending_layout: Sequence[int] | None = None) -> None:
         layout = read_token_layout(observation_space, n_tokens, presence_index)
+        pending = read_pending_layout(observation_space, layout[1], pending_layout)
         encoder_arch, decoder_arch = list(encoder_arch), list(decoder_arch)
         if not encoder_arch:
             raise ValueError("encoder_arch needs at least one layer")
@@ -81,6 +107,7 @@ class AttentionExtractor(BaseFeaturesExtractor):
         super().__init__(observation_space, features_dim)
         self.n_tokens, self.token_dim, self.presence_index = layout
         self.n_heads, self.head_dim = n_heads, attention_dim // n_heads
+        self.pending_layout = pending
         self.encoder = nn.Sequential(*create_mlp(self.token_dim, -1, encoder_arch, activation_fn))
         self.query = nn.Linear(enc_dim, attention_dim)
         self.key_value = nn.Linear(enc_dim, 2 * attention_dim)
@@ -107,7 +134,13 @@ class AttentionExtractor(BaseFeaturesExtractor):
         absent[:, 0] = False  # the ego token is always there
         # Absent neighbours get zero weight, and their content is zeroed before the encoder, so
         # nothing of it (not even a NaN) gets through.
-        tokens = tokens.masked_fill(absent[..., None], 0.0)
+        drop = absent[..., None]
+        if self.pending_layout is not None:  # and masked pending entries: zero, whatever they hold
+            start, mask_start, n = self.pending_layout
+            invalid = ~(tokens[..., mask_start : mask_start + n] > 0.5)  # (B, T, K)
+            drop = drop.expand(-1, -1, self.token_dim).clone()
+            drop[..., start : start + n] |= invalid
+        tokens = tokens.masked_fill(drop, 0.0)
         enc = self.encoder(tokens)  # (B, T, E), one shared MLP per token
         b, h, d = enc.shape[0], self.n_heads, self.head_dim
         ego = enc[:, 0]
@@ -164,4 +197,4 @@ class AttentionExtractor(BaseFeaturesExtractor):
         return self._attend(observations)[2].reshape(*lead, self.n_heads, self.n_tokens)
 
 
-__all__ = ["AttentionExtractor", "read_token_layout", "DEFAULT_PRESENCE_INDEX"]
+__all__ = ["AttentionExtractor", "read_token_layout", "read_pending_layout", "DEFAULT_PRESENCE_INDEX"]

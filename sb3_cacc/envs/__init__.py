@@ -3,7 +3,8 @@
 Both factories take the same keywords (see :func:`sb3_cacc.envs.config.resolve_config`):
 ``scenario``, ``n_vehicles``, ``preset``, ``reward_shaping``, ``delay``, ``sensor_delay``,
 ``comm_delay``, ``delay_aware``, ``ovm_filter``, ``gain_action``, ``alpha_range``, ``beta_range``,
-``comm_range`` and any :class:`Preset` field as an override.
+``comm_range``, ``max_delay``, ``delay_aware_filter``, ``randomize`` (the batched env only) and
+any :class:`Preset` field as an override.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from typing import Any
 
 from pettingzoo import ParallelEnv
 
-from .config import PRESETS, SCENARIOS, DelayConfig, PlatoonConfig, Preset, resolve_config
+from .config import PRESETS, SCENARIOS, DelayConfig, PlatoonConfig, Preset, Randomization, resolve_config
 from .platoon_env import CACCParallelEnv, agent_names
 from .spaces import TokenBox, token_layout
 from .vec_env import CACCVecEnv
@@ -22,13 +23,13 @@ def wrap_parallel(env: ParallelEnv, config: PlatoonConfig) -> ParallelEnv:
     """Apply the delay and filter wrappers a config asks for, in the canonical order."""
     from ..wrappers import ActionDelay, ObservationDelay, OVMFilter, OVMGainAction
 
-    d = config.delays
-    if d.max_action > 0:
-        env = ActionDelay(env, delay_aware=config.delay_aware, steps=d.action)
-    if d.max_observation > 0:
-        env = ObservationDelay(env, steps=(d.sensor, d.comm))
+    d, max_delay = config.delays, config.max_delay
+    if d.max_action > 0 or max_delay is not None:
+        env = ActionDelay(env, delay_aware=config.delay_aware, steps=d.action, max_steps=max_delay)
+    if d.max_observation > 0 or max_delay is not None:
+        env = ObservationDelay(env, steps=(d.sensor, d.comm), max_steps=max_delay)
     if config.ovm_filter:
-        env = OVMFilter(env, config.alpha_range, config.beta_range)
+        env = OVMFilter(env, config.alpha_range, config.beta_range, delay_aware=config.delay_aware_filter)
     if config.gain_action:
         env = OVMGainAction(env, config.alpha_range, config.beta_range)
     return env
@@ -58,6 +59,6 @@ def make_vec_env(n_platoons: int = 16, seed: int | None = 0, **kwargs: Any) -> C
 
 
 __all__ = [
-    "PRESETS", "SCENARIOS", "Preset", "PlatoonConfig", "DelayConfig", "resolve_config", "CACCParallelEnv",
+    "PRESETS", "SCENARIOS", "Preset", "PlatoonConfig", "DelayConfig", "Randomization", "resolve_config", "CACCParallelEnv",
     "CACCVecEnv", "TokenBox", "token_layout", "agent_names", "parallel_env", "make_vec_env", "wrap_parallel",
 ]

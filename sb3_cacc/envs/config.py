@@ -129,6 +129,35 @@ class DelayConfig:
 
 
 @dataclass(frozen=True)
+class Randomization:
+    """Per-episode, per-platoon draws of the platoon size, scenario and delays (issue 14).
+
+    Every range is inclusive and in steps (``floor(τ / dt)`` of the seconds the user gave); a
+    ``None`` field keeps the config's fixed value. Platoon ``p`` draws its episode from its own
+    generator (the one its initial state comes from), so the draws are reproducible from the seed.
+    """
+
+    n_vehicles: tuple[int, int] | None = None
+    """``(n_min, n_max)``: the platoon has ``N ~ U{n_min..n_max}`` vehicles; the env has ``n_max``
+    agent slots, those beyond ``N`` are absent (zero observation, zero reward, no collision)."""
+    scenarios: tuple[str, ...] | None = None
+    """Scenarios drawn uniformly per episode."""
+    action: tuple[int, int] | None = None
+    """Range of the actuator delay ``k_i`` (steps)."""
+    sensor: tuple[int, int] | None = None
+    """Range of the sensor delay ``d_i`` (steps)."""
+    comm: tuple[int, int] | None = None
+    """Range of the communication delay ``c_i`` (steps)."""
+    heterogeneous: bool = True
+    """One draw per vehicle (True) or one per platoon, shared by its vehicles (False)."""
+
+    @property
+    def max_steps(self) -> int:
+        """The longest delay any draw can give (steps)."""
+        return max((r[1] for r in (self.action, self.sensor, self.comm) if r is not None), default=0)
+
+
+@dataclass(frozen=True)
 class PlatoonConfig:
     """Everything that defines one platoon environment: preset, scenario, size and the MADA-MDP."""
 
@@ -148,6 +177,28 @@ class PlatoonConfig:
     beta_range: tuple[float, float] = (0.0, 1.0)
     comm_range: int = 1
     """Neighbours on each side whose tokens an agent receives."""
+    max_delay: int | None = None
+    """Steps of pending commands the observation holds (issue 14). ``None``: ``max(k_i)`` columns,
+    the observation's width depends on the delay (the paper's env). An integer ``K``: ``K`` pending
+    columns plus ``K`` validity masks and a feature-age column per token, the same width for every
+    actuator, sensor and communication delay up to ``K`` steps."""
+    delay_aware_filter: bool = False
+    """The OVM filter compares ``u'`` and ``û`` on the state predicted at execution time (the
+    vehicle rolled ahead through its queued commands), not on the current state."""
+    randomize: Randomization | None = None
+    """Per-episode draws of size, scenario and delays (the batched VecEnv only)."""
+
+    @property
+    def max_action_steps(self) -> int:
+        """The longest actuator delay of any episode (steps), randomised draws included."""
+        drawn = self.randomize.action[1] if self.randomize is not None and self.randomize.action else 0
+        return max(self.delays.max_action, drawn)
+
+    @property
+    def varying_size(self) -> bool:
+        """Whether platoons have fewer vehicles than agent slots in some episodes."""
+        r = self.randomize
+        return r is not None and r.n_vehicles is not None and r.n_vehicles[0] < r.n_vehicles[1]
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON description (used by saved models and run folders)."""
@@ -207,12 +258,23 @@ def resolve_config(
     alpha_range: Sequence[float] = (0.0, 1.0),
     beta_range: Sequence[float] = (0.0, 1.0),
     comm_range: int = 1,
+    max_delay: float | None = None,
+    delay_aware_filter: bool = False,
+    randomize: dict[str, Any] | None = None,
     **overrides: Any,
 ) -> PlatoonConfig:
     """Validate user keywords and build a :class:`PlatoonConfig`.
 
     ``delay=None`` takes the preset's τ (0.5 s for ``liu2024``, 0 for ``chu2020``). Any
     :class:`Preset` field (``u_max=3.0``, ``w3=-0.5``, ...) can be overridden by keyword.
+
+    ``max_delay`` (seconds, ``None`` = off) fixes the observation's pending-command block to
+    ``floor(max_delay / dt)`` steps (:attr:`PlatoonConfig.max_delay`); every delay must fit it.
+    ``randomize`` draws per episode (:class:`Randomization`), in seconds for the delays:
+    ``{"n_vehicles": [3, 16], "scenarios": ["catchup", "slowdown"], "delay": [0, 1.0],
+    "sensor_delay": [0, 0.2], "comm_delay": [0, 0.2], "heterogeneous": true}``; with
+    ``n_vehicles`` drawn, the env has ``n_max`` slots (the ``n_vehicles`` keyword is ignored) and
+    ``max_delay`` defaults to the longest delay of the ranges.
     """
     if isinstance(preset, Preset):
         base = preset
@@ -239,12 +301,18 @@ def resolve_config(
     if ovm_filter and gain_action:
         raise ValueError("ovm_filter and gain_action are two different actions ((α, β, û) and (α, β)); "
                          "choose one")
+    if delay_aware_filter and not ovm_filter:
+        raise ValueError("delay_aware_filter changes the OVM filter: use it with ovm_filter=True")
+    random = _resolve_randomization(randomize, base)
+    if random is not None and random.n_vehicles is not None:
+        n_vehicles = random.n_vehicles[1]
     n = int(n_vehicles)
     delays = DelayConfig(
         action=delay_steps("delay", base.delay if delay is None else delay, n, base),
         sensor=delay_steps("sensor_delay", sensor_delay, n, base),
         comm=delay_steps("comm_delay", comm_delay, n, base),
     )
+    max_steps = _resolve_max_delay(max_delay, delays, random, base)
     return PlatoonConfig(
         preset=base,
         scenario=scenario,
@@ -257,4 +325,66 @@ def resolve_config(
         alpha_range=_check_range("alpha_range", alpha_range),
         beta_range=_check_range("beta_range", beta_range),
         comm_range=int(comm_range),
+        max_delay=max_steps,
+        delay_aware_filter=bool(delay_aware_filter),
+        randomize=random,
     )
+
+
+def _resolve_max_delay(max_delay: float | None, delays: DelayConfig, random: Randomization | None,
+                       p: Preset) -> int | None:
+    """``max_delay`` in steps (``None`` stays off unless delays are drawn); ValueError if a delay exceeds it."""
+    if max_delay is None:
+        if random is None or (random.action, random.sensor, random.comm) == (None, None, None):
+            return None
+        max_delay = random.max_steps * p.dt
+    if isinstance(max_delay, bool) or not isinstance(max_delay, (int, float, np.integer, np.floating)):
+        raise ValueError(f"max_delay must be seconds (a number >= 0) or null, got {max_delay!r}")
+    steps = delay_steps("max_delay", float(max_delay), 1, p)[0]
+    longest = max(delays.max_action, delays.max_observation, random.max_steps if random else 0)
+    if longest > steps:
+        raise ValueError(f"a delay of {longest * p.dt:g} s ({longest} steps) does not fit max_delay={max_delay:g} s "
+                         f"({steps} steps), the longest delay this observation holds; use delays <= {steps * p.dt:g} s "
+                         f"or a larger max_delay")
+    return steps
+
+
+_RANDOMIZE_KEYS = ("n_vehicles", "scenarios", "delay", "sensor_delay", "comm_delay", "heterogeneous")
+
+
+def _resolve_randomization(randomize: dict[str, Any] | Randomization | None, p: Preset) -> Randomization | None:
+    """:class:`Randomization` (delays in steps) from the user's mapping (delays in seconds)."""
+    if randomize is None or isinstance(randomize, Randomization):
+        return randomize
+    if not isinstance(randomize, dict):
+        raise ValueError(f"randomize must be a mapping with keys among {', '.join(_RANDOMIZE_KEYS)}, got {randomize!r}")
+    unknown = sorted(set(randomize) - set(_RANDOMIZE_KEYS))
+    if unknown:
+        raise ValueError(f"unknown randomize key(s) {', '.join(unknown)}; allowed: {', '.join(_RANDOMIZE_KEYS)}")
+    sizes = randomize.get("n_vehicles")
+    if sizes is not None:
+        try:
+            n_min, n_max = (int(x) for x in sizes)
+        except (TypeError, ValueError):
+            raise ValueError(f"randomize.n_vehicles must be a pair (n_min, n_max), got {sizes!r}") from None
+        if not 1 <= n_min <= n_max:
+            raise ValueError(f"randomize.n_vehicles=({n_min}, {n_max}) needs 1 <= n_min <= n_max")
+        sizes = (n_min, n_max)
+    scenarios = randomize.get("scenarios")
+    if scenarios is not None:
+        scenarios = (scenarios,) if isinstance(scenarios, str) else tuple(scenarios)
+        if not scenarios:
+            raise ValueError("randomize.scenarios must name at least one scenario")
+        for s in scenarios:
+            _check_choice("randomize.scenarios", s, SCENARIOS)
+    ranges = {}
+    for key in ("delay", "sensor_delay", "comm_delay"):
+        value = randomize.get(key)
+        if value is None:
+            ranges[key] = None
+            continue
+        low, high = _check_range(f"randomize.{key}", value)
+        steps = delay_steps(f"randomize.{key}", [low, high], 2, p)
+        ranges[key] = (steps[0], steps[1])
+    return Randomization(n_vehicles=sizes, scenarios=scenarios, action=ranges["delay"], sensor=ranges["sensor_delay"],
+                         comm=ranges["comm_delay"], heterogeneous=bool(randomize.get("heterogeneous", True)))

@@ -86,20 +86,23 @@ def collision_rewards(t, p: Preset) -> np.ndarray:
     return p.collision_penalty * (remaining if g == 1.0 else (1.0 - g**remaining) / (1.0 - g))
 
 
-def platoon_rewards(h, v, u, p: Preset, shaping: bool, t=None):
+def platoon_rewards(h, v, u, p: Preset, shaping: bool, t=None, present=None):
     """Rewards after a step and the collision flag per platoon (SPEC §5).
 
     ``h, v, u`` have shape ``(..., N)``, ``t`` the platoons' step counts after this step (only
     needed with ``collision_cost_to_go``). A collision (any gap below ``h_min``) gives every
-    agent of that platoon :func:`collision_rewards` and no shaping.
+    agent of that platoon :func:`collision_rewards` and no shaping. ``present`` ``(..., N)``
+    (platoons smaller than their slots, issue 14): absent vehicles get reward 0 and cannot collide.
     """
-    collision = any_last_axis(h < p.h_min)
+    collision = any_last_axis(h < p.h_min if present is None else (h < p.h_min) & present)
     r = tracking_reward(h, v, u, p)
     if shaping:
         r = r + safety_shaping(h, p)
     if collision.any():  # r is a new array: overwrite the collided platoons' rows in place
         steps = p.horizon if t is None else np.broadcast_to(t, collision.shape)[collision]
         r[collision] = np.asarray(collision_rewards(steps, p))[..., None]
+    if present is not None:
+        r = np.where(present, r, 0.0)
     return r, collision
 
 
@@ -163,13 +166,44 @@ def push_pop_queue(queue: np.ndarray, steps: np.ndarray, command: np.ndarray):
     ``queue`` has shape ``(..., N, K, A)`` with ``K = max(steps)``; vehicle i uses the first
     ``steps[i]`` slots (oldest first), the rest stay zero. The new ``command`` ``(..., N, A)``
     enters at the back, the oldest is executed. With ``steps[i] == 0`` the command runs at once.
-    Returns ``(executed, new_queue)``.
+    ``steps`` is ``(N,)`` (the same for every platoon) or ``(..., N)`` (one row per platoon, K at
+    least its maximum). Returns ``(executed, new_queue)``.
     """
     pad = np.zeros(queue.shape[:-2] + (1, queue.shape[-1]), dtype=queue.dtype)
     buf = np.concatenate([queue, pad], axis=-2)
-    n = queue.shape[-3]
-    buf[..., np.arange(n), steps, :] = command
+    steps = np.asarray(steps)
+    if steps.ndim <= 1:
+        n = queue.shape[-3]
+        buf[..., np.arange(n), steps, :] = command
+    else:  # per-platoon delays: slot steps[p, i] of vehicle i of platoon p
+        index = np.broadcast_to(steps, buf.shape[:-2])[..., None, None]
+        np.put_along_axis(buf, index, np.asarray(command)[..., None, :], axis=-2)
     return buf[..., 0, :], buf[..., 1:, :]
+
+
+def pending_mask(steps: np.ndarray, k_max: int) -> np.ndarray:
+    """``(..., N, K)`` validity of the queue slots: slot ``j`` of vehicle ``i`` holds a pending
+    command iff ``j < steps[..., i]`` (SPEC §7; the padded layout of issue 14)."""
+    return np.arange(k_max) < np.asarray(steps)[..., None]
+
+
+def predict_execution_state(h, v, v_lead, queue, steps, p: Preset):
+    """Each vehicle's ``(h, v)`` when its next command will run: rolled ahead through its
+    ``steps[i]`` queued commands (oldest first) with the predecessor's speed held (issue 14's
+    delay-aware OVM filter; the one-step prediction of SPEC §8 repeated ``k_i`` times).
+
+    ``queue`` ``(..., N, K)``, ``steps`` ``(N,)`` or ``(..., N)``; a loop over the ``K`` queue
+    slots, not over vehicles. With ``steps == 0`` the state is returned unchanged.
+    """
+    h, v = np.asarray(h, dtype=np.float64), np.asarray(v, dtype=np.float64)
+    steps = np.asarray(steps)
+    for j in range(queue.shape[-1]):
+        active = j < steps
+        if not np.any(active):
+            break
+        h_next, v_next, _ = step_dynamics(h, v, v_lead, v_lead, queue[..., j], p)
+        h, v = np.where(active, h_next, h), np.where(active, v_next, v)
+    return h, v
 
 
 def one_step_reward(h, v, v_lead, command, p: Preset) -> np.ndarray:

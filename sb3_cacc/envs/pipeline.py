@@ -22,7 +22,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from . import core
-from .config import Preset
+from .config import SCENARIOS, Preset, Randomization
 
 
 @dataclass
@@ -92,12 +92,36 @@ class Stage:
         return [self] + self.inner.stages()
 
 
-class PlatoonBatch(Stage):
-    """``P`` platoons of ``N`` vehicles behind virtual leaders (SPEC §1-6), float64 state."""
+DELAY_KINDS = ("action", "sensor", "comm")
+"""The three per-vehicle delays of SPEC §7, as named in :class:`~sb3_cacc.envs.config.DelayConfig`."""
 
-    def __init__(self, preset: Preset, scenario: str, n_vehicles: int, n_platoons: int, shaping: bool) -> None:
+
+class PlatoonBatch(Stage):
+    """``P`` platoons of ``N`` vehicles behind virtual leaders (SPEC §1-6), float64 state.
+
+    With ``randomize`` (issue 14) every reset draws, per platoon and from that platoon's
+    generator, its size ``N_p <= N`` (vehicles ``N_p..N-1`` are absent: simulated but masked out
+    of rewards, collisions and observations), its scenario and the delays of the randomised kinds
+    (:attr:`drawn_delays`, which the delay stages read); then its initial state, as without.
+    """
+
+    def __init__(self, preset: Preset, scenario: str, n_vehicles: int, n_platoons: int, shaping: bool,
+                 randomize: Randomization | None = None) -> None:
         self.preset, self.scenario, self.n_vehicles, self.n_platoons = preset, scenario, n_vehicles, n_platoons
         self.shaping = shaping
+        self.randomize = randomize
+        r = randomize
+        self.varying_size = r is not None and r.n_vehicles is not None and r.n_vehicles[0] < n_vehicles
+        self.n_active = np.full(n_platoons, n_vehicles, dtype=np.intp)
+        """``(P,)`` vehicles present in each platoon's current episode."""
+        self.present: np.ndarray | None = None
+        """``(P, N)`` presence of each slot's vehicle (``None``: every slot is present)."""
+        self.scenarios = np.full(n_platoons, SCENARIOS.index(scenario), dtype=np.intp)
+        """``(P,)`` index into :data:`~sb3_cacc.envs.config.SCENARIOS` of each platoon's episode."""
+        self.drawn_delays: dict[str, np.ndarray] = {
+            kind: np.zeros((n_platoons, n_vehicles), dtype=np.intp)
+            for kind in DELAY_KINDS if r is not None and getattr(r, kind) is not None}
+        """``(P, N)`` steps of each randomised delay kind for the current episodes."""
         shape = (n_platoons, n_vehicles)
         self.h, self.v, self.u = np.zeros(shape), np.zeros(shape), np.zeros(shape)
         self.initial_h, self.initial_v = np.zeros(shape), np.zeros(shape)  # of each platoon's current episode
@@ -131,7 +155,9 @@ class PlatoonBatch(Stage):
         index = np.flatnonzero(mask)
         if not len(index):
             return
-        h, v, leader, rows = self._next_initial_states(index)
+        h, v, leader, rows, episode = self._next_initial_states(index)
+        if episode is not None:
+            self._apply_episode(index, episode)
         if options:
             drawn = []
             for x in zip(h, v, leader):  # a loop, not a comprehension: the warning's stacklevel counts frames
@@ -162,19 +188,57 @@ class PlatoonBatch(Stage):
         """
         if self._ahead is None or self._ahead[0] is not self.rngs:
             ready = np.zeros(self.n_platoons, dtype=bool)
+            episode = None if self.randomize is None else {
+                "n": np.empty(self.n_platoons, dtype=np.intp), "scenario": self.scenarios.copy(),
+                **{kind: np.empty_like(a) for kind, a in self.drawn_delays.items()}}
             self._ahead = (self.rngs, ready, np.empty((self.n_platoons, self.n_vehicles)),
                            np.empty((self.n_platoons, self.n_vehicles)), np.empty_like(self.leader),
-                           np.empty((self.n_platoons, self.n_vehicles, core.N_FEATURES)))
-        rngs, ready, h, v, leader, rows = self._ahead
+                           np.empty((self.n_platoons, self.n_vehicles, core.N_FEATURES)), episode)
+        rngs, ready, h, v, leader, rows, episode = self._ahead
         if not ready[index].all():  # draw for every platoon that has nothing drawn ahead
             todo = np.flatnonzero(~ready)
-            h[todo], v[todo], leader[todo] = core.sample_initial_states(
-                self.scenario, self.n_vehicles, [rngs[k] for k in todo], self.preset)
+            if episode is not None:  # the episode's settings first, then its initial state (same generator)
+                self._draw_episodes(todo, [rngs[k] for k in todo], episode)
+                scenario_of = episode["scenario"][todo]
+            else:
+                scenario_of = np.full(len(todo), SCENARIOS.index(self.scenario))
+            for s in np.unique(scenario_of):  # one vectorized draw per scenario
+                group = todo[scenario_of == s]
+                h[group], v[group], leader[group] = core.sample_initial_states(
+                    SCENARIOS[s], self.n_vehicles, [rngs[k] for k in group], self.preset)
             rows[todo] = core.vehicle_features(h[todo], v[todo], np.zeros((len(todo), self.n_vehicles)),
                                                core.predecessor_speeds(v[todo], leader[todo, 0]), self.preset)
             ready[todo] = True
         ready[index] = False
-        return h[index], v[index], leader[index], rows[index]
+        drawn = None if episode is None else {k: a[index] for k, a in episode.items()}
+        return h[index], v[index], leader[index], rows[index], drawn
+
+    def _draw_episodes(self, todo: np.ndarray, rngs: list[np.random.Generator], out: dict[str, np.ndarray]) -> None:
+        """The randomised settings of one episode of each platoon in ``todo`` (one draw sequence
+        per generator: size, scenario, then each randomised delay kind; vectorized over vehicles)."""
+        r, n = self.randomize, self.n_vehicles
+        for k, rng in zip(todo.tolist(), rngs):
+            if r.n_vehicles is not None:
+                out["n"][k] = rng.integers(r.n_vehicles[0], r.n_vehicles[1] + 1)
+            else:
+                out["n"][k] = n
+            if r.scenarios is not None:
+                out["scenario"][k] = SCENARIOS.index(r.scenarios[rng.integers(len(r.scenarios))])
+            for kind in self.drawn_delays:
+                low, high = getattr(r, kind)
+                out[kind][k] = rng.integers(low, high + 1, size=n if r.heterogeneous else 1)
+
+    def _apply_episode(self, index: np.ndarray, episode: dict[str, np.ndarray]) -> None:
+        """Make the drawn settings of the platoons in ``index`` current (new arrays: infos may hold the old)."""
+        self.scenarios = self.scenarios.copy()
+        self.scenarios[index] = episode["scenario"]
+        for kind in self.drawn_delays:
+            self.drawn_delays[kind] = self.drawn_delays[kind].copy()
+            self.drawn_delays[kind][index] = episode[kind]
+        if self.varying_size:
+            self.n_active = self.n_active.copy()
+            self.n_active[index] = episode["n"]
+            self.present = np.arange(self.n_vehicles) < self.n_active[:, None]
 
     def _apply_options(self, options: dict[str, Any], h, v, leader):
         allowed = {"headways": self.n_vehicles, "velocities": self.n_vehicles, "leader_velocities": len(leader)}
@@ -210,7 +274,7 @@ class PlatoonBatch(Stage):
         self.h, self.v, self.u, v_pred_next = core.platoon_step(self.h, self.v, self._v0, v0_next, command, p)
         self.t = self.t + 1
         self._v0 = v0_next
-        rewards, collision = core.platoon_rewards(self.h, self.v, self.u, p, self.shaping, self.t)
+        rewards, collision = core.platoon_rewards(self.h, self.v, self.u, p, self.shaping, self.t, self.present)
         self._rows = core.vehicle_features(self.h, self.v, self.u, v_pred_next, p)
         truncated = (self.t >= p.horizon) & ~collision
         info = {"headway": self.h, "velocity": self.v, "acceleration": self.u, "command": command,
@@ -231,9 +295,14 @@ class ActionDelayStage(Stage):
     A FIFO queue per vehicle, zero commands at reset; each step the new command enters and the
     oldest runs. When ``aware``, the ``max(k)`` pending commands (oldest first, ``/ u_max``,
     zero-padded past ``k_i``) are appended to the vehicle's row.
+
+    With ``max_steps = K`` (issue 14's ``max_delay``) the queue and the pending block have ``K``
+    slots whatever the delays, followed by ``K`` validity masks (``mask_pending_j = 1`` iff slot
+    ``j`` holds a pending command, ``j < k_i``): every delay up to ``K`` gives the same row width.
+    If the base draws the action delay per episode (``randomize``), the steps are per platoon.
     """
 
-    def __init__(self, inner: Stage, steps: Sequence[int], aware: bool = True) -> None:
+    def __init__(self, inner: Stage, steps: Sequence[int], aware: bool = True, max_steps: int | None = None) -> None:
         super().__init__(inner)
         if len(inner.action_low) != 1:
             raise ValueError("the action delay queues bare acceleration commands: apply it inside the OVM "
@@ -243,19 +312,39 @@ class ActionDelayStage(Stage):
         if self.steps.shape != (base.n_vehicles,) or np.any(self.steps < 0):
             raise ValueError(f"delay steps must be {base.n_vehicles} integers >= 0, got {list(steps)}")
         self.aware = aware
-        self.k_max = int(self.steps.max(initial=0))
+        self.padded = max_steps is not None
+        self.k_max = int(self.steps.max(initial=0)) if max_steps is None else int(max_steps)
+        if self.steps.max(initial=0) > self.k_max:
+            raise ValueError(f"action delay steps {list(self.steps)} exceed max_delay={self.k_max} steps; "
+                             f"use delays <= {self.k_max} steps or a larger max_delay")
+        self.randomized = "action" in getattr(base, "drawn_delays", {})
+        if self.randomized:
+            if not self.padded:
+                raise ValueError("randomised action delays need a fixed observation width: set max_delay")
+            self.steps = np.broadcast_to(self.steps, (base.n_platoons, base.n_vehicles)).copy()
         self.queue = np.zeros((base.n_platoons, base.n_vehicles, self.k_max, 1))
         self._scale = 1.0 / base.preset.u_max
         self._cache: tuple[np.ndarray, np.ndarray] | None = None  # (inner rows, rows with pending)
+        self._mask = self._pending_mask()
+
+    def _pending_mask(self) -> np.ndarray:
+        """``(P, N, K)`` float validity of the queue slots (the padded layout's mask columns)."""
+        mask = core.pending_mask(self.steps, self.k_max).astype(np.float64)
+        return np.broadcast_to(mask, (self.base.n_platoons, self.base.n_vehicles, self.k_max))
 
     @property
     def extra_columns(self) -> tuple[str, ...]:
         own = tuple(f"pending_{j}" for j in range(self.k_max)) if self.aware else ()
+        if self.aware and self.padded:
+            own += tuple(f"mask_pending_{j}" for j in range(self.k_max))
         return self.inner.extra_columns + own
 
     def reset(self, mask: np.ndarray, options: dict[str, Any] | None = None) -> None:
         self.inner.reset(mask, options)
         self.queue[mask] = 0.0
+        if self.randomized:
+            self.steps[mask] = self.base.drawn_delays["action"][mask]
+            self._mask = self._pending_mask()
         self._cache = None
 
     def step(self, actions: np.ndarray) -> StepResult:
@@ -270,7 +359,8 @@ class ActionDelayStage(Stage):
             return rows
         if self._cache is not None and self._cache[0] is rows:  # own and published rows are often one array
             return self._cache[1]
-        out = np.concatenate([rows, self.queue[..., 0] * self._scale], axis=-1)
+        blocks = [rows, self.queue[..., 0] * self._scale] + ([self._mask] if self.padded else [])
+        out = np.concatenate(blocks, axis=-1)
         self._cache = (rows, out)
         return out
 
@@ -287,9 +377,15 @@ class ObservationDelayStage(Stage):
     Vehicle i sees its own five features from ``t - d_i`` (its other columns, e.g. the pending
     commands it issued itself, are current); what vehicle j broadcasts reaches its neighbours
     ``c_j`` steps late. Before the first step the history holds the reset state.
+
+    With ``max_steps = K`` (issue 14's ``max_delay``) the history is ``K + 1`` steps deep whatever
+    the delays, and every row gains an ``age`` column: the age (s) of the features it carries,
+    ``d_i dt`` in a vehicle's own row and ``c_j dt`` in what it publishes, so the token says how
+    stale it is. If the base draws these delays per episode (``randomize``), they are per platoon.
     """
 
-    def __init__(self, inner: Stage, sensor_steps: Sequence[int], comm_steps: Sequence[int]) -> None:
+    def __init__(self, inner: Stage, sensor_steps: Sequence[int], comm_steps: Sequence[int],
+                 max_steps: int | None = None) -> None:
         super().__init__(inner)
         base = self.base
         self.sensor = np.asarray(sensor_steps, dtype=np.intp)
@@ -297,7 +393,21 @@ class ObservationDelayStage(Stage):
         for name, s in (("sensor delay", self.sensor), ("communication delay", self.comm)):
             if s.shape != (base.n_vehicles,) or np.any(s < 0):
                 raise ValueError(f"{name} steps must be {base.n_vehicles} integers >= 0, got {list(s)}")
-        self.depth = int(max(self.sensor.max(initial=0), self.comm.max(initial=0))) + 1
+        longest = int(max(self.sensor.max(initial=0), self.comm.max(initial=0)))
+        self.padded = max_steps is not None
+        if self.padded and longest > max_steps:
+            raise ValueError(f"sensor/communication delay steps up to {longest} exceed max_delay={max_steps} steps; "
+                             f"use delays <= {max_steps} steps or a larger max_delay")
+        drawn = getattr(base, "drawn_delays", {})
+        self.randomized = tuple(k for k in ("sensor", "comm") if k in drawn)
+        if self.randomized and not self.padded:
+            raise ValueError("randomised sensor/communication delays need a fixed observation width: set max_delay")
+        if self.padded:
+            shape = (base.n_platoons, base.n_vehicles)
+            self.sensor, self.comm = np.broadcast_to(self.sensor, shape).copy(), np.broadcast_to(self.comm, shape).copy()
+        self.depth = (longest if max_steps is None else int(max_steps)) + 1
+        self._platoons = np.arange(base.n_platoons)[:, None]
+        self._ages()
         self._own_hist: np.ndarray | None = None
         self._pub_hist: np.ndarray | None = None
         self._ptr = 0
@@ -316,8 +426,28 @@ class ObservationDelayStage(Stage):
         self._own_hist[:, self._ptr] = own
         self._pub_hist[:, self._ptr] = pub
 
+    def _ages(self) -> None:
+        """The age columns ``(P, N, 1)`` of the own and the published rows (padded layout)."""
+        dt = self.base.preset.dt
+        self._own_age, self._pub_age = (self.sensor * dt)[..., None], (self.comm * dt)[..., None]
+
+    @property
+    def extra_columns(self) -> tuple[str, ...]:
+        return self.inner.extra_columns + (("age",) if self.padded else ())
+
+    def _stale(self, hist: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        """``hist`` rows ``steps`` steps old, ``(P, N, W)``."""
+        index = (self._ptr - steps) % self.depth
+        if index.ndim == 1:
+            return hist[:, index, self._vehicles]
+        return hist[self._platoons, index, self._vehicles]
+
     def reset(self, mask: np.ndarray, options: dict[str, Any] | None = None) -> None:
         self.inner.reset(mask, options)
+        for kind in self.randomized:
+            getattr(self, kind)[mask] = self.base.drawn_delays[kind][mask]
+        if self.randomized:
+            self._ages()
         if self._own_hist is None or mask.all():
             self._record(fill=True)
         else:  # platoons just reset: their whole history is the reset state
@@ -332,12 +462,17 @@ class ObservationDelayStage(Stage):
 
     def own_rows(self) -> np.ndarray:
         rows = self.inner.own_rows().copy()
-        stale = self._own_hist[:, (self._ptr - self.sensor) % self.depth, self._vehicles]
+        stale = self._stale(self._own_hist, self.sensor)
         rows[..., : core.N_FEATURES] = stale[..., : core.N_FEATURES]
+        if self.padded:
+            return np.concatenate([rows, np.broadcast_to(self._own_age, rows.shape[:-1] + (1,))], axis=-1)
         return rows
 
     def published_rows(self) -> np.ndarray:
-        return self._pub_hist[:, (self._ptr - self.comm) % self.depth, self._vehicles]
+        rows = self._stale(self._pub_hist, self.comm)
+        if self.padded:
+            return np.concatenate([rows, np.broadcast_to(self._pub_age, rows.shape[:-1] + (1,))], axis=-1)
+        return rows
 
 
 class OVMFilterStage(Stage):
@@ -347,10 +482,18 @@ class OVMFilterStage(Stage):
     current (true) state and ``u*``, clipped to ``[u_min, u_max]``, goes down the stack (into the
     delay queue, if any). ``info`` gains ``filter_ovm`` (the branch taken) and ``filter_state`` /
     ``filter_next_state``: ``(h, v, v_lead)`` per vehicle before and after the step, ``(P, N, 3)``.
+
+    ``delay_aware`` (issue 14): the command chosen now runs ``k_i`` steps later, so ``u'`` and the
+    two one-step rewards are computed on the state predicted at execution time instead,
+    :func:`~sb3_cacc.envs.core.predict_execution_state` of the current state and the action
+    queue below (the predecessor's speed held); ``filter_state`` / ``filter_next_state`` are then
+    those predicted states, so :class:`~sb3_cacc.matd3.executed.ExecutedCommand` needs no change.
     """
 
-    def __init__(self, inner: Stage, alpha_range=(0.0, 1.0), beta_range=(0.0, 1.0)) -> None:
+    def __init__(self, inner: Stage, alpha_range=(0.0, 1.0), beta_range=(0.0, 1.0), delay_aware: bool = False) -> None:
         super().__init__(inner)
+        self.delay_aware = bool(delay_aware)
+        self._queue_stage = next((s for s in inner.stages() if isinstance(s, ActionDelayStage)), None)
         if len(inner.action_low) != 1:
             raise ValueError("the OVM filter needs an environment whose action is one acceleration command")
         for name, (low, high) in (("alpha_range", alpha_range), ("beta_range", beta_range)):
@@ -363,10 +506,20 @@ class OVMFilterStage(Stage):
     action_low = property(lambda self: self._low)  # type: ignore[assignment]
     action_high = property(lambda self: self._high)  # type: ignore[assignment]
 
+    def filter_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(h, v, v_lead)`` the filter decides on: the current state, or (``delay_aware``) the
+        state when the command about to be chosen will run."""
+        base = self.base
+        h, v, v_lead = base.h, base.v, base.predecessor_speeds()
+        q = self._queue_stage
+        if self.delay_aware and q is not None and q.k_max > 0:
+            h, v = core.predict_execution_state(h, v, v_lead, q.queue[..., 0], q.steps, base.preset)
+        return h, v, v_lead
+
     def step(self, actions: np.ndarray) -> StepResult:
         base, p = self.base, self.base.preset
         a = np.clip(actions, self._low, self._high)
-        h, v, v_lead = base.h, base.v, base.predecessor_speeds()
+        h, v, v_lead = self.filter_state()
         u_star, use_ovm = core.ovm_filter(h, v, v_lead, a[..., 0], a[..., 1], a[..., 2], p)
         # SPEC §8: u* enters the queue clipped (execution clips anyway; the pending features stay in ±1).
         u_star = np.minimum(np.maximum(u_star, p.u_min), p.u_max)
@@ -375,7 +528,7 @@ class OVMFilterStage(Stage):
         result.info["filter_ovm"] = use_ovm
         # The filter's inputs before and after the step, for a critic of the executed command.
         result.info["filter_state"] = np.stack([h, v, v_lead], axis=-1)
-        result.info["filter_next_state"] = np.stack([base.h, base.v, base.predecessor_speeds()], axis=-1)
+        result.info["filter_next_state"] = np.stack(self.filter_state(), axis=-1)
         return result
 
 
@@ -395,15 +548,30 @@ class TokenAssembler:
         self._table = np.zeros((2 * m + 1, width + 1), dtype=np.float32)  # own rows, published rows, zero
         self._table[: 2 * m, core.PRESENCE_INDEX] = 1.0
         self._views()
-        offsets = core.neighbour_offsets(comm_range)
-        i = np.arange(n_vehicles)[:, None] + offsets[None, :]  # (N, tokens): the neighbour's vehicle index
-        inside = (i >= 0) & (i < n_vehicles)
-        rows = np.arange(n_platoons)[:, None, None] * n_vehicles + np.where(inside, i, 0)[None]
+        self._offsets = core.neighbour_offsets(comm_range)
+        self._index_same, self._index_split = self._indices(np.full(n_platoons, n_vehicles))
+
+    def _indices(self, sizes: np.ndarray, platoons: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The gather indices of the ``platoons`` (all by default) with ``sizes`` vehicles present:
+        token ``j`` of vehicle ``i`` is the zero row when ``i + offset_j`` is outside the platoon,
+        and every token of an absent vehicle (``i >= size``) is (issue 14's varying sizes)."""
+        n, m, offsets = self.n_vehicles, self.n_platoons * self.n_vehicles, self._offsets
+        platoons = np.arange(self.n_platoons) if platoons is None else platoons
+        size = np.asarray(sizes)[:, None, None]
+        i = np.arange(n)[:, None] + offsets[None, :]  # (N, tokens): the neighbour's vehicle index
+        inside = (i >= 0)[None] & (i[None] < size) & (np.arange(n)[None, :, None] < size)  # (P', N, tokens)
+        rows = platoons[:, None, None] * n + np.where(inside, i[None], 0)
         published = np.broadcast_to(offsets != 0, rows.shape)
-        zero = np.broadcast_to(~inside, rows.shape)
+        zero = ~inside
         # One index when the own and published rows are one array (no delays), one when they differ.
-        self._index_same = np.where(zero, 2 * m, rows).reshape(n_platoons, -1)
-        self._index_split = np.where(zero, 2 * m, rows + m * published).reshape(n_platoons, -1)
+        return (np.where(zero, 2 * m, rows).reshape(len(platoons), -1),
+                np.where(zero, 2 * m, rows + m * published).reshape(len(platoons), -1))
+
+    def set_sizes(self, sizes: np.ndarray, platoons: np.ndarray) -> None:
+        """Platoon ``platoons[k]`` has ``sizes[k]`` vehicles present from now on."""
+        same, split = self._indices(sizes, platoons)
+        self._index_same, self._index_split = self._index_same.copy(), self._index_split.copy()
+        self._index_same[platoons], self._index_split[platoons] = same, split
 
     def _views(self) -> None:
         m, shape = self.n_platoons * self.n_vehicles, (self.n_platoons, self.n_vehicles, self.width + 1)
@@ -495,7 +663,16 @@ class Pipeline:
 
     def reset(self, mask: np.ndarray | None = None, options: dict[str, Any] | None = None) -> None:
         """Reset the platoons in ``mask`` (all by default); ``options`` as in SPEC §4."""
-        self.top.reset(self._all if mask is None else mask, options)
+        mask = self._all if mask is None else mask
+        self.top.reset(mask, options)
+        if self.base.varying_size:  # the episode's size draw: absent vehicles' tokens become zero tokens
+            index = np.flatnonzero(mask)
+            self._tokens.set_sizes(self.base.n_active[index], index)
+
+    @property
+    def present(self) -> np.ndarray | None:
+        """``(P, N)`` whether each slot's vehicle is in its platoon this episode (``None``: all are)."""
+        return self.base.present
 
     def observations(self, platoons: np.ndarray | None = None) -> np.ndarray:
         """``(P, N, obs_dim)`` float32 observations of every agent (of the ``platoons`` mask/index only, if given)."""
@@ -513,14 +690,16 @@ class Pipeline:
 def build_stack(config, n_platoons: int) -> Pipeline:
     """The canonical stack for a :class:`~sb3_cacc.envs.config.PlatoonConfig`:
     base → action delay → observation delay → OVM filter or OVM gain action."""
-    stage: Stage = PlatoonBatch(config.preset, config.scenario, config.n_vehicles, n_platoons, config.reward_shaping)
+    max_delay = getattr(config, "max_delay", None)
+    stage: Stage = PlatoonBatch(config.preset, config.scenario, config.n_vehicles, n_platoons, config.reward_shaping,
+                                getattr(config, "randomize", None))
     d = config.delays
-    if d.max_action > 0:
-        stage = ActionDelayStage(stage, d.action, config.delay_aware)
-    if d.max_observation > 0:
-        stage = ObservationDelayStage(stage, d.sensor, d.comm)
+    if d.max_action > 0 or max_delay is not None:  # the padded layout (issue 14) has the stages at any delay
+        stage = ActionDelayStage(stage, d.action, config.delay_aware, max_delay)
+    if d.max_observation > 0 or max_delay is not None:
+        stage = ObservationDelayStage(stage, d.sensor, d.comm, max_delay)
     if config.ovm_filter:
-        stage = OVMFilterStage(stage, config.alpha_range, config.beta_range)
+        stage = OVMFilterStage(stage, config.alpha_range, config.beta_range, getattr(config, "delay_aware_filter", False))
     if getattr(config, "gain_action", False):
         stage = OVMGainStage(stage, config.alpha_range, config.beta_range)
     return Pipeline(stage, config.comm_range)

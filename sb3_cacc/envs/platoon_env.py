@@ -137,8 +137,11 @@ class CACCParallelEnv(PipelineParallelMixin, ParallelEnv):
         if render_mode not in (None, "ansi"):
             raise ValueError(f"render_mode={render_mode!r} is not supported; allowed: None, 'ansi'")
         zero = (0,) * config.n_vehicles
+        if getattr(config, "randomize", None) is not None:
+            raise ValueError("randomised episodes (randomize=...) are an option of the batched env: use "
+                             "sb3_cacc.envs.make_vec_env")
         self.config = dataclasses.replace(config, delays=DelayConfig(zero, zero, zero), ovm_filter=False,
-                                          gain_action=False)
+                                          gain_action=False, max_delay=None, delay_aware_filter=False)
         self.render_mode = render_mode
         self.possible_agents = agent_names(config.n_vehicles)
         self.agents: list[str] = []

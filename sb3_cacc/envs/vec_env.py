@@ -182,6 +182,8 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
             raise ValueError(f"actions have shape {actions.shape}, expected ({self.num_envs}, {pipe.action_dim})")
         result = pipe.step(actions.reshape(self.n_platoons, n, pipe.action_dim))
         self.last_info = dict(result.info, reward=result.rewards)  # float64 rewards for exact metrics
+        if pipe.present is not None:  # varying platoon sizes (issue 14): which slots hold a vehicle this episode
+            self.last_info["present"] = pipe.present
         rewards = result.rewards.reshape(-1)
         self._returns += rewards
         self._lengths += 1

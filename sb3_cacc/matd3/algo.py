@@ -215,6 +215,7 @@ class MATD3(TD3):
         elif self.critic_action == "executed" or self.n_steps > 1:
             raise ValueError("critic_action='executed' and n_steps > 1 need a PlatoonReplayBuffer")
         self._executed = self._executed_command(self.env)
+        self._presence_column = self._ego_presence_column()
         with warnings.catch_warnings():  # SB3 warns that n_steps is "ignored" with a custom buffer: ours takes it
             warnings.filterwarnings("ignore", message=".*n_steps.*is ignored because a custom")
             super()._setup_model()
@@ -249,6 +250,38 @@ class MATD3(TD3):
         self._env_platoon = platoon_size(self.env, getattr(self, "_env_n_agents", None))
         self._executed = self._executed_command(self.env)
 
+    def _ego_presence_column(self) -> int | None:
+        """Column of the ego token's presence flag in an agent's observation, when the space
+        carries a token layout (an absent agent of a smaller platoon has flag 0, issue 14)."""
+        from ..common.torch_layers import read_token_layout
+
+        try:
+            return read_token_layout(self.observation_space)[2]
+        except (ValueError, AttributeError, TypeError):
+            return None
+
+    def agent_mask(self, obs: th.Tensor) -> th.Tensor | None:
+        """``(B, N)`` float presence of each agent in platoon observations ``(B, N, D)``, or ``None``
+        when every agent is present (fixed platoon sizes: the update is then exactly the unmasked one).
+
+        Platoons drawn smaller than the model's ``N`` slots (``randomize.n_vehicles``, issue 14)
+        have absent agents: their actions are zeroed in the critics' input and their values are
+        left out of the critic and actor losses (the "masked agents up to N_max" critic)."""
+        col = getattr(self, "_presence_column", None)
+        if col is None:
+            return None
+        present = obs[..., col] > 0.5
+        if bool(present.all()):
+            return None
+        return present.to(obs.dtype if obs.is_floating_point() else th.float32)
+
+    @staticmethod
+    def _masked_mse(q: th.Tensor, target: th.Tensor, mask: th.Tensor | None) -> th.Tensor:
+        """``F.mse_loss`` over the present agents only."""
+        if mask is None:
+            return F.mse_loss(q, target)
+        return ((q - target) ** 2 * mask).sum() / mask.sum().clamp_min(1.0)
+
     def _executed_command(self, env: VecEnv | None) -> ExecutedCommand | None:
         """The differentiable filter of ``env`` for ``critic_action="executed"`` (``None`` otherwise)."""
         if getattr(self, "critic_action", "proposal") != "executed" or env is None:
@@ -265,7 +298,7 @@ class MATD3(TD3):
 
     def _excluded_save_params(self) -> list[str]:
         return super()._excluded_save_params() + ["_platoon_episodes", "_filter_counts", "_env_platoon", "teacher",
-                                                  "_executed", "_saturation"]
+                                                  "_executed", "_saturation", "_presence_column"]
 
     def set_teacher(self, teacher: Any, q_weight: float | None) -> None:
         """Regularise the actor towards ``teacher`` (a bound :mod:`sb3_cacc.controllers` controller):
@@ -455,6 +488,9 @@ class MATD3(TD3):
             noise = th.randn_like(next_actions) * self.target_policy_noise
             next_actions = (next_actions + noise.clamp(-self.target_noise_clip, self.target_noise_clip)).clamp(-1, 1)
         next_actions = self._critic_actions(next_actions, getattr(samples, "next_states", None))
+        next_present = self.agent_mask(samples.next_observations)
+        if next_present is not None:  # absent agents' actions are no input of the critics
+            next_actions = next_actions * next_present[..., None]
         next_q = th.stack(self.critic_target(samples.next_observations, next_actions)).min(dim=0).values
         discount = self.gamma if samples.discounts is None else samples.discounts
         return self.reward_scale * samples.rewards + (1 - samples.dones) * discount * next_q
@@ -481,10 +517,13 @@ class MATD3(TD3):
                 # (B, N, A) proposals or (B, N, 1) executed commands
                 actions = group.actions[rows] if self.critic_action == "proposal" else executed[rows]
                 target_q = group_targets[rows]
+                present = self.agent_mask(obs)
+                if present is not None:
+                    actions = actions * present[..., None]
                 current_q = self.critic(obs, actions)
-                critic_loss = F.mse_loss(current_q[0], target_q)
+                critic_loss = self._masked_mse(current_q[0], target_q, present)
                 for q in current_q[1:]:
-                    critic_loss = critic_loss + F.mse_loss(q, target_q)
+                    critic_loss = critic_loss + self._masked_mse(q, target_q, present)
                 critic_losses.append(critic_loss.item())
                 if self.check_finite:
                     self._check_finite("the critic loss", critic_losses[-1])
@@ -500,7 +539,12 @@ class MATD3(TD3):
                         pi = th.tanh(pre)
                         states = getattr(group, "states", None)
                         states = None if states is None else states[rows]
-                        q_own = self.critic.q1_own(obs, actions, self._critic_actions(pi, states))
+                        own = self._critic_actions(pi, states)
+                        if present is not None:
+                            own = own * present[..., None]
+                        q_own = self.critic.q1_own(obs, actions, own)
+                        if present is not None:  # the mean over present agents
+                            q_own = q_own * present * (present.numel() / present.sum().clamp_min(1.0))
                         if getattr(self, "teacher", None) is None:
                             actor_loss = -q_own.mean()
                         else:  # TD3+BC form (Fujimoto & Gu 2021): -λ Q / mean|Q| + ‖μ(o) − teacher(o)‖²

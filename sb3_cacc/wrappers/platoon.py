@@ -54,17 +54,18 @@ class ActionDelay(_StageWrapper):
     :param delay: seconds, one number or one per vehicle
     :param delay_aware: append the pending commands (oldest first, ``/ u_max``) to each token;
         ``False`` gives the delay-unaware baseline on the same delayed dynamics
+    :param max_steps: pad the pending block to this many steps, with validity masks (``max_delay``)
     """
 
     def __init__(self, env: ParallelEnv, delay: DelaySpec = 0.5, delay_aware: bool = True,
-                 *, steps: Sequence[int] | None = None) -> None:
+                 *, steps: Sequence[int] | None = None, max_steps: int | None = None) -> None:
         inner = self._inner_pipeline(env, "ActionDelay")
         cfg = env.config
         if steps is None:
             steps = delay_steps("delay", delay, cfg.n_vehicles, cfg.preset)
-        stage = ActionDelayStage(inner.top, steps, delay_aware)
+        stage = ActionDelayStage(inner.top, steps, delay_aware, max_steps)
         delays = dataclasses.replace(cfg.delays, action=tuple(int(s) for s in steps))
-        super().__init__(env, stage, delays=delays, delay_aware=bool(delay_aware))
+        super().__init__(env, stage, delays=delays, delay_aware=bool(delay_aware), max_delay=max_steps)
 
 
 class ObservationDelay(_StageWrapper):
@@ -73,19 +74,20 @@ class ObservationDelay(_StageWrapper):
 
     :param sensor_delay: seconds, one number or one per vehicle
     :param comm_delay: seconds, one number or one per (sending) vehicle
+    :param max_steps: history depth and the ``age`` column of the padded layout (``max_delay``)
     """
 
     def __init__(self, env: ParallelEnv, sensor_delay: DelaySpec = 0.0, comm_delay: DelaySpec = 0.0,
-                 *, steps: tuple[Sequence[int], Sequence[int]] | None = None) -> None:
+                 *, steps: tuple[Sequence[int], Sequence[int]] | None = None, max_steps: int | None = None) -> None:
         inner = self._inner_pipeline(env, "ObservationDelay")
         cfg = env.config
         if steps is None:
             steps = (delay_steps("sensor_delay", sensor_delay, cfg.n_vehicles, cfg.preset),
                      delay_steps("comm_delay", comm_delay, cfg.n_vehicles, cfg.preset))
         sensor, comm = (tuple(int(s) for s in x) for x in steps)
-        stage = ObservationDelayStage(inner.top, sensor, comm)
+        stage = ObservationDelayStage(inner.top, sensor, comm, max_steps)
         delays = DelayConfig(cfg.delays.action, sensor, comm)
-        super().__init__(env, stage, delays=delays)
+        super().__init__(env, stage, delays=delays, **({} if max_steps is None else {"max_delay": max_steps}))
 
 
 class OVMFilter(_StageWrapper):
@@ -93,15 +95,17 @@ class OVMFilter(_StageWrapper):
 
     ``u* = u'(α, β)`` when its one-step reward is at least that of ``û``, else ``û``; ``u*`` is
     what enters the delay queue. ``infos[agent]["command"]`` is ``u*`` and
-    ``infos[agent]["filter_branch"]`` is ``"ovm"`` or ``"policy"``.
+    ``infos[agent]["filter_branch"]`` is ``"ovm"`` or ``"policy"``. ``delay_aware`` compares the
+    candidates on the state predicted at execution time (issue 14).
     """
 
     def __init__(self, env: ParallelEnv, alpha_range: Sequence[float] = (0.0, 1.0),
-                 beta_range: Sequence[float] = (0.0, 1.0)) -> None:
+                 beta_range: Sequence[float] = (0.0, 1.0), delay_aware: bool = False) -> None:
         inner = self._inner_pipeline(env, "OVMFilter")
         alpha_range, beta_range = _check_range("alpha_range", alpha_range), _check_range("beta_range", beta_range)
-        stage = OVMFilterStage(inner.top, alpha_range, beta_range)
-        super().__init__(env, stage, ovm_filter=True, alpha_range=alpha_range, beta_range=beta_range)
+        stage = OVMFilterStage(inner.top, alpha_range, beta_range, delay_aware)
+        super().__init__(env, stage, ovm_filter=True, alpha_range=alpha_range, beta_range=beta_range,
+                         delay_aware_filter=bool(delay_aware))
 
 
 class OVMGainAction(_StageWrapper):
