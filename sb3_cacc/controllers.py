@@ -141,6 +141,7 @@ class PredictiveController(LinearController):
         self.alpha, self.beta = float(alpha), float(beta)
         self.filter_gains = (self.alpha, self.beta)
         self._pending: tuple[np.ndarray, np.ndarray] | None = None
+        self._valid: tuple[np.ndarray, np.ndarray] | None = None  # the padded layout's masks (issue 14)
 
     def _decode(self, obs: np.ndarray) -> _Decoded:
         x = super()._decode(obs)
@@ -153,6 +154,8 @@ class PredictiveController(LinearController):
         own = tokens[:, OWN, pending] * p.u_max
         pred = tokens[:, PREDECESSOR, pending] * p.u_max * tokens[:, PREDECESSOR, core.PRESENCE_INDEX, None]
         self._pending = (own, pred)
+        masks = [j for j, name in enumerate(self.columns) if name.startswith("mask_pending_")]
+        self._valid = (tokens[:, OWN, masks] > 0.5, tokens[:, PREDECESSOR, masks] > 0.5) if masks else None
         return x
 
     def predicted_state(self, x: _Decoded) -> _Decoded:
@@ -162,12 +165,24 @@ class PredictiveController(LinearController):
         p = self.preset
         h, v, v_lead = x.h, x.v, x.v_lead
         own, pred = self._pending
-        for j in range(own.shape[1]):  # k steps of SPEC §2 (a loop over time, not vehicles)
+        if self._valid is None:
+            for j in range(own.shape[1]):  # k steps of SPEC §2 (a loop over time, not vehicles)
+                v_next = core.speed_update(v, own[:, j], p)[0]
+                v_lead_next = core.speed_update(v_lead, pred[:, j], p)[0]
+                h = core.gap_update(h, v, v_next, v_lead, v_lead_next, p)
+                v, v_lead = v_next, v_lead_next
+            return _Decoded(h, v, v_lead, pred[:, -1])
+        # Padded layout: each vehicle's own k_i steps (its valid slots); the predecessor's last valid command.
+        valid, pred_valid = self._valid
+        for j in range(own.shape[1]):
             v_next = core.speed_update(v, own[:, j], p)[0]
             v_lead_next = core.speed_update(v_lead, pred[:, j], p)[0]
-            h = core.gap_update(h, v, v_next, v_lead, v_lead_next, p)
-            v, v_lead = v_next, v_lead_next
-        return _Decoded(h, v, v_lead, pred[:, -1])
+            h_next = core.gap_update(h, v, v_next, v_lead, v_lead_next, p)
+            step = valid[:, j]
+            h, v, v_lead = np.where(step, h_next, h), np.where(step, v_next, v), np.where(step, v_lead_next, v_lead)
+        last = np.maximum(pred_valid.sum(axis=1) - 1, 0)
+        u_lead = np.where(pred_valid.any(axis=1), pred[np.arange(len(pred)), last], 0.0)
+        return _Decoded(h, v, v_lead, u_lead)
 
     def command(self, x: _Decoded) -> np.ndarray:
         p = self.preset

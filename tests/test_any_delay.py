@@ -331,3 +331,23 @@ def test_max_delay_model_evaluates_at_any_delay_up_to_its_maximum(any_delay_mode
     assert main(["evaluate", str(any_delay_model), "--delay", "0.8", "--episodes", "1", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "does not fit max_delay=0.6 s" in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_predictive_controller_reads_the_padded_layout():
+    """The Smith predictor rolls each vehicle through its own k steps (the valid slots): the same
+    commands with and without padding to max_delay."""
+    from sb3_cacc.controllers import make_controller
+
+    kw = dict(n_vehicles=4, delay=0.3, horizon=60, scenario="slowdown")
+    results = []
+    for extra in ({}, {"max_delay": 1.0}):
+        env = make_vec_env(2, seed=3, **kw, **extra)
+        ctrl = make_controller("predictive").bind(env)
+        obs, commands = env.reset(), []
+        for _ in range(40):
+            action, _ = ctrl.predict(obs)
+            obs = env.step(action)[0]
+            commands.append(env.last_info["command"])
+        results.append(np.array(commands))
+    assert np.abs(results[0]).max() > 0.1
+    np.testing.assert_allclose(results[0], results[1], rtol=0, atol=1e-12)

@@ -1,5 +1,6 @@
 """Every model shipped in models/ loads from a fresh checkout (safe loader) and acts."""
 
+import re
 from pathlib import Path
 
 import pytest
@@ -15,7 +16,9 @@ MODELS = sorted(MODELS_DIR.glob("*.zip")) + sorted(MODELS_DIR.glob("warmstart/*.
 @pytest.mark.parametrize("path", MODELS, ids=[str(p.relative_to(MODELS_DIR).with_suffix("")) for p in MODELS])
 def test_shipped_model_loads_and_evaluates(path, capsys):
     loaded = load_model(path)
-    assert loaded.metadata["env_config"]["n_vehicles"] == int(path.stem.rsplit("-n", 1)[1])
+    size = path.stem.rsplit("-n", 1)[-1]
+    if size.isdigit():  # a per-setting model (damarl-universal has its slot count instead)
+        assert loaded.metadata["env_config"]["n_vehicles"] == int(size)
     assert path.with_suffix(".yml").is_file(), "each shipped model comes with its run config"
     metrics = evaluate(loaded.policy, n_episodes=2, seed=123, **loaded.default_settings().env_kwargs())
     assert metrics["episodes"] == 2
@@ -26,7 +29,7 @@ def test_shipped_model_loads_and_evaluates(path, capsys):
 # SPEC §10: the paper's DAMARL R̄ per setting; a shipped DAMARL model must do at least as well.
 PAPER_DAMARL = {("catchup", 5): -16.0, ("catchup", 8): -36.6, ("catchup", 10): -43.4,
                 ("slowdown", 5): -22.8, ("slowdown", 8): -60.3, ("slowdown", 10): -48.4}
-DAMARL_MODELS = [p for p in MODELS if p.stem.startswith("damarl-") and p.parent == MODELS_DIR]
+DAMARL_MODELS = [p for p in MODELS if re.fullmatch(r"damarl-(catchup|slowdown)-n\d+", p.stem) and p.parent == MODELS_DIR]
 
 
 @pytest.mark.parametrize("path", DAMARL_MODELS, ids=[p.stem for p in DAMARL_MODELS])

@@ -104,8 +104,10 @@ them (tuning, shaping); evaluations of R̄ (SPEC §10) put the preset's own back
 def scoring_env_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
     """``env_kwargs`` with the preset's own reward: every :data:`REWARD_FIELDS` entry dropped, so
     R̄ (SPEC §10) is the paper's metric whatever reward a model trained with (the one rule of
-    ``evaluate``, the tuner and the periodic evaluation inside ``train``)."""
-    return {k: v for k, v in env_kwargs.items() if k not in REWARD_FIELDS}
+    ``evaluate``, the tuner and the periodic evaluation inside ``train``). ``randomize`` is
+    dropped too: R̄ is scored on one fixed setting, a randomised run's base setting (``n_max``
+    vehicles, the configured scenario and delays)."""
+    return {k: v for k, v in env_kwargs.items() if k not in REWARD_FIELDS and k != "randomize"}
 
 
 @dataclass(frozen=True)
