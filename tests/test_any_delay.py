@@ -351,3 +351,27 @@ def test_predictive_controller_reads_the_padded_layout():
         results.append(np.array(commands))
     assert np.abs(results[0]).max() > 0.1
     np.testing.assert_allclose(results[0], results[1], rtol=0, atol=1e-12)
+
+
+def test_universal_recipe_trains_with_a_tiny_budget():
+    from sb3_cacc.run_config import load_train_config
+    from sb3_cacc.training import make_train_env, resolve_n_steps, train
+
+    recipe = Path(__file__).resolve().parents[1] / "scripts" / "recipes" / "damarl_universal.yaml"
+    cfg = load_train_config("damarl", recipe, {
+        "timesteps": 40, "n_platoons": 2, "learner.learning_starts": 20, "learner.buffer_size": 200,
+        "learner.batch_size": 8, "learner.net_arch": {"pi": [], "qf": [8]}, "env.horizon": 20,
+        "learner.policy_kwargs": {"features_extractor_kwargs": {"encoder_arch": [8], "attention_dim": 8,
+                                                                "decoder_arch": [8]}}})
+    env = make_train_env(cfg)
+    assert env.n_agents == 16 and env.config.varying_size and env.config.max_delay == 15
+    assert resolve_n_steps("auto", env) == 11
+    model = train(cfg)
+    assert model.num_timesteps == 40 and model.n_agents == 16
+
+
+def test_saved_max_delay_model_keeps_the_pending_layout(any_delay_model):
+    loaded = load_model(any_delay_model)
+    extractor = loaded.policy.policy.actor.net.features_extractor
+    space = loaded.policy.observation_space
+    assert extractor.pending_layout == (space.pending_index, space.pending_mask_index, 6)
