@@ -193,3 +193,37 @@ def plot_compare(csv_path: str | Path, path: str | Path) -> Path:
 
 
 __all__ = ["plot_episode", "plot_curves", "plot_compare", "episode_figure", "curves_figure"]
+
+
+def plot_delay_grid(cells: list[dict[str, Any]], path: str | Path, title: str = "") -> Path:
+    """Heatmaps of R̄ over platoon size × delay, one panel per scenario and label (issue 14's
+    results figure); each cell is annotated with its collisions, boxed where any occurred.
+
+    ``cells``: dicts with ``label``, ``scenario``, ``n_vehicles``, ``delay`` (s), ``mean_reward``,
+    ``collisions`` and ``episodes`` (what ``scripts/universal_grid.py`` writes).
+    """
+    panels = sorted({(c["label"], c["scenario"]) for c in cells})
+    fig, axes = _figure(len(panels), 1, size=(7.0, 3.2 * len(panels)))
+    for ax, (label, scenario) in zip(axes[:, 0], panels):
+        mine = [c for c in cells if c["label"] == label and c["scenario"] == scenario]
+        sizes = sorted({c["n_vehicles"] for c in mine})
+        delays = sorted({c["delay"] for c in mine})
+        grid = np.full((len(sizes), len(delays)), np.nan)
+        for c in mine:
+            grid[sizes.index(c["n_vehicles"]), delays.index(c["delay"])] = c["mean_reward"]
+        image = ax.imshow(grid, aspect="auto", origin="lower", cmap="viridis")
+        fig.colorbar(image, ax=ax, label="R̄ (mean reward)")
+        for c in mine:
+            i, j = sizes.index(c["n_vehicles"]), delays.index(c["delay"])
+            text = f"{c['mean_reward']:.0f}\n{c['collisions']}/{c['episodes']}"
+            box = {"edgecolor": "red", "facecolor": "none"} if c["collisions"] else None
+            light = image.norm(c["mean_reward"]) > 0.6  # viridis: dark text on the bright end
+            ax.text(j, i, text, ha="center", va="center", fontsize=6, color="black" if light else "white", bbox=box)
+        ax.set_xticks(range(len(delays)), [f"{d:g}" for d in delays])
+        ax.set_yticks(range(len(sizes)), [str(n) for n in sizes])
+        ax.set_xlabel("action delay τ (s)")
+        ax.set_ylabel("platoon size N")
+        ax.set_title(f"{label}: {scenario} (cell: R̄, collisions / episodes)")
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)

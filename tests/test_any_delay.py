@@ -375,3 +375,13 @@ def test_saved_max_delay_model_keeps_the_pending_layout(any_delay_model):
     extractor = loaded.policy.policy.actor.net.features_extractor
     space = loaded.policy.observation_space
     assert extractor.pending_layout == (space.pending_index, space.pending_mask_index, 6)
+
+
+def test_delay_grid_figure(tmp_path):
+    from sb3_cacc.plotting import plot_delay_grid
+
+    cells = [{"label": "universal", "scenario": s, "n_vehicles": n, "delay": d, "mean_reward": -10.0 * n - d,
+              "collisions": int(d > 1.0), "episodes": 2} for s in ("catchup", "slowdown") for n in (4, 8)
+             for d in (0.1, 0.5, 1.5)]
+    path = plot_delay_grid(cells, tmp_path / "grid.png", title="t")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
