@@ -86,6 +86,9 @@ def make_train_env(cfg: TrainConfig, seed: int | None = None) -> Any:
     """The training VecEnv: ``make_vec_env(n_platoons=cfg.n_platoons, seed=..., **train_env_kwargs(cfg))``,
     inside :class:`~sb3_cacc.wrappers.SharedPolicyVecEnv` for the SB3 learners."""
     env = make_vec_env(n_platoons=cfg.n_platoons, seed=cfg.seed if seed is None else seed, **train_env_kwargs(cfg))
+    if env.config.varying_size and cfg.algo not in ("damarl", "maddpg"):
+        raise ValueError(f"env.randomize.n_vehicles (platoons smaller than their slots) needs a learner that masks "
+                         f"absent agents: damarl or maddpg, not {cfg.algo}; fix the size for {cfg.algo}")
     if is_sb3(cfg.algo):
         from .wrappers import SharedPolicyVecEnv
 

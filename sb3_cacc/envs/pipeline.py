@@ -494,6 +494,7 @@ class OVMFilterStage(Stage):
         super().__init__(inner)
         self.delay_aware = bool(delay_aware)
         self._queue_stage = next((s for s in inner.stages() if isinstance(s, ActionDelayStage)), None)
+        self._next: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # the last step's filter_next_state
         if len(inner.action_low) != 1:
             raise ValueError("the OVM filter needs an environment whose action is one acceleration command")
         for name, (low, high) in (("alpha_range", alpha_range), ("beta_range", beta_range)):
@@ -516,10 +517,15 @@ class OVMFilterStage(Stage):
             h, v = core.predict_execution_state(h, v, v_lead, q.queue[..., 0], q.steps, base.preset)
         return h, v, v_lead
 
+    def reset(self, mask: np.ndarray, options: dict[str, Any] | None = None) -> None:
+        self.inner.reset(mask, options)
+        self._next = None
+
     def step(self, actions: np.ndarray) -> StepResult:
         base, p = self.base, self.base.preset
         a = np.clip(actions, self._low, self._high)
-        h, v, v_lead = self.filter_state()
+        # The state the last step predicted for now, unless a reset came in between (the prediction's cost).
+        h, v, v_lead = self.filter_state() if self._next is None else self._next
         u_star, use_ovm = core.ovm_filter(h, v, v_lead, a[..., 0], a[..., 1], a[..., 2], p)
         # SPEC §8: u* enters the queue clipped (execution clips anyway; the pending features stay in ±1).
         u_star = np.minimum(np.maximum(u_star, p.u_min), p.u_max)
@@ -528,7 +534,8 @@ class OVMFilterStage(Stage):
         result.info["filter_ovm"] = use_ovm
         # The filter's inputs before and after the step, for a critic of the executed command.
         result.info["filter_state"] = np.stack([h, v, v_lead], axis=-1)
-        result.info["filter_next_state"] = np.stack(self.filter_state(), axis=-1)
+        self._next = self.filter_state() if self.delay_aware else None
+        result.info["filter_next_state"] = np.stack(self._next or self.filter_state(), axis=-1)
         return result
 
 
