@@ -385,3 +385,12 @@ def test_delay_grid_figure(tmp_path):
              for d in (0.1, 0.5, 1.5)]
     path = plot_delay_grid(cells, tmp_path / "grid.png", title="t")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_varying_sizes_need_a_masking_learner():
+    from sb3_cacc.run_config import load_train_config
+    from sb3_cacc.training import make_train_env
+
+    cfg = load_train_config("td3", None, {"env.randomize": {"n_vehicles": [2, 4]}, "n_platoons": 1})
+    with pytest.raises(ValueError, match="needs a learner that masks absent agents: damarl or maddpg, not td3"):
+        make_train_env(cfg)
