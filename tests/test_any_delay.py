@@ -237,18 +237,25 @@ def test_matd3_learns_on_randomised_platoons_with_masked_agents():
 
 # -- the delay-aware OVM filter ---------------------------------------------------------------
 
-def test_prediction_rolls_each_vehicle_through_its_queue():
+def test_prediction_rolls_each_vehicle_and_its_predecessor_through_their_queues():
     p = resolve_config().preset
     rng = np.random.default_rng(0)
     h, v, vl = rng.uniform(5, 40, (3, 4)), rng.uniform(5, 25, (3, 4)), rng.uniform(5, 25, (3, 4))
     queue, steps = rng.uniform(-3, 3, (3, 4, 6)), rng.integers(0, 7, (3, 4))
-    hp, vp = core.predict_execution_state(h, v, vl, queue, steps, p)
+    hp, vp, vlp = core.predict_execution_state(h, v, vl, queue, steps, p)
+    held = core.predict_execution_state(h, v, vl, queue, steps, p, predecessors=False)
     for b in range(3):
         for i in range(4):
-            hh, vv = h[b, i], v[b, i]
+            hh, vv, ll = h[b, i], v[b, i], vl[b, i]
+            hh0, vv0 = hh, vv
             for j in range(steps[b, i]):
-                hh, vv, _ = core.step_dynamics(hh, vv, vl[b, i], vl[b, i], queue[b, i, j], p)
-            assert hp[b, i] == pytest.approx(hh, abs=1e-12) and vp[b, i] == pytest.approx(vv, abs=1e-12)
+                lead_cmd = queue[b, i - 1, j] if i > 0 and j < steps[b, i - 1] else None
+                ll_next = ll if lead_cmd is None else core.speed_update(ll, lead_cmd, p)[0]
+                hh, vv, _ = core.step_dynamics(hh, vv, ll, ll_next, queue[b, i, j], p)
+                ll = ll_next
+                hh0, vv0, _ = core.step_dynamics(hh0, vv0, vl[b, i], vl[b, i], queue[b, i, j], p)
+            assert (hp[b, i], vp[b, i], vlp[b, i]) == pytest.approx((hh, vv, ll), abs=1e-12)
+            assert (held[0][b, i], held[1][b, i], held[2][b, i]) == pytest.approx((hh0, vv0, vl[b, i]), abs=1e-12)
 
 
 @pytest.mark.parametrize("max_delay", [None, 1.0])

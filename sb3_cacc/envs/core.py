@@ -187,23 +187,34 @@ def pending_mask(steps: np.ndarray, k_max: int) -> np.ndarray:
     return np.arange(k_max) < np.asarray(steps)[..., None]
 
 
-def predict_execution_state(h, v, v_lead, queue, steps, p: Preset):
-    """Each vehicle's ``(h, v)`` when its next command will run: rolled ahead through its
-    ``steps[i]`` queued commands (oldest first) with the predecessor's speed held (issue 14's
-    delay-aware OVM filter; the one-step prediction of SPEC §8 repeated ``k_i`` times).
+def predict_execution_state(h, v, v_lead, queue, steps, p: Preset, predecessors: bool = True):
+    """Each vehicle's ``(h, v, v_lead)`` when its next command will run, ``steps[i]`` steps from
+    now (issue 14's delay-aware OVM filter): SPEC §2 rolled ahead through the vehicle's queued
+    commands (oldest first) and, with ``predecessors``, the predecessor's speed through *its*
+    queue (the commands it broadcasts in its delay-aware token), held after its own ``k_{i-1}``
+    steps; the leader's speed (vehicle 0's predecessor) is held, its commands being unknown.
+    Without ``predecessors`` every predecessor's speed is held.
 
     ``queue`` ``(..., N, K)``, ``steps`` ``(N,)`` or ``(..., N)``; a loop over the ``K`` queue
     slots, not over vehicles. With ``steps == 0`` the state is returned unchanged.
     """
     h, v = np.asarray(h, dtype=np.float64), np.asarray(v, dtype=np.float64)
-    steps = np.asarray(steps)
+    v_lead = np.asarray(v_lead, dtype=np.float64)
+    steps = np.broadcast_to(np.asarray(steps), v.shape)
+    if predecessors:  # vehicle i's predecessor is i - 1 (its queue and steps shifted down the platoon)
+        lead_queue = np.concatenate([np.zeros_like(queue[..., :1, :]), queue[..., :-1, :]], axis=-2)
+        lead_steps = np.concatenate([np.zeros_like(steps[..., :1]), steps[..., :-1]], axis=-1)
     for j in range(queue.shape[-1]):
         active = j < steps
         if not np.any(active):
             break
-        h_next, v_next, _ = step_dynamics(h, v, v_lead, v_lead, queue[..., j], p)
-        h, v = np.where(active, h_next, h), np.where(active, v_next, v)
-    return h, v
+        v_lead_next = v_lead
+        if predecessors:
+            v_lead_next = np.where(j < lead_steps, speed_update(v_lead, lead_queue[..., j], p)[0], v_lead)
+        v_next = speed_update(v, queue[..., j], p)[0]
+        h_next = gap_update(h, v, v_next, v_lead, v_lead_next, p)
+        h, v, v_lead = np.where(active, h_next, h), np.where(active, v_next, v), np.where(active, v_lead_next, v_lead)
+    return h, v, v_lead
 
 
 def one_step_reward(h, v, v_lead, command, p: Preset) -> np.ndarray:

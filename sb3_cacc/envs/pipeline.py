@@ -486,7 +486,8 @@ class OVMFilterStage(Stage):
     ``delay_aware`` (issue 14): the command chosen now runs ``k_i`` steps later, so ``u'`` and the
     two one-step rewards are computed on the state predicted at execution time instead,
     :func:`~sb3_cacc.envs.core.predict_execution_state` of the current state and the action
-    queue below (the predecessor's speed held); ``filter_state`` / ``filter_next_state`` are then
+    queues below (each vehicle's, and its predecessor's for the predecessor's speed; the leader's
+    speed held); ``filter_state`` / ``filter_next_state`` are then
     those predicted states, so :class:`~sb3_cacc.matd3.executed.ExecutedCommand` needs no change.
     """
 
@@ -514,7 +515,7 @@ class OVMFilterStage(Stage):
         h, v, v_lead = base.h, base.v, base.predecessor_speeds()
         q = self._queue_stage
         if self.delay_aware and q is not None and q.k_max > 0:
-            h, v = core.predict_execution_state(h, v, v_lead, q.queue[..., 0], q.steps, base.preset)
+            h, v, v_lead = core.predict_execution_state(h, v, v_lead, q.queue[..., 0], q.steps, base.preset)
         return h, v, v_lead
 
     def reset(self, mask: np.ndarray, options: dict[str, Any] | None = None) -> None:
