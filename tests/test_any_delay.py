@@ -401,3 +401,13 @@ def test_varying_sizes_need_a_masking_learner():
     cfg = load_train_config("td3", None, {"env.randomize": {"n_vehicles": [2, 4]}, "n_platoons": 1})
     with pytest.raises(ValueError, match="needs a learner that masks absent agents: damarl or maddpg, not td3"):
         make_train_env(cfg)
+
+
+def test_padded_parallel_env_passes_pettingzoo_api_test():
+    from pettingzoo.test import parallel_api_test
+
+    env = parallel_env(n_vehicles=3, max_delay=0.6, delay=[0.1, 0.6, 0.0], sensor_delay=0.2, comm_delay=[0, 0.3, 0.1],
+                       ovm_filter=True, delay_aware_filter=True, horizon=40)
+    parallel_api_test(env, num_cycles=60)
+    with pytest.raises(ValueError, match="option of the batched env"):
+        parallel_env(randomize={"delay": [0, 0.5]})
