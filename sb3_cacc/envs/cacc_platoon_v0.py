@@ -7,6 +7,8 @@ Version history:
 
 - v0: initial release (Chu et al.'s dynamics, catchup/slowdown, liu2024/chu2020 presets,
   MADA-MDP delays and the OVM filter as wrappers).
+  Later additions that leave the default env unchanged (still v0): ``max_delay`` (the padded
+  delay layout with validity masks and feature ages) and ``delay_aware_filter`` (issue 14).
 """
 
 from pettingzoo.utils.conversions import parallel_to_aec
