@@ -45,7 +45,7 @@ from typing import Any, Union
 import yaml
 
 from .controllers import CONTROLLERS, make_controller
-from .envs.config import PRESETS, SCENARIOS, Preset, resolve_config
+from .envs.config import PRESETS, RANDOMIZE_KEYS, SCENARIOS, Preset, resolve_config
 from .matd3.algo import CRITIC_ACTIONS
 from .nc.config import NC_ALGOS, A2CConfig
 from .sb3_algos import ON_POLICY, SB3_ALGOS, check_algo_kwargs, is_sb3, resolve_policy_kwargs
@@ -499,6 +499,7 @@ def valid_keys() -> list[str]:
     keys = [f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("env", "learner", "warm_start", "a2c")]
     keys += [f"env.{f.name}" for f in dataclasses.fields(EnvSettings) if f.name != "overrides"]
     keys += [f"env.overrides.{name}" for name in PRESET_FIELDS]
+    keys += [f"env.randomize.{name}" for name in RANDOMIZE_KEYS]
     keys += [f"learner.{f.name}" for f in dataclasses.fields(LearnerConfig)]
     keys += [f"warm_start.{f.name}" for f in dataclasses.fields(WarmStartConfig)]
     keys += [f"a2c.{f.name}" for f in dataclasses.fields(A2CConfig)]
@@ -516,7 +517,9 @@ def set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
         raise ValueError(_unknown_key_message(key))
     node = data
     for part in parts[:-1]:
-        node = node.setdefault(part, {})
+        if node.get(part) is None:  # e.g. env.randomize.delay on a config without randomize
+            node[part] = {}
+        node = node[part]
         if not isinstance(node, dict):
             raise ValueError(f"cannot set {key}: {part} is not a mapping")
     node[parts[-1]] = value

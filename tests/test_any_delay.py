@@ -411,3 +411,12 @@ def test_padded_parallel_env_passes_pettingzoo_api_test():
     parallel_api_test(env, num_cycles=60)
     with pytest.raises(ValueError, match="option of the batched env"):
         parallel_env(randomize={"delay": [0, 0.5]})
+
+
+def test_randomize_keys_on_the_command_line():
+    from sb3_cacc.run_config import load_train_config
+
+    cfg = load_train_config("damarl", None, {"env.randomize.delay": "[0, 0.8]", "env.randomize.n_vehicles": "[3, 6]"})
+    assert cfg.env.randomize == {"delay": [0, 0.8], "n_vehicles": [3, 6]}
+    with pytest.raises(ValueError, match="unknown config key 'env.randomize.sizes'"):
+        load_train_config("damarl", None, {"env.randomize.sizes": "[3, 6]"})

@@ -351,7 +351,8 @@ def _resolve_max_delay(max_delay: float | None, delays: DelayConfig, random: Ran
     return steps
 
 
-_RANDOMIZE_KEYS = ("n_vehicles", "scenarios", "delay", "sensor_delay", "comm_delay", "heterogeneous")
+RANDOMIZE_KEYS: tuple[str, ...] = ("n_vehicles", "scenarios", "delay", "sensor_delay", "comm_delay", "heterogeneous")
+"""The keys of the ``randomize`` keyword (:class:`Randomization`, delays in seconds)."""
 
 
 def _resolve_randomization(randomize: dict[str, Any] | Randomization | None, p: Preset) -> Randomization | None:
@@ -359,10 +360,10 @@ def _resolve_randomization(randomize: dict[str, Any] | Randomization | None, p: 
     if randomize is None or isinstance(randomize, Randomization):
         return randomize
     if not isinstance(randomize, dict):
-        raise ValueError(f"randomize must be a mapping with keys among {', '.join(_RANDOMIZE_KEYS)}, got {randomize!r}")
-    unknown = sorted(set(randomize) - set(_RANDOMIZE_KEYS))
+        raise ValueError(f"randomize must be a mapping with keys among {', '.join(RANDOMIZE_KEYS)}, got {randomize!r}")
+    unknown = sorted(set(randomize) - set(RANDOMIZE_KEYS))
     if unknown:
-        raise ValueError(f"unknown randomize key(s) {', '.join(unknown)}; allowed: {', '.join(_RANDOMIZE_KEYS)}")
+        raise ValueError(f"unknown randomize key(s) {', '.join(unknown)}; allowed: {', '.join(RANDOMIZE_KEYS)}")
     sizes = randomize.get("n_vehicles")
     if sizes is not None:
         try:
