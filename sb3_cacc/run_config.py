@@ -46,7 +46,7 @@ import yaml
 
 from .common.noise import DEFAULT_NOISE_STD, DEFAULT_NOISE_TYPE, NOISE_TYPES
 from .controllers import CONTROLLERS, make_controller
-from .envs.config import PRESETS, REWARD_FIELDS, SCENARIOS, Preset, resolve_config
+from .envs.config import PRESETS, RANDOMIZE_KEYS, REWARD_FIELDS, SCENARIOS, Preset, resolve_config
 from .matd3.algo import CRITIC_ACTIONS
 from .nc.config import NC_ALGOS, A2CConfig
 from .sb3_algos import ON_POLICY, SB3_ALGOS, check_algo_kwargs, is_sb3, resolve_policy_kwargs
@@ -100,6 +100,14 @@ class EnvSettings:
     crash costs ``-G/C`` once and an early crash can be the best return. Evaluations never use it."""
     comm_range: int = 1
     """Neighbours on each side whose tokens an agent receives."""
+    max_delay: Union[float, None] = None
+    """Longest delay (s) the observation holds: pending commands padded to it with validity masks,
+    one observation width for every delay up to it (issue 14); ``None`` = the width follows the delay."""
+    delay_aware_filter: bool = False
+    """The OVM filter compares its candidates on the state predicted at execution time (issue 14)."""
+    randomize: Union[dict[str, Any], None] = None
+    """Per-episode draws, e.g. ``{n_vehicles: [3, 16], scenarios: [catchup, slowdown], delay: [0, 1.0],
+    sensor_delay: [0, 0.2], comm_delay: [0, 0.2], heterogeneous: true}`` (delays in s; training only)."""
     overrides: dict[str, Any] = field(default_factory=dict)
     """Preset fields to override (``w1``, ``w2``, ``w3``, ``reward_scale``, ``horizon``, ...)."""
 
@@ -118,8 +126,9 @@ class EnvSettings:
     def scored(self) -> "EnvSettings":
         """A copy with the preset's own reward, what R̄ (SPEC §10) is measured with: no reward
         overrides (``w1..w3``, ``reward_scale``, ``collision_reward``), no shaping, no collision
-        cost-to-go (:func:`~sb3_cacc.envs.config.scoring_env_kwargs`, the one rule)."""
-        return dataclasses.replace(self, reward_shaping=False, collision_cost_to_go=False,
+        cost-to-go (:func:`~sb3_cacc.envs.config.scoring_env_kwargs`, the one rule), and one fixed
+        setting: a randomised run's base setting (its slot count ``N_max``, the configured delays)."""
+        return dataclasses.replace(self, reward_shaping=False, collision_cost_to_go=False, randomize=None,
                                    overrides={k: v for k, v in self.overrides.items() if k not in REWARD_FIELDS},
                                    alpha_range=list(self.alpha_range), beta_range=list(self.beta_range))
 
@@ -165,7 +174,25 @@ class EnvSettings:
             beta_range=tuple(config.get("beta_range", (0.0, 1.0))),
             reward_shaping=config.get("reward_shaping"), comm_range=int(config.get("comm_range", 1)),
             collision_cost_to_go=bool(overrides.pop("collision_cost_to_go", False)), overrides=overrides,
+            max_delay=None if config.get("max_delay") is None else round(int(config["max_delay"]) * dt, 10),
+            delay_aware_filter=bool(config.get("delay_aware_filter", False)),
+            randomize=_randomize_seconds(config.get("randomize"), dt),
         )
+
+
+def _randomize_seconds(randomize: dict[str, Any] | None, dt: float) -> dict[str, Any] | None:
+    """``PlatoonConfig.randomize`` (steps) as the ``randomize`` keyword (seconds)."""
+    if not randomize:
+        return None
+    out: dict[str, Any] = {"heterogeneous": bool(randomize.get("heterogeneous", True))}
+    if randomize.get("n_vehicles") is not None:
+        out["n_vehicles"] = [int(x) for x in randomize["n_vehicles"]]
+    if randomize.get("scenarios") is not None:
+        out["scenarios"] = list(randomize["scenarios"])
+    for kind, key in (("action", "delay"), ("sensor", "sensor_delay"), ("comm", "comm_delay")):
+        if randomize.get(kind) is not None:
+            out[key] = [round(int(x) * dt, 10) for x in randomize[kind]]
+    return out
 
 
 @dataclass
@@ -517,6 +544,7 @@ def valid_keys() -> list[str]:
     keys = [f.name for f in dataclasses.fields(TrainConfig) if f.name not in ("env", "learner", "warm_start", "a2c")]
     keys += [f"env.{f.name}" for f in dataclasses.fields(EnvSettings) if f.name != "overrides"]
     keys += [f"env.overrides.{name}" for name in PRESET_FIELDS]
+    keys += [f"env.randomize.{name}" for name in RANDOMIZE_KEYS]
     keys += [f"learner.{f.name}" for f in dataclasses.fields(LearnerConfig)]
     keys += [f"warm_start.{f.name}" for f in dataclasses.fields(WarmStartConfig)]
     keys += [f"a2c.{f.name}" for f in dataclasses.fields(A2CConfig)]
@@ -534,7 +562,9 @@ def set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
         raise ValueError(_unknown_key_message(key))
     node = data
     for part in parts[:-1]:
-        node = node.setdefault(part, {})
+        if node.get(part) is None:  # e.g. env.randomize.delay on a config without randomize
+            node[part] = {}
+        node = node[part]
         if not isinstance(node, dict):
             raise ValueError(f"cannot set {key}: {part} is not a mapping")
     node[parts[-1]] = value
