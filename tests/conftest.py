@@ -1,31 +1,51 @@
-"""Shared fixtures: the recorded reference episodes (``tests/data/``, in the repository).
+"""Shared fixtures and helpers of the test suite.
 
 The reference is a copy of Chu et al.'s recorded episodes (SPEC §11) kept in ``tests/data`` so a
-fresh clone tests on its own. It must exist: a missing reference is a failure, not a skip.
+fresh clone tests on its own. It must exist: a missing reference is a failure, not a skip. It is
+read on first use (by :func:`pytest_generate_tests` when a collected test asks for ``episode``,
+or by the ``reference`` fixture), not when this file is imported: a missing or broken file
+fails the reference tests, not the whole session.
 """
 
 from __future__ import annotations
 
+import functools
 import gzip
 import json
+import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
-DATA = Path(__file__).resolve().parent / "data"
+REPO = Path(__file__).resolve().parents[1]
+DATA = REPO / "tests" / "data"
 REFERENCE_FILE = DATA / "chu2020_trajectories.jsonl.gz"
 
+# Tiny MATD3 / MADDPG models on a small platoon VecEnv (test_matd3, test_save_load).
+TINY_MLP = dict(net_arch=[16])
+TINY_ATTENTION = dict(net_arch=dict(pi=[], qf=[16]),
+                      features_extractor_kwargs=dict(encoder_arch=[8], attention_dim=8, n_heads=2, decoder_arch=[8]))
+TINY_ENV = dict(n_platoons=2, n_vehicles=3, horizon=30, ovm_filter=True)
 
+# `--set` overrides of a tiny tuning trial (test_tuning, test_tuning_postgres).
+TUNE_TINY_SET = {"env.horizon": "50", "learner.learning_starts": "100", "learner.net_arch": "[16]", "n_platoons": "4",
+                 "learner.batch_size": "32", "learner.buffer_size": "2000"}
+
+
+def script_env() -> dict[str, str]:
+    """The environment of a CLI subprocess: one OpenMP thread, unbuffered output."""
+    return dict(os.environ, OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+
+
+@functools.cache
 def load_reference() -> list[dict[str, Any]]:
-    """The recorded episodes of Chu et al.'s environment (SPEC §11), one dict per episode."""
-    assert REFERENCE_FILE.is_file(), f"reference data missing: {REFERENCE_FILE} (it ships with the repository in tests/data/)"
+    """The recorded episodes of Chu et al.'s environment (SPEC §11), one dict per episode (read once)."""
+    assert REFERENCE_FILE.is_file(), (f"reference data missing: {REFERENCE_FILE} "
+                                      "(it ships with the repository in tests/data/)")
     with gzip.open(REFERENCE_FILE, "rt") as f:
         return [json.loads(line) for line in f if line.strip()]
-
-
-REFERENCE = load_reference()
 
 
 def episode_id(ep: dict[str, Any]) -> str:
@@ -39,9 +59,10 @@ def reset_options(ep: dict[str, Any]) -> dict[str, list[float]]:
             "leader_velocities": ep["leader_velocities"]}
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session", autouse=True)
 def one_torch_thread():
-    """Torch on one thread for a module's tests (training runs beside each other on 2 cores)."""
+    """Torch on one thread for the whole session (a 2-core machine: intra-op threads only contend,
+    and training runs beside each other)."""
     import torch
 
     threads = torch.get_num_threads()
@@ -52,13 +73,28 @@ def one_torch_thread():
 
 @pytest.fixture(scope="session")
 def reference() -> list[dict[str, Any]]:
-    return REFERENCE
+    """All recorded episodes."""
+    return load_reference()
 
 
-@pytest.fixture(params=REFERENCE, ids=[episode_id(e) for e in REFERENCE])
+def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:
+    """A test that takes ``episode`` runs once per recorded episode, with the episode's id.
+
+    The ids need the data at collection time; if it cannot be read, the test is collected once
+    (id ``reference-unreadable``) and fails in the fixture with the reason.
+    """
+    if "episode" in metafunc.fixturenames:
+        try:
+            ids = [episode_id(e) for e in load_reference()]
+        except (AssertionError, OSError, ValueError):
+            ids = ["reference-unreadable"]
+        metafunc.parametrize("episode", range(len(ids)), ids=ids, indirect=True)
+
+
+@pytest.fixture
 def episode(request) -> dict[str, Any]:
     """Each reference episode in turn."""
-    return request.param
+    return load_reference()[request.param]
 
 
 def rollout(env, actions_fn, n_steps: int, seed: int | None = None, options=None) -> list[Any]:

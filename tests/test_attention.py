@@ -9,8 +9,6 @@ from sb3_cacc.common.torch_layers import AttentionExtractor
 from sb3_cacc.envs import make_vec_env
 from sb3_cacc.matd3.policies import AttentionPolicy
 
-th.set_num_threads(1)  # a 2-core machine: intra-op threads only contend
-
 
 @pytest.fixture(scope="module")
 def env():

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -16,6 +15,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from conftest import script_env
 
 from sb3_cacc.cli import build_parser, main
 from sb3_cacc.loading import read_metadata
@@ -29,15 +29,8 @@ EVAL_TINY = ["--episodes", "3"]
 JSON_KEYS = {"episodes", "collisions", "avg_headway", "avg_velocity", "mean_reward"}
 
 
-pytestmark = pytest.mark.usefixtures("one_torch_thread")  # conftest.py
-
-
 def run_cli(*argv: str) -> int:
     return main([str(a) for a in argv])
-
-
-def script_env() -> dict[str, str]:
-    return dict(os.environ, OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
 
 
 def assert_png(path: Path) -> None:

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch as th
+from conftest import TINY_ATTENTION, TINY_ENV, TINY_MLP
 from gymnasium import spaces
 from stable_baselines3 import TD3
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
@@ -13,17 +14,10 @@ from sb3_cacc import MADDPG, MATD3
 from sb3_cacc.envs import make_vec_env
 from sb3_cacc.matd3 import PlatoonReplayBuffer, make_supersuit_vec_env, safe_load
 
-th.set_num_threads(1)  # a 2-core machine: intra-op threads only contend
-
-TINY = dict(net_arch=[16])
-TINY_ATTENTION = dict(net_arch=dict(pi=[], qf=[16]),
-                      features_extractor_kwargs=dict(encoder_arch=[8], attention_dim=8, n_heads=2, decoder_arch=[8]))
-ENV = dict(n_platoons=2, n_vehicles=3, horizon=30, ovm_filter=True)
-
 
 def tiny_model(cls=MATD3, policy="MlpPolicy", env=None, **kwargs):
-    env = env if env is not None else make_vec_env(seed=0, **ENV)
-    kwargs.setdefault("policy_kwargs", TINY_ATTENTION if policy == "AttentionPolicy" else TINY)
+    env = env if env is not None else make_vec_env(seed=0, **TINY_ENV)
+    kwargs.setdefault("policy_kwargs", TINY_ATTENTION if policy == "AttentionPolicy" else TINY_MLP)
     return cls(policy, env, learning_starts=40, batch_size=16, seed=0, device="cpu", **kwargs)
 
 
@@ -121,7 +115,7 @@ class Recorder(BaseCallback):
 def test_seeded_training_is_deterministic(make_env):
     runs = []
     for _ in range(2):
-        model = tiny_model(policy="AttentionPolicy", env=make_env(seed=3, **ENV))
+        model = tiny_model(policy="AttentionPolicy", env=make_env(seed=3, **TINY_ENV))
         rec = Recorder()
         model.learn(120, callback=rec)
         obs = model.env.reset()
@@ -133,7 +127,7 @@ def test_seeded_training_is_deterministic(make_env):
 def test_native_and_supersuit_give_the_same_episodes():
     rewards = []
     for make_env in (make_vec_env, make_supersuit_vec_env):
-        model = tiny_model(env=make_env(seed=5, **ENV))
+        model = tiny_model(env=make_env(seed=5, **TINY_ENV))
         rec = Recorder()
         model.learn(100, callback=rec)
         rewards.append(np.array(rec.rewards))
@@ -149,7 +143,7 @@ def test_counters_count_platoon_steps():
 
 
 def test_supersuit_adapter_marks_truncation():
-    env = make_supersuit_vec_env(seed=0, **ENV)
+    env = make_supersuit_vec_env(seed=0, **TINY_ENV)
     env.reset()
     for t in range(30):
         _, _, dones, infos = env.step(np.stack([env.action_space.sample() * 0 for _ in range(env.num_envs)]))
@@ -161,7 +155,7 @@ def test_supersuit_adapter_marks_truncation():
 def test_logging_callbacks_eval_progress_bar(tmp_path):
     model = tiny_model(policy="AttentionPolicy")
     model.set_logger(configure(str(tmp_path), ["csv"]))
-    eval_cb = EvalCallback(make_vec_env(seed=100, **ENV), n_eval_episodes=2, eval_freq=20, verbose=0)
+    eval_cb = EvalCallback(make_vec_env(seed=100, **TINY_ENV), n_eval_episodes=2, eval_freq=20, verbose=0)
     model.learn(130, callback=[eval_cb, CheckpointCallback(25, str(tmp_path / "ckpt"))], log_interval=1,
                 progress_bar=True)
     header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
@@ -174,8 +168,8 @@ def test_logging_callbacks_eval_progress_bar(tmp_path):
 
 
 def test_independent_td3_works_out_of_the_box():
-    env = make_vec_env(seed=0, **ENV)
-    model = TD3("MlpPolicy", env, learning_starts=20, batch_size=16, policy_kwargs=TINY, seed=0, device="cpu")
+    env = make_vec_env(seed=0, **TINY_ENV)
+    model = TD3("MlpPolicy", env, learning_starts=20, batch_size=16, policy_kwargs=TINY_MLP, seed=0, device="cpu")
     model.learn(60)  # SB3 counts slot steps here
     assert model.predict(env.reset(), deterministic=True)[0].shape == (6, 3)
 
@@ -209,14 +203,14 @@ class NaNAfter(VecEnvWrapper):
 
 
 def test_nan_observation_stops_training_checkpoint_intact(tmp_path):
-    model = tiny_model(env=NaNAfter(make_vec_env(seed=0, **ENV), steps=45))
+    model = tiny_model(env=NaNAfter(make_vec_env(seed=0, **TINY_ENV), steps=45))
     ckpt = CheckpointCallback(10, str(tmp_path))
     with pytest.raises(FloatingPointError, match="NaN or inf in observations"):
         model.learn(200, callback=ckpt)
     last = max(tmp_path.glob("*.zip"), key=lambda p: int(p.stem.split("_")[-2]))
     loaded = safe_load(last)
     assert all(th.isfinite(p).all() for p in loaded.policy.parameters())
-    assert np.isfinite(loaded.predict(make_vec_env(seed=0, **ENV).reset())[0]).all()
+    assert np.isfinite(loaded.predict(make_vec_env(seed=0, **TINY_ENV).reset())[0]).all()
 
 
 def test_nan_loss_stops_training_parameters_untouched():

@@ -22,14 +22,6 @@ TINY_NET = dict(n_fc=8, n_lstm=8, n_steps=10)
 EASY = dict(n_vehicles=2, gain_action=True, delay_aware=False, delay=0.0, horizon=100)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    old = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(old)
-
-
 # -- the maths against hand-computed cases --------------------------------------------------
 
 def test_spatial_discount_hand_computed() -> None:

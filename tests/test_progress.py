@@ -17,9 +17,6 @@ from sb3_cacc.run_config import load_train_config
 from sb3_cacc.training import build_model, make_train_env, train
 
 
-pytestmark = pytest.mark.usefixtures("one_torch_thread")  # conftest.py
-
-
 def tiny(algo: str, timesteps: int = 120):
     return load_train_config(algo, overrides={
         "env.n_vehicles": 3, "env.horizon": 50, "n_platoons": 2, "timesteps": timesteps, "learner.net_arch": [16],

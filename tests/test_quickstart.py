@@ -15,8 +15,8 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import REPO as ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "cli.md"
 README = ROOT / "README.md"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

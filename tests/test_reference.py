@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import REFERENCE, episode_id, reset_options
+from conftest import reset_options
 
 from sb3_cacc.envs import CACCParallelEnv, make_vec_env, parallel_env, resolve_config
 from sb3_cacc.wrappers import ActionDelay
@@ -156,22 +156,21 @@ def vec_replay(episodes: list[dict], shaping: bool, n_copies: int = 1) -> None:
 
 
 @pytest.mark.parametrize("shaping", [True, False], ids=["train", "eval"])
-@pytest.mark.parametrize("ep", REFERENCE, ids=[episode_id(e) for e in REFERENCE])
-def test_vec_env_one_platoon_replays_reference(ep, shaping):
-    vec_replay([ep], shaping)
+def test_vec_env_one_platoon_replays_reference(episode, shaping):
+    vec_replay([episode], shaping)
 
 
 @pytest.mark.parametrize("shaping", [True, False], ids=["train", "eval"])
-def test_vec_env_several_platoons_replay_reference(shaping):
+def test_vec_env_several_platoons_replay_reference(reference, shaping):
     """The three 8-vehicle episodes side by side (twice each): per-platoon options, independent ends."""
-    eight = [e for e in REFERENCE if e["n_vehicles"] == 8]
+    eight = [e for e in reference if e["n_vehicles"] == 8]
     assert len(eight) == 3
     vec_replay(eight, shaping, n_copies=2)
 
 
-@pytest.mark.parametrize("ep", REFERENCE, ids=[episode_id(e) for e in REFERENCE])
-def test_vec_env_same_options_for_every_platoon(ep):
+def test_vec_env_same_options_for_every_platoon(episode):
     """``set_options(dict)`` (one dict for every slot) replays the episode in every platoon."""
+    ep = episode
     n = ep["n_vehicles"]
     env = make_vec_env(n_platoons=3, seed=1, preset="chu2020", scenario=ep["scenario"], n_vehicles=n,
                        reward_shaping=False)

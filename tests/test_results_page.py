@@ -1,10 +1,8 @@
 """The README quotes the tables scripts/reproduce_paper.py wrote, not hand-typed numbers."""
 
-from pathlib import Path
-
 import pytest
+from conftest import REPO as ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results"
 
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
 import signal
 import subprocess
@@ -17,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import script_env
 
 from sb3_cacc.cli import main
 from sb3_cacc.run_config import load_train_config
@@ -24,9 +24,6 @@ from sb3_cacc.training import train
 
 TINY = ["--n-vehicles", "2", "--n-platoons", "2", "--set", "learner.net_arch=[16]", "learner.learning_starts=100",
         "learner.batch_size=32", "env.horizon=50", "eval_freq=0", "checkpoint_freq=100", "final_eval_episodes=0"]
-
-
-pytestmark = pytest.mark.usefixtures("one_torch_thread")  # conftest.py
 
 
 def snapshot(folder: Path) -> dict[str, tuple[int, str]]:
@@ -48,7 +45,7 @@ def test_sigterm_saves_and_marks_the_run_interrupted(tmp_path: Path) -> None:
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "sb3_cacc.cli", "train", "--algo", "td3", "--timesteps", "1000000", *TINY,
            "--out", str(out)]
-    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+    env = script_env()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True)
     started = out / "train_log.csv"  # opened when learn() starts
     deadline = time.monotonic() + 90

@@ -9,17 +9,12 @@ import zipfile
 import numpy as np
 import pytest
 import torch as th
+from conftest import TINY_ATTENTION, TINY_ENV, TINY_MLP
 
 from sb3_cacc import MADDPG, MATD3
 from sb3_cacc.envs import make_vec_env
 from sb3_cacc.matd3 import read_metadata, safe_load
 
-th.set_num_threads(1)  # a 2-core machine: intra-op threads only contend
-
-TINY = dict(net_arch=[16])
-TINY_ATTENTION = dict(net_arch=dict(pi=[], qf=[16]),
-                      features_extractor_kwargs=dict(encoder_arch=[8], attention_dim=8, n_heads=2, decoder_arch=[8]))
-ENV = dict(n_platoons=2, n_vehicles=3, horizon=30, ovm_filter=True)
 CASES = [
     (MATD3, "AttentionPolicy", True),
     (MATD3, "AttentionPolicy", False),
@@ -30,8 +25,8 @@ CASES = [
 
 
 def trained(cls, policy, share, env=None, steps=80):
-    env = env if env is not None else make_vec_env(seed=0, **ENV)
-    kwargs = TINY_ATTENTION if policy == "AttentionPolicy" else TINY
+    env = env if env is not None else make_vec_env(seed=0, **TINY_ENV)
+    kwargs = TINY_ATTENTION if policy == "AttentionPolicy" else TINY_MLP
     model = cls(policy, env, learning_starts=40, batch_size=16, share_parameters=share, policy_kwargs=kwargs,
                 seed=0, device="cpu")
     return model.learn(steps)
@@ -78,7 +73,7 @@ def test_round_trip(tmp_path, cls, policy, share):
 def test_shared_policy_acts_on_another_platoon_size(tmp_path):
     model = trained(MATD3, "AttentionPolicy", True)
     model.save(tmp_path / "m.zip")
-    big = make_vec_env(seed=1, **{**ENV, "n_vehicles": 5})
+    big = make_vec_env(seed=1, **{**TINY_ENV, "n_vehicles": 5})
     obs = big.reset()
     loaded = MATD3.load(tmp_path / "m.zip", env=big, device="cpu")
     safe = safe_load(tmp_path / "m.zip", env=big)
@@ -92,7 +87,7 @@ def test_shared_policy_acts_on_another_platoon_size(tmp_path):
 
 def test_per_agent_model_refuses_another_platoon_size(tmp_path):
     trained(MATD3, "MlpPolicy", False).save(tmp_path / "m.zip")
-    big = make_vec_env(seed=1, **{**ENV, "n_vehicles": 5})
+    big = make_vec_env(seed=1, **{**TINY_ENV, "n_vehicles": 5})
     with pytest.raises(ValueError, match="per-agent parameters for 3 agents"):
         safe_load(tmp_path / "m.zip", env=big)
     with pytest.raises(ValueError, match="per-agent parameters for 3 agents"):
@@ -103,7 +98,7 @@ def test_replay_buffer_round_trip_and_resume(tmp_path):
     model = trained(MATD3, "MlpPolicy", True)
     model.save(tmp_path / "m.zip")
     model.save_replay_buffer(tmp_path / "buffer.pkl")
-    loaded = MATD3.load(tmp_path / "m.zip", env=make_vec_env(seed=0, **ENV), device="cpu")
+    loaded = MATD3.load(tmp_path / "m.zip", env=make_vec_env(seed=0, **TINY_ENV), device="cpu")
     loaded.load_replay_buffer(tmp_path / "buffer.pkl")
     buf, old = loaded.replay_buffer, model.replay_buffer
     assert buf.pos == old.pos and buf.n_agents == 3 and np.array_equal(buf.observations, old.observations)
@@ -118,7 +113,7 @@ def test_replay_buffer_round_trip_and_resume(tmp_path):
 
 def test_mismatched_spaces_name_both(tmp_path):
     trained(MATD3, "MlpPolicy", True).save(tmp_path / "m.zip")
-    other = make_vec_env(seed=0, **{**ENV, "delay": 0.0})  # no pending commands: narrower tokens
+    other = make_vec_env(seed=0, **{**TINY_ENV, "delay": 0.0})  # no pending commands: narrower tokens
     with pytest.raises(ValueError, match=r"token_dim=11.*token_dim=6"):
         safe_load(tmp_path / "m.zip", env=other)
     with pytest.raises(ValueError, match=r"TokenBox\(n_tokens=3, token_dim=11\) != TokenBox\(n_tokens=3, token_dim=6\)"):

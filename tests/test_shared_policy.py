@@ -28,9 +28,6 @@ TINY_ATTENTION = ("{features_extractor_class: AttentionExtractor, features_extra
                   "{encoder_arch: [8], attention_dim: 8, n_heads: 2, decoder_arch: [8]}}")
 
 
-pytestmark = pytest.mark.usefixtures("one_torch_thread")  # conftest.py
-
-
 def tiny_overrides(algo: str) -> dict[str, str]:
     """80 platoon steps on 2 platoons: on-policy rollouts of 10 steps (20 platoon steps each)."""
     out = {"env.n_vehicles": "2", "n_platoons": "2", "env.horizon": "20", "eval_freq": "40", "eval_episodes": "2",

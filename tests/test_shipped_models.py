@@ -1,14 +1,13 @@
 """Every model shipped in models/ loads from a fresh checkout (safe loader) and acts."""
 
-from pathlib import Path
-
 import pytest
+from conftest import REPO
 
 from sb3_cacc.cli import main
 from sb3_cacc.loading import load_model
 from sb3_cacc.evaluation import evaluate
 
-MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
+MODELS_DIR = REPO / "models"
 MODELS = sorted(MODELS_DIR.glob("*.zip")) + sorted(MODELS_DIR.glob("warmstart/*.zip"))
 
 

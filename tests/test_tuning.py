@@ -17,6 +17,7 @@ import numpy as np
 import optuna
 import pytest
 import yaml
+from conftest import REPO, TUNE_TINY_SET
 from optuna.trial import TrialState
 
 from sb3_cacc.controllers import LinearController
@@ -28,13 +29,10 @@ from sb3_cacc.tuning.command import main as tune_main
 from sb3_cacc.tuning.runner import DEFAULT_SEARCH_SPACE, base_config, tunable_keys
 from sb3_cacc.tuning.storage import WORKER_ATTR
 
-REPO = Path(__file__).resolve().parents[1]
-TINY_SET = {"env.horizon": "50", "learner.learning_starts": "100", "learner.net_arch": "[16]", "n_platoons": "4",
-            "learner.batch_size": "32", "learner.buffer_size": "2000"}
 TINY = dict(algo="maddpg", n_vehicles=2, timesteps=200, eval_episodes=2, n_evaluations=1, intermediate_episodes=2,
-            n_startup_trials=2, overrides=TINY_SET)
+            n_startup_trials=2, overrides=TUNE_TINY_SET)
 TINY_FLAGS = ["--algo", "maddpg", "--n-vehicles", "2", "--timesteps", "200", "--eval-episodes", "2",
-              "--n-evaluations", "1"] + [a for k, v in TINY_SET.items() for a in ("--set", f"{k}={v}")]
+              "--n-evaluations", "1"] + [a for k, v in TUNE_TINY_SET.items() for a in ("--set", f"{k}={v}")]
 SMALL_SPACE = {"params": {"env.w3": {"type": "float", "low": -1.0, "high": -0.05},
                           "env.reward_scale": {"type": "float", "low": 5.0, "high": 30.0, "log": True},
                           "env.alpha_range": {"type": "range", "low": [0.0, 0.2], "high": [0.5, 1.5]}}}
@@ -116,13 +114,14 @@ def test_suggest_and_round_trip():
 
 # -- the objective --------------------------------------------------------------------------------
 def test_evaluation_ignores_the_tuned_reward():
-    settings = TuneSettings(**dict(TINY, overrides=dict(TINY_SET, **{"env.w1": "-3", "env.reward_scale": "2"})))
+    settings = TuneSettings(**dict(TINY, overrides=dict(TUNE_TINY_SET, **{"env.w1": "-3", "env.reward_scale": "2"})))
     cfg = base_config(settings)
     kwargs = eval_env_kwargs(cfg.env.env_kwargs())
     assert "w1" not in kwargs and "reward_scale" not in kwargs and kwargs["horizon"] == 50
     assert cfg.env.overrides["w1"] == -3.0  # ...while training uses it
     # the filter's gain ranges define the policy's actions: the evaluation keeps the trained ones
-    settings = TuneSettings(**dict(TINY, algo="damarl", overrides=dict(TINY_SET, **{"env.alpha_range": "[0.2,1.5]"})))
+    settings = TuneSettings(**dict(TINY, algo="damarl",
+                                   overrides=dict(TUNE_TINY_SET, **{"env.alpha_range": "[0.2,1.5]"})))
     kwargs = eval_env_kwargs(base_config(settings).env.env_kwargs())
     assert kwargs["ovm_filter"] is True and kwargs["alpha_range"] == (0.2, 1.5)
 

@@ -19,6 +19,7 @@ from pathlib import Path
 import optuna
 import pytest
 import yaml
+from conftest import TUNE_TINY_SET
 from optuna.trial import TrialState
 
 from pg_server import PostgresUnavailable, start_server
@@ -27,12 +28,9 @@ from sb3_cacc.tuning.storage import WORKER_ATTR
 
 pytestmark = pytest.mark.postgres
 
-REPO = Path(__file__).resolve().parents[1]
 SPACE = {"study": {"poll_interval": 0.5, "heartbeat_interval": 1, "grace_period": 3},
          "params": {"env.w3": {"type": "float", "low": -1.0, "high": -0.05},
                     "env.reward_scale": {"type": "float", "low": 5.0, "high": 30.0, "log": True}}}
-TINY_SET = {"env.horizon": "50", "learner.learning_starts": "100", "learner.net_arch": "[16]", "n_platoons": "4",
-            "learner.batch_size": "32", "learner.buffer_size": "2000"}
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +51,7 @@ def worker_cmd(url: str, study: str, out: Path, space: Path, n_trials: int, time
     flags = ["--algo", "maddpg", "--n-vehicles", "2", "--timesteps", str(timesteps), "--eval-episodes", "2",
              "--n-evaluations", "1", "--n-trials", str(n_trials), "--study-name", study, "--storage", url,
              "--search-space", str(space), "--out", str(out)]
-    flags += [a for k, v in TINY_SET.items() for a in ("--set", f"{k}={v}")]
+    flags += [a for k, v in TUNE_TINY_SET.items() for a in ("--set", f"{k}={v}")]
     return [sys.executable, "-m", "sb3_cacc.tuning", *flags]
 
 

@@ -14,8 +14,6 @@ from sb3_cacc.run_config import load_train_config
 from sb3_cacc.training import train
 from sb3_cacc.warm_start import warm_start
 
-th.set_num_threads(1)
-
 TINY_ATTENTION = dict(net_arch=dict(pi=[], qf=[16]),
                       features_extractor_kwargs=dict(encoder_arch=[16], attention_dim=16, n_heads=2, decoder_arch=[16]))
 
