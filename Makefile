@@ -1,13 +1,17 @@
 # One front door for checks; CI (.ci/run) runs the same test command.
 PY ?= .venv/bin/python
 
-.PHONY: install test bench lint
+.PHONY: install test test-all bench lint
 install:
 	python3 -m venv .venv
 	$(PY) -m pip install torch==2.13.0
 	$(PY) -m pip install -e ".[test]"
 
+# The fast subset (under a minute on 2 cores); test-all is everything, what CI runs.
 test:
+	$(PY) -m pytest -m "not slow"
+
+test-all:
 	$(PY) -m pytest
 
 bench:

@@ -192,6 +192,7 @@ def test_plot_episode_and_curves(run_dir: Path, tmp_path: Path) -> None:
 
 # -- interruption and resume ------------------------------------------------------------------
 
+@pytest.mark.slow  # a training subprocess, interrupted and resumed
 def test_ctrl_c_saves_and_resume_continues_to_the_total(tmp_path: Path) -> None:
     """The user's path: Ctrl-C (SIGINT) on the running script, then ``--resume``."""
     out = tmp_path / "run"
@@ -325,6 +326,7 @@ def test_bad_input_is_one_line_error(argv, bad_files, capsys) -> None:
     assert len(lines) == 1 and "error" in lines[0] and "Traceback" not in err, err
 
 
+@pytest.mark.slow  # one subprocess per bad input
 def test_bad_input_from_the_script_has_no_traceback(bad_files) -> None:
     proc = subprocess.run([sys.executable, "-m", "sb3_cacc.cli", "evaluate", str(bad_files["corrupt"])],
                           capture_output=True, text=True, env=script_env(), timeout=120)

@@ -40,6 +40,7 @@ def finished_run(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow  # a training subprocess
 def test_sigterm_saves_and_marks_the_run_interrupted(tmp_path: Path) -> None:
     """What a scheduler or `timeout` sends: saved like Ctrl-C, exit 143, a resume hint, no traceback."""
     out = tmp_path / "run"

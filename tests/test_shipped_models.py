@@ -11,7 +11,14 @@ MODELS_DIR = REPO / "models"
 MODELS = sorted(MODELS_DIR.glob("*.zip")) + sorted(MODELS_DIR.glob("warmstart/*.zip"))
 
 
-@pytest.mark.parametrize("path", MODELS, ids=[str(p.relative_to(MODELS_DIR).with_suffix("")) for p in MODELS])
+# The attention (DAMARL) models take seconds each: one of them runs in the fast subset, the rest are slow.
+FAST_MODEL = MODELS_DIR / "damarl-catchup-n5.zip"
+MODEL_PARAMS = [pytest.param(p, id=str(p.relative_to(MODELS_DIR).with_suffix("")),
+                             marks=pytest.mark.slow if p.stem.startswith("damarl-") and p != FAST_MODEL else ())
+                for p in MODELS]
+
+
+@pytest.mark.parametrize("path", MODEL_PARAMS)
 def test_shipped_model_loads_and_evaluates(path, capsys):
     loaded = load_model(path)
     assert loaded.metadata["env_config"]["n_vehicles"] == int(path.stem.rsplit("-n", 1)[1])
@@ -28,6 +35,7 @@ PAPER_DAMARL = {("catchup", 5): -16.0, ("catchup", 8): -36.6, ("catchup", 10): -
 DAMARL_MODELS = [p for p in MODELS if p.stem.startswith("damarl-") and p.parent == MODELS_DIR]
 
 
+@pytest.mark.slow  # 50 episodes per model
 @pytest.mark.parametrize("path", DAMARL_MODELS, ids=[p.stem for p in DAMARL_MODELS])
 def test_shipped_damarl_model_meets_the_paper(path):
     # The bar, on the results page's 50 held-out episodes (seeds 100000+, never trained on),

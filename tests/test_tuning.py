@@ -247,6 +247,7 @@ def test_tiny_study_completes_writes_best_config_and_continues(tmp_path, capsys)
         study.trials[0].user_attrs)
 
 
+@pytest.mark.slow  # two studies
 def test_seeded_study_is_reproducible(tmp_path):
     space = parse_search_space(SMALL_SPACE)
     params = []
@@ -266,6 +267,7 @@ def test_joining_with_another_definition_is_refused(tmp_path, capsys):
     assert code == 2 and "defined with other settings (timesteps" in error_line(err)
 
 
+@pytest.mark.slow  # a study and its plots
 def test_multi_objective_pareto_front_and_report(tmp_path, capsys):
     space = write_space(tmp_path / "space.yaml", SMALL_SPACE)
     out = tmp_path / "mo"
@@ -327,6 +329,7 @@ def test_dead_local_worker_trial_is_failed_and_retried_once(tmp_path):
     assert [t.state for t in study.trials] == [TrialState.FAIL, TrialState.RUNNING, TrialState.FAIL]
 
 
+@pytest.mark.slow  # worker subprocesses
 def test_local_workers_share_the_budget(tmp_path):
     """The launcher's N local workers on one journal file finish exactly --n-trials trials."""
     space = write_space(tmp_path / "space.yaml", dict(SMALL_SPACE, study={"poll_interval": 0.5}))

@@ -26,7 +26,7 @@ from pg_server import PostgresUnavailable, start_server
 from sb3_cacc.tuning import open_storage
 from sb3_cacc.tuning.storage import WORKER_ATTR
 
-pytestmark = pytest.mark.postgres
+pytestmark = [pytest.mark.postgres, pytest.mark.slow]  # three worker subprocesses per test
 
 SPACE = {"study": {"poll_interval": 0.5, "heartbeat_interval": 1, "grace_period": 3},
          "params": {"env.w3": {"type": "float", "low": -1.0, "high": -0.05},

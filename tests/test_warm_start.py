@@ -62,6 +62,7 @@ def _damarl(env, **kwargs):
                  policy_kwargs=TINY_ATTENTION, **kwargs)
 
 
+@pytest.mark.slow  # a full warm start
 def test_warm_start_clones_the_teacher():
     env = make_vec_env(n_platoons=4, n_vehicles=3, scenario="catchup", delay_aware=True, ovm_filter=True, seed=0)
     model = _damarl(env)

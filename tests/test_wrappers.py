@@ -42,6 +42,7 @@ def infos_array(infos, agents, key):
 
 # -- delay 0 -----------------------------------------------------------------------------
 
+@pytest.mark.slow  # 650 steps through six delay-0 views
 @pytest.mark.parametrize("scenario", ["catchup", "slowdown"])
 def test_delay_zero_is_bit_for_bit_undelayed(scenario):
     ref_env = base_env(scenario=scenario)
