@@ -18,5 +18,6 @@ bench:
 	$(PY) scripts/bench_env.py
 	$(PY) scripts/bench_train.py
 
+# ruff's configuration is in pyproject.toml (line length 120; .ci/run runs the same check).
 lint:
-	$(PY) -m pyflakes sb3_cacc tests scripts tuning
+	$(PY) -m ruff check .

@@ -273,7 +273,8 @@ class TrainConfig:
     log_freq: int = 1_000
     """Write the learner's scalars (TensorBoard, ``diagnostics.csv``) every this many platoon steps (0 = never)."""
     checkpoint_keep: int = 3
-    """Model checkpoints kept in ``checkpoints/`` (the newest; 0 = keep all). The replay buffer is kept for the latest only."""
+    """Model checkpoints kept in ``checkpoints/`` (the newest; 0 = keep all). The replay buffer is kept for the
+    latest only."""
     final_eval_episodes: int = 50
     """Episodes of the final evaluation written to ``final_eval.json`` (0 = skip)."""
 
@@ -352,7 +353,8 @@ class TrainConfig:
             raise ValueError(f"{algo} (SB3's) has no critic_action, reward_scale or actor_reg: set "
                              "learner.critic_action=proposal, reward_scale=1, actor_reg=0")
         if lr.critic_learning_rate not in (None, lr.learning_rate):
-            raise ValueError(f"{algo} has one learning rate for actor and critic: set learner.critic_learning_rate=null")
+            raise ValueError(f"{algo} has one learning rate for actor and critic: "
+                             "set learner.critic_learning_rate=null")
         if not lr.share_parameters:
             raise ValueError(f"{algo} always shares one policy across agents: learner.share_parameters must be true")
         if algo in ON_POLICY and lr.n_steps != 1:
@@ -364,7 +366,8 @@ class TrainConfig:
 
 def check_warm_start_budget(steps: int, actor_steps: int, critic_steps: int, noise_std: float,
                             learning_rate: float, q_weight: float | None) -> None:
-    """ValueError unless the warm start's budget is usable (the config's and :func:`sb3_cacc.warm_start.warm_start`'s check)."""
+    """ValueError unless the warm start's budget is usable (the config's and
+    :func:`sb3_cacc.warm_start.warm_start`'s check)."""
     if steps < 1 or actor_steps < 0 or critic_steps < 0 or noise_std < 0 or learning_rate <= 0 \
             or (q_weight is not None and q_weight < 0):
         raise ValueError("warm_start needs steps >= 1, actor_steps, critic_steps, noise_std >= 0, "
@@ -526,8 +529,8 @@ def _check_keys(data: dict[str, Any], prefix: str) -> None:
 def _merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
     out = dict(base)
     for key, value in update.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict) and key not in ("policy_kwargs",
-                                                                                     "algo_kwargs", "controller_kwargs"):
+        if isinstance(value, dict) and isinstance(out.get(key), dict) \
+                and key not in ("policy_kwargs", "algo_kwargs", "controller_kwargs"):
             out[key] = _merge(out[key], value)
         else:
             out[key] = value
@@ -647,6 +650,7 @@ def config_to_yaml(cfg: TrainConfig) -> str:
 
 
 __all__ = [
-    "ALGOS", "EnvSettings", "LearnerConfig", "WarmStartConfig", "TrainConfig", "load_train_config", "default_config_path",
-    "parse_assignments", "parse_value", "apply_env_overrides", "valid_keys", "config_to_yaml", "read_yaml", "SCENARIOS", "PRESETS",
+    "ALGOS", "EnvSettings", "LearnerConfig", "WarmStartConfig", "TrainConfig", "load_train_config",
+    "default_config_path", "parse_assignments", "parse_value", "apply_env_overrides", "valid_keys", "config_to_yaml",
+    "read_yaml", "SCENARIOS", "PRESETS",
 ]

@@ -2,9 +2,10 @@
 
 Prints a markdown table of platoon-steps per second (one platoon-step = every vehicle of one
 platoon advancing by ``dt``) for the PettingZoo env and the batched VecEnv, each next to
-``loop_env.platoon_steps_per_second()`` of ``scripts/loop_env.py`` (a copy of the workplace yardstick ``shared/bench/loop_env.py``) measured in the same
-run, as a ratio. Required (issue 12): PettingZoo env >= 1x, VecEnv at 256 platoons >= 150x;
-(issue 2) VecEnv at 256 platoons with delay 0.5 s and the OVM filter >= 30x. The PettingZoo env
+``loop_env.platoon_steps_per_second()`` of ``scripts/loop_env.py`` (a copy of the workplace yardstick
+``shared/bench/loop_env.py``) measured in the same run, as a ratio. Required (issue 12): PettingZoo
+env >= 1x, VecEnv at 256 platoons >= 150x; (issue 2) VecEnv at 256 platoons with delay 0.5 s and
+the OVM filter >= 30x. The PettingZoo env
 in the DAMARL setting (liu2024, delay 0.5 s, OVM filter) is printed for information.
 
     python scripts/bench_env.py [--steps 2000] [--repeats 3]

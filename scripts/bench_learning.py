@@ -38,7 +38,8 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--eval-seed", type=int, default=100_000, help="seed of held-out episode 0 (default 100000)")
     p.add_argument("--target", type=float, default=-16.0, help="R̄ bar (default -16.0, the paper's DAMARL)")
     p.add_argument("--need", type=int, default=2, help="seeds that must pass (default 2)")
-    p.add_argument("--runs", type=Path, default=Path("runs/bench_learning"), help="run folders (default runs/bench_learning)")
+    p.add_argument("--runs", type=Path, default=Path("runs/bench_learning"),
+                   help="run folders (default runs/bench_learning)")
     p.add_argument("--threads", type=int, default=1, help="torch threads per run (default 1)")
     return p.parse_args()
 
@@ -66,7 +67,8 @@ def main() -> None:
         run = run_seed(args, seed)
         with open(run / "eval_log.csv", newline="") as f:
             rows = list(csv.DictReader(f))
-        print(f"\n## seed {seed} ({run})\n\n| platoon steps | R̄ (10 episodes) | collisions | wall clock (min) |\n|---|---|---|---|")
+        print(f"\n## seed {seed} ({run})\n\n"
+              "| platoon steps | R̄ (10 episodes) | collisions | wall clock (min) |\n|---|---|---|---|")
         for r in rows:
             print(f"| {int(r['timesteps']):,} | {float(r['mean_reward']):.1f} | {r['collisions']}/{r['episodes']} | "
                   f"{float(r['wall_time']) / 60:.1f} |")

@@ -94,7 +94,8 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--select", choices=["validation", "best"], default="validation",
                    help="which saved model of a run is tested: the best on validation episodes among best_model.zip, "
                         "the kept checkpoints and model.zip (default), or best_model.zip alone")
-    p.add_argument("--val-episodes", type=int, default=50, help="validation episodes for --select validation (default 50)")
+    p.add_argument("--val-episodes", type=int, default=50,
+                   help="validation episodes for --select validation (default 50)")
     p.add_argument("--val-seed", type=int, default=1_000_000,
                    help="seed of validation episode 0 (default 1000000, disjoint from --eval-seed's)")
     p.add_argument("--episodes", type=int, default=50, help="evaluation episodes per model (default 50)")
@@ -140,8 +141,9 @@ def run_one(algo: str, scenario: str, n: int, seed: int, args: argparse.Namespac
         else None
     if status == "finished" and not record.exists():  # trained by `sb3_cacc train` itself: its own clock
         log = list(csv.DictReader((run_dir / "eval_log.csv").open())) if (run_dir / "eval_log.csv").exists() else []
+        timesteps = json.loads((run_dir / "metadata.json").read_text())["num_timesteps"]
         record.write_text(json.dumps({"train_seconds": float(log[-1]["wall_time"]) if log else 0.0,
-                                      "timesteps": json.loads((run_dir / "metadata.json").read_text())["num_timesteps"]}))
+                                      "timesteps": timesteps}))
     if status != "finished" and args.no_train:
         return None
     if status != "finished" or not record.exists():
@@ -317,7 +319,8 @@ def best_runs(rows: list[dict[str, Any]]) -> dict[tuple[str, str, int], dict[str
         if not r.get("run") or r.get("previous"):  # rows of --previous have no model here
             continue
         key = (r["algo"], r["scenario"], r["n"])
-        if key not in best or (r["collisions"], -r["mean_reward"]) < (best[key]["collisions"], -best[key]["mean_reward"]):
+        if key not in best \
+                or (r["collisions"], -r["mean_reward"]) < (best[key]["collisions"], -best[key]["mean_reward"]):
             best[key] = r
     return best
 
@@ -336,7 +339,8 @@ def main() -> None:
                         continue
                     rows.append(r)
                     print(f"{r['method']} {scenario} N={n} seed {seed}: R̄ {r['mean_reward']:.1f}, "
-                          f"collisions {r['collisions']}/{r['episodes']} ({r['train_seconds'] / 60:.1f} min)", flush=True)
+                          f"collisions {r['collisions']}/{r['episodes']} ({r['train_seconds'] / 60:.1f} min)",
+                          flush=True)
             rows += previous_rows(args, scenario, n)
             rows += controllers(scenario, n, args)
     table1, table2 = tables(rows, args)

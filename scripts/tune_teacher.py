@@ -33,7 +33,8 @@ ENVS = {"aware": dict(delay_aware=True, ovm_filter=True), "unaware": dict(delay_
 """DAMARL's env (the queued commands observed, the OVM filter on) and MADDPG's."""
 
 
-def tune(scenario: str, n: int, trials: int, episodes: int, seed: int, env: str = "aware") -> tuple[dict[str, float], float]:
+def tune(scenario: str, n: int, trials: int, episodes: int, seed: int,
+         env: str = "aware") -> tuple[dict[str, float], float]:
     filtered = ENVS[env]["ovm_filter"]
 
     def objective(trial: optuna.Trial) -> float:

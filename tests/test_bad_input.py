@@ -188,11 +188,11 @@ class TrivialParallelEnv(ParallelEnv):
         self.possible_agents = ["a", "b"]
         self.agents = []
 
-    @functools.cache
+    @functools.cache  # noqa: B019 -- PettingZoo's idiom: the same space object on every call
     def observation_space(self, agent):
         return spaces.Box(-1, 1, (2,), np.float32)
 
-    @functools.cache
+    @functools.cache  # noqa: B019
     def action_space(self, agent):
         return spaces.Box(-1, 1, (1,), np.float32)
 

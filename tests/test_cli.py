@@ -158,7 +158,8 @@ def test_compare_table_csv_markdown_and_bars(run_dir: Path, tmp_path: Path, caps
                    "--episodes", "2", "--csv", csv_path, "--markdown", md, "--plot", png) == 0
     table = md.read_text()
     assert "| | TD3 | ovm | linear |" in table
-    assert "Catchup (N = 2) collisions (of 2)" in table and "Slowdown R̄ (mean episode reward, no unit), N = 2 / 3" in table
+    assert "Catchup (N = 2) collisions (of 2)" in table
+    assert "Slowdown R̄ (mean episode reward, no unit), N = 2 / 3" in table
     assert table.strip() in capsys.readouterr().out
     rows = list(csv.DictReader(open(csv_path)))
     assert len(rows) == 3 * 2 * 2  # methods x scenarios x sizes

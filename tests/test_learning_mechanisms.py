@@ -86,8 +86,8 @@ def test_n_step_returns_match_brute_force(size, steps, n_steps):
 def test_n_step_target_uses_the_window_discount():
     """MATD3's TD target is s·r + (1 - d) γ^L Q'(x', a') with the buffer's per-row γ^L, not γ."""
     env = make_vec_env(n_platoons=2, n_vehicles=2, delay=0.3, seed=0)
-    model = MATD3("MlpPolicy", env, n_steps=4, learning_starts=30, batch_size=8, buffer_size=1000, seed=0, reward_scale=0.5,
-                  target_policy_noise=0.0, policy_kwargs={"net_arch": [8]})
+    model = MATD3("MlpPolicy", env, n_steps=4, learning_starts=30, batch_size=8, buffer_size=1000, seed=0,
+                  reward_scale=0.5, target_policy_noise=0.0, policy_kwargs={"net_arch": [8]})
     model.learn(40)
     assert model.replay_buffer.n_steps == 4 and model.n_steps == 4
     data = model.replay_buffer.sample(64)

@@ -145,7 +145,7 @@ def test_counters_count_platoon_steps():
 def test_supersuit_adapter_marks_truncation():
     env = make_supersuit_vec_env(seed=0, **TINY_ENV)
     env.reset()
-    for t in range(30):
+    for _ in range(30):
         _, _, dones, infos = env.step(np.stack([env.action_space.sample() * 0 for _ in range(env.num_envs)]))
     assert dones.all()
     assert all(info["TimeLimit.truncated"] for info in infos)

@@ -74,7 +74,8 @@ def make_env(ep, shaping: bool, how: str):
 
 @pytest.mark.parametrize("how, shaping", [("factory", True), ("factory", False), ("factory-delay0", True),
                                           ("base", False), ("ActionDelay0", True)],
-                         ids=["factory-train", "factory-eval", "factory-delay0-train", "base-eval", "ActionDelay0-train"])
+                         ids=["factory-train", "factory-eval", "factory-delay0-train", "base-eval",
+                              "ActionDelay0-train"])
 def test_parallel_env_replays_reference(episode, shaping, how):
     env = make_env(episode, shaping, how)
     replay(env, episode, "rewards_train" if shaping else "rewards_eval")

@@ -116,7 +116,8 @@ def test_mismatched_spaces_name_both(tmp_path):
     other = make_vec_env(seed=0, **{**TINY_ENV, "delay": 0.0})  # no pending commands: narrower tokens
     with pytest.raises(ValueError, match=r"token_dim=11.*token_dim=6"):
         safe_load(tmp_path / "m.zip", env=other)
-    with pytest.raises(ValueError, match=r"TokenBox\(n_tokens=3, token_dim=11\) != TokenBox\(n_tokens=3, token_dim=6\)"):
+    with pytest.raises(ValueError,
+                       match=r"TokenBox\(n_tokens=3, token_dim=11\) != TokenBox\(n_tokens=3, token_dim=6\)"):
         MATD3.load(tmp_path / "m.zip", env=other)
 
 
@@ -166,7 +167,7 @@ def test_crafted_zip_never_runs(tmp_path):
     safe = safe_load(tmp_path / "evil.zip")
     np.testing.assert_array_equal(safe.predict(obs)[0], model.predict(obs, deterministic=True)[0])
     assert not marker.exists()
-    with pytest.raises(Exception):  # the threat is real: SB3's full load runs the payload
+    with pytest.raises(Exception):  # noqa: B017 -- the threat is real: SB3's full load runs the payload
         MATD3.load(tmp_path / "evil.zip")
     assert marker.exists()
     marker.unlink()

@@ -291,7 +291,8 @@ def test_multi_objective_pareto_front_and_report(tmp_path, capsys):
 
 def test_report_single_objective(tmp_path):
     space = parse_search_space(SMALL_SPACE)
-    res = tune(TuneSettings(**dict(TINY, n_trials=3, out=str(tmp_path))), space, train_fn=fake_train(LinearController()))
+    res = tune(TuneSettings(**dict(TINY, n_trials=3, out=str(tmp_path))), space,
+               train_fn=fake_train(LinearController()))
     text = report(res.study, tmp_path)
     assert "best trial: #" in text and "COMPLETE" in text
     assert (tmp_path / "report" / "history.png").is_file()

@@ -83,7 +83,8 @@ def assert_no_password(server, tmp_path: Path, study: optuna.Study) -> None:
     for path in tmp_path.rglob("*"):
         if path.is_file():
             assert secret.encode() not in path.read_bytes(), f"password in {path}"
-    attrs = [study.user_attrs, study._storage.get_study_system_attrs(study._study_id)] + [a for t in study.trials for a in (t.user_attrs, t.system_attrs)]
+    attrs = [study.user_attrs, study._storage.get_study_system_attrs(study._study_id)]
+    attrs += [a for t in study.trials for a in (t.user_attrs, t.system_attrs)]
     assert secret not in json.dumps(attrs, default=str)
 
 

@@ -38,7 +38,7 @@ def test_vec_env_matches_parallel_env_across_episode_ends(name):
     rng = np.random.default_rng(0)
     low, high = vec.action_space.low, vec.action_space.high
     ends = 0
-    for t in range(55):  # episode ends at steps 20 and 40 (or earlier at a collision)
+    for _ in range(55):  # episode ends at steps 20 and 40 (or earlier at a collision)
         for p in range(n_platoons):
             np.testing.assert_array_equal(obs[p * n : (p + 1) * n], np.array([pz_obs[p][a] for a in envs[p].agents]))
         span = high - low
@@ -84,7 +84,7 @@ def test_episode_info_and_independent_resets():
         assert infos[s]["episode"]["l"] == 1
         assert infos[s]["episode"]["r"] == pytest.approx(-1000 / 15)
     returns = np.zeros(4)
-    for t in range(29):
+    for _ in range(29):
         obs, rewards, dones, infos = vec.step(np.zeros((4, 1)))
         returns += vec.last_info["reward"].reshape(-1)
         assert not dones[:2].any()  # platoon 0 restarted from its own scenario draw

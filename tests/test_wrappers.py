@@ -149,7 +149,7 @@ def test_sensor_and_comm_delay_against_undelayed_history():
     obs, _ = delayed.reset(seed=0, options=opts)
     rng = np.random.default_rng(0)
     agents = plain.possible_agents
-    for t in range(30):
+    for _ in range(30):
         own = {a: hist[-1][a].reshape(3, width)[0] for a in agents}  # true own token now
         for i, a in enumerate(agents):
             tokens = obs[a].reshape(3, width)
@@ -340,7 +340,7 @@ def test_explicit_wrappers_match_vec_env():
     obs = vec.reset()
     pz = [e.reset(seed=40 + p)[0] for p, e in enumerate(envs)]
     rng = np.random.default_rng(3)
-    for t in range(45):
+    for _ in range(45):
         for p in range(2):
             np.testing.assert_array_equal(obs[3 * p : 3 * p + 3], np.array([pz[p][a] for a in envs[p].agents]))
         actions = rng.uniform([-0.2, -0.2, -3], [1.2, 1.2, 3], (6, 3)).astype(np.float32)

@@ -100,7 +100,8 @@ class NetworkedA2C:
                  rms_alpha: float = 0.99, rms_eps: float = 1e-5, n_fc: int = 64, n_lstm: int = 64,
                  action_type: str = "discrete", gain_values: Any = (0.0, 0.5), share_parameters: bool | None = None,
                  fingerprints: bool = True, log_std_init: float = -0.5, log_interval: int = 10,
-                 normalize_advantage: bool = False, seed: int | None = None, device: str = "cpu", tensorboard_log: str | None = None, verbose: int = 0,
+                 normalize_advantage: bool = False, seed: int | None = None, device: str = "cpu",
+                 tensorboard_log: str | None = None, verbose: int = 0,
                  n_agents: int | None = None, comm_range: int | None = None,
                  observation_space: spaces.Box | None = None, action_space: spaces.Box | None = None,
                  env_config: dict[str, Any] | None = None) -> None:
@@ -456,7 +457,8 @@ class NetworkedA2C:
             path.parent.mkdir(parents=True, exist_ok=True)
         with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
             zf.writestr(METADATA_NAME, json.dumps(self.metadata(), indent=2, allow_nan=False))
-            for name, state in ((WEIGHTS_NAME, self.policy.state_dict()), (OPTIMIZER_NAME, self.optimizer.state_dict())):
+            for name, state in ((WEIGHTS_NAME, self.policy.state_dict()),
+                                (OPTIMIZER_NAME, self.optimizer.state_dict())):
                 buffer = io.BytesIO()
                 th.save(state, buffer)
                 zf.writestr(name, buffer.getvalue())

@@ -34,7 +34,8 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
     task.add_argument("--n-vehicles", type=int, help="vehicles per platoon (default 8)")
     task.add_argument("--delay", type=float, help="action delay τ in seconds (default: the preset's, 0.5)")
     task.add_argument("--timesteps", type=int, help="platoon steps of training per trial (default 100000)")
-    task.add_argument("--config", dest="config_file", metavar="FILE", help="base train config of every trial (default: the algo's shipped config)")
+    task.add_argument("--config", dest="config_file", metavar="FILE",
+                      help="base train config of every trial (default: the algo's shipped config)")
     task.add_argument("--set", dest="overrides", action="append", metavar="KEY=VALUE",
                       help="override a key of the base train config (repeatable), e.g. learner.net_arch=[16] "
                            "(default: none)")
@@ -53,7 +54,8 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
     study.add_argument("--multi-objective", action="store_true", default=None,
                        help="Pareto front of collisions, tracking reward and RMS acceleration (default: off, "
                             "single objective R̄ with collisions as a constraint)")
-    study.add_argument("--pruner", choices=("median", "none"), help="pruner of intermediate evaluations (default median)")
+    study.add_argument("--pruner", choices=("median", "none"),
+                       help="pruner of intermediate evaluations (default median)")
     score = p.add_argument_group("scoring")
     score.add_argument("--eval-episodes", type=int, help="episodes of each trial's final evaluation (default 20)")
     score.add_argument("--eval-seed", type=int, help="seed of the held-out evaluation episodes (default 10000)")
@@ -63,7 +65,8 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
     workers.add_argument("--heartbeat-interval", type=int, help="seconds between heartbeats (default 60)")
     workers.add_argument("--grace-period", type=int, help="seconds without heartbeat before a trial is failed "
                                                           "and retried (default 180)")
-    p.add_argument("--report", metavar="STUDY", help="print STUDY's trials, best trial and importances; save plots (default: run the study)")
+    p.add_argument("--report", metavar="STUDY",
+                   help="print STUDY's trials, best trial and importances; save plots (default: run the study)")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output, repeatable (default: quiet)")
     p.set_defaults(func=run_tune)
     return p
