@@ -22,7 +22,6 @@ from .envs.config import PRESETS, SCENARIOS
 from .run_config import ALGOS, EnvSettings, apply_env_overrides, parse_assignments, parse_value
 
 PROG = "sb3_cacc"
-TABLE_METRICS = ("collisions", "avg_headway", "avg_velocity", "mean_reward")
 
 
 class UserError(ValueError):

@@ -142,7 +142,7 @@ def assemble_tokens(own_rows: np.ndarray, published_rows: np.ndarray, comm_range
     are zero tokens with flag 0. ``dtype`` (default: that of the rows) is the output's.
     """
     n, width = own_rows.shape[-2], own_rows.shape[-1]
-    offsets = [0] + [-k for k in range(1, comm_range + 1)] + list(range(1, comm_range + 1))  # neighbour_offsets
+    offsets = neighbour_offsets(comm_range).tolist()
     out = np.zeros(own_rows.shape[:-1] + (len(offsets), width + 1), dtype=dtype or own_rows.dtype)
     # One slice copy per token position (not per vehicle): token j of vehicle i is vehicle i + offset_j.
     for j, k in enumerate(offsets):

@@ -68,7 +68,6 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--report", metavar="STUDY",
                    help="print STUDY's trials, best trial and importances; save plots (default: run the study)")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output, repeatable (default: quiet)")
-    p.set_defaults(func=run_tune)
     return p
 
 

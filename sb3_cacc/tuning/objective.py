@@ -120,7 +120,6 @@ class TrialEvalCallback(BaseCallback):
         self.eval_every = max(int(eval_every), 1)
         self.n_episodes, self.seed, self.report = n_episodes, seed, report
         self.next_eval = self.eval_every
-        self.eval_idx = 0
         self.is_pruned = False
         self.diverged: str | None = None
         self.last_mean_reward = -math.inf
@@ -135,7 +134,6 @@ class TrialEvalCallback(BaseCallback):
         if self.platoon_steps < self.next_eval:
             return True
         self.next_eval += self.eval_every
-        self.eval_idx += 1
         result = _evaluate(self.model, n_episodes=self.n_episodes, seed=self.seed, **self.env_kwargs) \
             if _finite_weights(self.model) else None
         value = math.nan if result is None else float(result["mean_reward"])

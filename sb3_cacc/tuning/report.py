@@ -19,8 +19,6 @@ from optuna.trial import FrozenTrial, TrialState
 from .objective import METRIC_ATTRS
 from .runner import best_trials
 
-PLOTS = ("history", "importances", "pareto_front", "intermediate_values")
-
 
 def _fmt(value: Any) -> str:
     if value is None:
