@@ -21,8 +21,9 @@ from sb3_cacc.sb3_algos import ON_POLICY, SB3_ALGOS, SafeSB3Model
 from sb3_cacc.wrappers import SharedPolicyVecEnv
 
 HAS_CONTRIB = importlib.util.find_spec("sb3_contrib") is not None
-ALGOS = [pytest.param(algo, marks=pytest.mark.skipif(package == "sb3_contrib" and not HAS_CONTRIB,
-                                                     reason="sb3-contrib is not installed"))
+ALGOS = [pytest.param(algo, marks=[pytest.mark.skipif(package == "sb3_contrib" and not HAS_CONTRIB,
+                                                      reason="sb3-contrib is not installed")]
+                      + ([pytest.mark.slow] if algo == "recurrent_ppo" else []))  # the LSTM: seconds
          for algo, (package, _) in SB3_ALGOS.items()]
 TINY_ATTENTION = ("{features_extractor_class: AttentionExtractor, features_extractor_kwargs: "
                   "{encoder_arch: [8], attention_dim: 8, n_heads: 2, decoder_arch: [8]}}")
