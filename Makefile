@@ -1,7 +1,7 @@
 # One front door for checks; CI (.ci/run) runs the same test command.
 PY ?= .venv/bin/python
 
-.PHONY: install test test-all bench lint
+.PHONY: install test test-all bench lint type
 install:
 	python3 -m venv .venv
 	$(PY) -m pip install torch==2.13.0
@@ -21,3 +21,7 @@ bench:
 # ruff's configuration is in pyproject.toml (line length 120; .ci/run runs the same check).
 lint:
 	$(PY) -m ruff check .
+
+# mypy on the package (configuration in pyproject.toml; needs the dev extra: pip install -e ".[dev]").
+type:
+	$(PY) -m mypy

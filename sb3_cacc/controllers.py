@@ -149,6 +149,7 @@ class PredictiveController(LinearController):
             self._pending = None
             return x
         p = self.preset
+        assert self.n_tokens is not None and self.token_dim is not None, "bind() sets the token layout"
         tokens = np.asarray(obs, dtype=np.float64).reshape(len(x.v), self.n_tokens, self.token_dim)
         own = tokens[:, OWN, pending] * p.u_max
         pred = tokens[:, PREDECESSOR, pending] * p.u_max * tokens[:, PREDECESSOR, core.PRESENCE_INDEX, None]

@@ -23,7 +23,7 @@ def _bind(policy: Any, env: Any) -> None:
 
 
 def _run_batch(policy, env, deterministic: bool, record: bool = False,
-               progress: Callable[[float], None] | None = None) -> dict[str, np.ndarray]:
+               progress: Callable[[float], None] | None = None) -> dict[str, Any]:
     """Run each platoon of ``env`` for exactly one episode; per-platoon sums over executed steps.
 
     ``progress(episodes)`` gets the episodes done since its last call: a running platoon counts
@@ -38,7 +38,8 @@ def _run_batch(policy, env, deterministic: bool, record: bool = False,
     collision_step = np.full(p, -1, dtype=np.int64)
     last_unsettled = np.full(p, -1, dtype=np.int64)
     dev_first, dev_last = np.zeros(p), np.zeros(p)
-    trace = {"headway": [], "velocity": [], "acceleration": [], "command": [], "leader": []}
+    trace: dict[str, list[np.ndarray]] = {"headway": [], "velocity": [], "acceleration": [], "command": [],
+                                          "leader": []}
     star = env.config.preset
     obs = env.reset()
     # an SB3 recurrent policy (RecurrentPPO's LSTM) carries its memory through SB3's predict

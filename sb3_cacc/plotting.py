@@ -177,7 +177,8 @@ def plot_compare(csv_path: str | Path, path: str | Path) -> Path:
     x = np.arange(len(settings))
     for k, method in enumerate(methods):
         for ax, key in ((axes[0, 0], "mean_reward"), (axes[1, 0], "collisions")):
-            ys = [float(value[(method, *s)][key]) if (method, *s) in value else np.nan for s in settings]
+            cells = [(method, *s) for s in settings]
+            ys = [float(value[c][key]) if c in value else np.nan for c in cells]
             ax.bar(x + (k - (len(methods) - 1) / 2) * width, ys, width, label=method)
     labels = [f"{s.capitalize()}\nN = {n}" for s, n in settings]
     episodes = rows[0].get("episodes", "")

@@ -385,7 +385,8 @@ def default_config_path(algo: str) -> Path:
     """The shipped default YAML of ``algo`` (``sb3_cacc/configs/{algo}.yaml``)."""
     if algo not in ALGOS:
         raise ValueError(f"algo={algo!r} is not known; allowed values: {', '.join(ALGOS)}")
-    return Path(str(resources.files("sb3_cacc").joinpath("configs", f"{algo}.yaml")))
+    # one name per joinpath: Python 3.10's Traversable.joinpath takes one
+    return Path(str(resources.files("sb3_cacc").joinpath("configs").joinpath(f"{algo}.yaml")))
 
 
 def read_yaml(path: str | Path) -> dict[str, Any]:

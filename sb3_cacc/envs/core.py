@@ -108,7 +108,7 @@ def any_last_axis(flags: np.ndarray) -> np.ndarray:
     n = flags.shape[-1]
     if n in (1, 2, 4, 8) and flags.dtype == np.bool_ and flags.flags.c_contiguous and flags.ndim >= 1:
         return flags.view(f"u{n}")[..., 0] != 0  # n bools = one n-byte integer, non-zero iff any is set
-    return flags.any(axis=-1)
+    return flags.any(axis=-1)  # type: ignore[return-value]  # numpy types any(axis=...) as bool | array
 
 
 def predecessor_speeds(v, v_lead):

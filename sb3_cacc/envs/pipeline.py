@@ -111,10 +111,10 @@ class PlatoonBatch(Stage):
         self._low = np.array([preset.u_min])
         self._high = np.array([preset.u_max])
 
-    base = property(lambda self: self)  # type: ignore[assignment]
-    action_low = property(lambda self: self._low)  # type: ignore[assignment]
-    action_high = property(lambda self: self._high)  # type: ignore[assignment]
-    extra_columns = property(lambda self: ())  # type: ignore[assignment]
+    base = property(lambda self: self)
+    action_low = property(lambda self: self._low)
+    action_high = property(lambda self: self._high)
+    extra_columns = property(lambda self: ())
 
     def stages(self) -> list[Stage]:
         return [self]
@@ -306,7 +306,7 @@ class ObservationDelayStage(Stage):
     def _record(self, fill: bool) -> None:
         """Push the inner rows into the history; ``fill`` overwrites all of it (first reset)."""
         own, pub = self.inner.own_rows(), self.inner.published_rows()
-        if fill or self._own_hist is None:
+        if fill or self._own_hist is None or self._pub_hist is None:
             shape = (own.shape[0], self.depth) + own.shape[1:]
             self._own_hist, self._pub_hist = np.empty(shape), np.empty(shape)
             self._own_hist[:] = own[:, None]
@@ -318,7 +318,7 @@ class ObservationDelayStage(Stage):
 
     def reset(self, mask: np.ndarray, options: dict[str, Any] | None = None) -> None:
         self.inner.reset(mask, options)
-        if self._own_hist is None or mask.all():
+        if self._own_hist is None or self._pub_hist is None or mask.all():
             self._record(fill=True)
         else:  # platoons just reset: their whole history is the reset state
             own, pub = self.inner.own_rows(), self.inner.published_rows()
@@ -332,11 +332,13 @@ class ObservationDelayStage(Stage):
 
     def own_rows(self) -> np.ndarray:
         rows = self.inner.own_rows().copy()
+        assert self._own_hist is not None, "reset() first"
         stale = self._own_hist[:, (self._ptr - self.sensor) % self.depth, self._vehicles]
         rows[..., : core.N_FEATURES] = stale[..., : core.N_FEATURES]
         return rows
 
     def published_rows(self) -> np.ndarray:
+        assert self._pub_hist is not None, "reset() first"
         return self._pub_hist[:, (self._ptr - self.comm) % self.depth, self._vehicles]
 
 
@@ -360,8 +362,8 @@ class OVMFilterStage(Stage):
         self._low = np.array([alpha_range[0], beta_range[0], p.u_min])
         self._high = np.array([alpha_range[1], beta_range[1], p.u_max])
 
-    action_low = property(lambda self: self._low)  # type: ignore[assignment]
-    action_high = property(lambda self: self._high)  # type: ignore[assignment]
+    action_low = property(lambda self: self._low)
+    action_high = property(lambda self: self._high)
 
     def step(self, actions: np.ndarray) -> StepResult:
         base, p = self.base, self.base.preset
@@ -461,8 +463,8 @@ class OVMGainStage(Stage):
         self._low = np.array([alpha_range[0], beta_range[0]])
         self._high = np.array([alpha_range[1], beta_range[1]])
 
-    action_low = property(lambda self: self._low)  # type: ignore[assignment]
-    action_high = property(lambda self: self._high)  # type: ignore[assignment]
+    action_low = property(lambda self: self._low)
+    action_high = property(lambda self: self._high)
 
     def step(self, actions: np.ndarray) -> StepResult:
         base = self.base

@@ -33,6 +33,7 @@ class PipelineParallelMixin:
 
     pipeline: Pipeline
     config: PlatoonConfig
+    unwrapped: Any  # the PettingZoo env (or wrapper) this is mixed into provides it
 
     def _init_spaces(self) -> None:
         pipe = self.pipeline

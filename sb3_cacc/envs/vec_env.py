@@ -68,7 +68,7 @@ class _PooledInfo(dict):
         self._dirty[0] = True
         return super().setdefault(key, default)
 
-    def __ior__(self, other):
+    def __ior__(self, other):  # type: ignore[misc]  # |= vs dict's | overloads: typeshed ignores it for dict too
         self._dirty[0] = True
         return super().__ior__(other)
 

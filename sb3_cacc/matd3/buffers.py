@@ -95,7 +95,7 @@ class PlatoonReplayBuffer(ReplayBuffer):
                         zeros if states is None else np.asarray(states).reshape(self.n_envs, STATE_DIM),
                         zeros if next_states is None else np.asarray(next_states).reshape(self.n_envs, STATE_DIM))
 
-    def add(self, obs, next_obs, action, reward, done, infos) -> None:  # type: ignore[override]
+    def add(self, obs, next_obs, action, reward, done, infos) -> None:
         if self.extras:
             if self._staged is None:
                 raise RuntimeError("this buffer stores executed commands: call stage_extras() before add()")
@@ -116,7 +116,9 @@ class PlatoonReplayBuffer(ReplayBuffer):
         length = ended.argmax(axis=1) + 1
         return length, (batch_inds + length - 1) % self.buffer_size
 
-    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> PlatoonSamples:
+    # SB3 types the samples as ReplayBufferSamples; a platoon batch has more fields (and per-agent shapes).
+    def _get_samples(  # type: ignore[override]
+            self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> PlatoonSamples:
         n = self.n_agents
         platoons = np.random.randint(0, self.n_platoons, size=len(batch_inds))
         slots = platoons[:, None] * n + np.arange(n)  # (B, N): all agents of the sampled platoon
@@ -149,7 +151,8 @@ class PlatoonReplayBuffer(ReplayBuffer):
         ]
         if self.extras:
             data += [self.executed[rows, slots], self.states[rows, slots], self.next_states[last, slots]]
-        return PlatoonSamples(*(None if d is None else self.to_torch(d) for d in data))
+        # Only discounts (1-step) and the extras (no filter) are None.
+        return PlatoonSamples(*(None if d is None else self.to_torch(d) for d in data))  # type: ignore[arg-type]
 
 
 __all__ = ["PlatoonReplayBuffer", "PlatoonSamples", "STATE_DIM"]

@@ -10,7 +10,7 @@ parameters (:class:`AgentStack`) and evaluated in one batched call, not a loop o
 from __future__ import annotations
 
 import copy
-from typing import Any, Callable
+from typing import Any, Callable, cast
 
 import torch as th
 from gymnasium import spaces
@@ -36,6 +36,8 @@ class AgentStack(nn.Module):
     ``(n, ...)`` (one input per copy) or, with ``shared_input=True``, one input for all copies;
     it returns ``(n, ...)``.
     """
+
+    _template: nn.Module  # in __dict__, outside the module tree (see __init__)
 
     def __init__(self, make: Callable[[], nn.Module], n: int) -> None:
         super().__init__()
@@ -124,11 +126,12 @@ class MultiAgentActor(BasePolicy):
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         if self.share_parameters:
             return self(observation)
-        m = observation.shape[0]
+        obs: th.Tensor = observation  # type: ignore[assignment]  # SB3's PyTorchObs allows dicts; this is a Box
+        m = obs.shape[0]
         if m % self.n_agents:
             raise ValueError(f"per-agent actors act on whole platoons: got {m} observations, not a multiple of "
                              f"the platoon size {self.n_agents} (slot p * N + i is agent i of platoon p)")
-        return self(observation.reshape(m // self.n_agents, self.n_agents, -1)).reshape(m, -1)
+        return self(obs.reshape(m // self.n_agents, self.n_agents, -1)).reshape(m, -1)
 
 
 class CentralizedCritic(BaseModel):
@@ -207,7 +210,7 @@ class CentralizedCritic(BaseModel):
     def _q1_own_shared(self, net: nn.Sequential, obs: th.Tensor, actions: th.Tensor,
                        own_actions: th.Tensor) -> th.Tensor:
         n, a_dim = self.n_agents, actions.shape[-1]
-        first, last = net[0], net[-1]
+        first, last = cast(nn.Linear, net[0]), cast(nn.Linear, net[-1])
         x = th.cat([obs.float().flatten(-2), actions.flatten(-2)], dim=-1)  # (B, in): the buffer's joint input
         w_act = first.weight[:, -n * a_dim :].reshape(-1, n, a_dim)  # (H, N, A): the action columns, per agent
         # Row i of agent i: W [x, a_buf] + b + W_a,i (own_i - a_i); einsum is one batched matmul over agents.
@@ -258,13 +261,13 @@ class MATD3Policy(BasePolicy):
     def _build(self, lr_schedule: Schedule) -> None:
         self.actor, self.actor_target = self.make_actor(), self.make_actor()
         self.actor_target.load_state_dict(self.actor.state_dict())
-        self.actor.optimizer = self.optimizer_class(self.actor.parameters(), lr=lr_schedule(1),
-                                                    **self._optimizer_kwargs())
+        optimizer_class: Any = self.optimizer_class  # SB3 types it as the Optimizer base class (no lr argument)
+        self.actor.optimizer = optimizer_class(self.actor.parameters(), lr=lr_schedule(1), **self._optimizer_kwargs())
         self.critic, self.critic_target = self.make_critic(), self.make_critic()
         self.critic_target.load_state_dict(self.critic.state_dict())
         # The algorithm sets the critic's own learning rate (paper: 2.5e-4 vs the actor's 5e-4).
-        self.critic.optimizer = self.optimizer_class(self.critic.parameters(), lr=lr_schedule(1),
-                                                     **self._optimizer_kwargs())
+        self.critic.optimizer = optimizer_class(self.critic.parameters(), lr=lr_schedule(1),
+                                                **self._optimizer_kwargs())
         self.actor_target.set_training_mode(False)
         self.critic_target.set_training_mode(False)
 
@@ -280,12 +283,15 @@ class MATD3Policy(BasePolicy):
         return kwargs
 
     def make_actor(self) -> MultiAgentActor:
-        return MultiAgentActor(self.observation_space, self.action_space, self.actor_arch, self.n_agents,
+        # SB3's BasePolicy stores its spaces as gymnasium.Space; this policy is built on Boxes.
+        return MultiAgentActor(self.observation_space, self.action_space,  # type: ignore[arg-type]
+                               self.actor_arch, self.n_agents,
                                self.share_parameters, self.features_extractor_class, self.features_extractor_kwargs,
                                self.activation_fn, self.normalize_images).to(self.device)
 
     def make_critic(self) -> CentralizedCritic:
-        return CentralizedCritic(self.observation_space, self.action_space, self.critic_arch, self.n_agents,
+        return CentralizedCritic(self.observation_space, self.action_space,  # type: ignore[arg-type]
+                                 self.critic_arch, self.n_agents,
                                  self.share_parameters, self.n_critics, self.activation_fn,
                                  self.normalize_images, self.critic_action_dim).to(self.device)
 

@@ -143,7 +143,7 @@ class NetworkedA2C:
                 raise ValueError(f"discrete OVM-gain actions need an env whose action is (α, β) (gain_action=True); "
                                  f"its action space is {action_space}")
             grid = np.array([(a, b) for a in self.gain_values for b in self.gain_values], dtype=np.float64)
-            self.action_table = grid
+            self.action_table: np.ndarray | None = grid
             n_out, fp_dim = len(grid), len(grid)
         else:
             self.action_table = None
@@ -158,7 +158,7 @@ class NetworkedA2C:
                                           eps=rms_eps)
         self.num_timesteps = 0
         self._n_updates = 0
-        self._logger = None
+        self._logger: Any = None
         self._custom_logger = False
         self._train_state: tuple[Any, ...] | None = None  # (obs, start, h, c, fp) between learn calls
         self._pred: dict[str, Any] = {}
@@ -197,8 +197,8 @@ class NetworkedA2C:
         """On-policy: nothing to load (see :meth:`save_replay_buffer`)."""
 
     # -- acting --------------------------------------------------------------------------------
-    def _to_env_actions(self, a: th.Tensor) -> np.ndarray:
-        a = a.detach().cpu().numpy()
+    def _to_env_actions(self, actions: th.Tensor) -> np.ndarray:
+        a = actions.detach().cpu().numpy()
         if self.action_table is not None:
             return self.action_table[a]
         u = np.clip(a, -1.0, 1.0)
@@ -237,7 +237,8 @@ class NetworkedA2C:
         if episode_start is not None:
             start |= np.asarray(episode_start, dtype=bool).reshape(b, n)[:, 0]
         with th.no_grad():
-            out, _, h, c = self.policy.step(obs_t, *state, th.as_tensor(start, device=self.device))
+            h0, c0, fp0 = state  # (h, c, fingerprints)
+            out, _, h, c = self.policy.step(obs_t, h0, c0, fp0, th.as_tensor(start, device=self.device))
             fp = self.policy.fingerprint(out)
             if deterministic:
                 a = out.argmax(-1) if self.action_table is not None else out
@@ -270,7 +271,8 @@ class NetworkedA2C:
         if progress_bar:
             class PlatoonProgressBar(ProgressBarCallback):  # SB3's bar counts VecEnv slots; ours platoon steps
                 def _on_step(self) -> bool:
-                    self.pbar.update(self.training_env.num_envs // self.training_env.n_agents)
+                    env: Any = self.training_env  # SB3 types it as VecEnv; it is the platoon VecEnv (n_agents)
+                    self.pbar.update(env.num_envs // env.n_agents)
                     return True
 
             callback = CallbackList([callback, PlatoonProgressBar()])
@@ -329,6 +331,7 @@ class NetworkedA2C:
     def _collect(self, callback: Any, p: int, n: int) -> tuple[bool, dict[str, Any] | None]:
         """``n_steps`` VecEnv steps with the graph kept; returns (go on, batch)."""
         env = self.env
+        assert self._train_state is not None, "learn() sets it before the first rollout"
         obs, start, h, c, fp = self._train_state
         logps, entropies, values, rewards, dones = [], [], [], [], []
         running = True
@@ -406,7 +409,8 @@ class NetworkedA2C:
         if self.max_grad_norm > 0:
             grad_norm = th.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
         else:
-            grad_norm = th.sqrt(sum((q.grad ** 2).sum() for q in params))
+            grads = [q.grad for q in params if q.grad is not None]  # all of params (filtered above)
+            grad_norm = th.sqrt(sum(((g ** 2).sum() for g in grads), th.zeros((), device=self.device)))
         self.optimizer.step()
         if self.consensus:  # ConseNet: θ_i ← mean of θ_j over j ∈ {i} ∪ N(i) (Chu et al. Sec. 4)
             consensus_update(self.policy.consensus_parameters(), self._consensus)

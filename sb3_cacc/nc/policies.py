@@ -25,6 +25,7 @@ need no ``torch.func.vmap``.
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import numpy as np
 import torch as th
@@ -148,7 +149,7 @@ class NCPolicy(nn.Module):
     def fingerprint(self, out: th.Tensor) -> th.Tensor:
         """What an agent tells its neighbours of its policy: probabilities, or clamped mean and log std."""
         if self.continuous:
-            log_std = self.distribution(out).scale.log()
+            log_std = cast(th.distributions.Normal, self.distribution(out)).scale.log()
             return th.cat([out.clamp(-2.0, 2.0), log_std], -1)
         return th.softmax(out, -1)
 

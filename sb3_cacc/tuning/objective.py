@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any, Callable, Literal
 
 import numpy as np
 import optuna
@@ -32,8 +32,10 @@ from ..envs.config import resolve_config, scoring_env_kwargs
 from ..evaluation import evaluate
 from .space import SearchSpace
 
-MULTI_OBJECTIVES = (("collisions", "minimize"), ("tracking_reward", "maximize"), ("rms_acceleration", "minimize"))
-SINGLE_OBJECTIVE = ("mean_reward", "maximize")
+Direction = Literal["minimize", "maximize"]
+MULTI_OBJECTIVES: tuple[tuple[str, Direction], ...] = (("collisions", "minimize"), ("tracking_reward", "maximize"),
+                                                       ("rms_acceleration", "minimize"))
+SINGLE_OBJECTIVE: tuple[str, Direction] = ("mean_reward", "maximize")
 METRIC_ATTRS = ("mean_reward", "tracking_reward", "collisions", "rms_acceleration", "avg_headway", "avg_velocity",
                 "min_headway", "reward_std")
 
@@ -57,7 +59,7 @@ class ObjectiveSettings:
     multi_objective: bool = False
 
     @property
-    def directions(self) -> list[str]:
+    def directions(self) -> list[Direction]:
         return [d for _, d in MULTI_OBJECTIVES] if self.multi_objective else [SINGLE_OBJECTIVE[1]]
 
     @property
@@ -192,7 +194,9 @@ class Objective:
             callbacks.append(cb)
         train = self.train_fn
         if train is None:
-            from ..training import train
+            from ..training import train as default_train
+
+            train = default_train
         from ..callbacks import TrainingDivergedError
 
         start = time.monotonic()

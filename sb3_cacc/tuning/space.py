@@ -60,7 +60,9 @@ class Param:
         if self.type == "float":
             return trial.suggest_float(self.key, self.low, self.high, log=self.log, step=self.step)
         if self.type == "int":
-            return trial.suggest_int(self.key, self.low, self.high, log=self.log, step=self.step or 1)
+            # an int parameter's step is an int (checked by parse_search_space)
+            return trial.suggest_int(self.key, self.low, self.high, log=self.log,
+                                     step=self.step or 1)  # type: ignore[arg-type]
         if self.type == "categorical":
             return trial.suggest_categorical(self.key, list(self.choices))
         low = trial.suggest_float(f"{self.key}.low", *self.low)

@@ -32,12 +32,13 @@ import warnings
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable, Iterator, Sequence
 from urllib.parse import quote, quote_plus, unquote
 
 import optuna
 from optuna.exceptions import ExperimentalWarning
 from optuna.storages import BaseStorage
+from optuna.storages.journal import JournalFileBackend
 from optuna.trial import FrozenTrial, TrialState
 
 WORKER_ATTR = "worker"
@@ -78,7 +79,7 @@ def secrets_of(url: str | None) -> list[str]:
     return sorted({secret, quote(secret, safe=""), quote_plus(secret)}, key=len, reverse=True)
 
 
-def redact(text: str, secrets: list[str | None]) -> str:
+def redact(text: str, secrets: Sequence[str | None]) -> str:
     """``text`` with every secret replaced by ``***``."""
     for s in sorted((s for s in secrets if s), key=len, reverse=True):
         text = text.replace(s, "***")
@@ -322,7 +323,7 @@ def open_storage(url: str, heartbeat_interval: int = 60, grace_period: int = 180
         path = Path(url[len("journal:"):] if url.startswith("journal:") else url).expanduser()
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            backend = optuna.storages.journal.JournalFileBackend(str(path))
+            backend = JournalFileBackend(str(path))
         except OSError as e:
             raise StorageError(f"cannot open the study journal {path}: {e.strerror or e}") from None
         return StorageHandle(optuna.storages.JournalStorage(backend), url, "journal", retry=retry,

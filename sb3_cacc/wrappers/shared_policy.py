@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
-from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
 
 class SharedPolicyVecEnv(VecEnvWrapper):
@@ -65,7 +65,7 @@ class SharedPolicyVecEnv(VecEnvWrapper):
         return int(platoon_steps) * self.n_agents
 
     # -- VecEnv ---------------------------------------------------------------------------
-    def reset(self) -> np.ndarray:
+    def reset(self) -> VecEnvObs:
         return self.venv.reset()
 
     def step_wait(self) -> VecEnvStepReturn:
