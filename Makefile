@@ -7,7 +7,7 @@ install:
 	$(PY) -m pip install torch==2.13.0
 	$(PY) -m pip install -e ".[test]"
 
-# The fast subset (under a minute on 2 cores); test-all is everything, what CI runs.
+# The fast subset (about a minute on 2 idle cores); test-all is everything, what CI runs.
 test:
 	$(PY) -m pytest -m "not slow"
 
