@@ -1,18 +1,27 @@
 # One front door for checks; CI (.ci/run) runs the same test command.
 PY ?= .venv/bin/python
 
-.PHONY: install test bench lint
+.PHONY: install test test-all bench lint type
 install:
 	python3 -m venv .venv
 	$(PY) -m pip install torch==2.13.0
 	$(PY) -m pip install -e ".[test]"
 
+# The fast subset (about a minute on 2 idle cores); test-all is everything, what CI runs.
 test:
+	$(PY) -m pytest -m "not slow"
+
+test-all:
 	$(PY) -m pytest
 
 bench:
 	$(PY) scripts/bench_env.py
 	$(PY) scripts/bench_train.py
 
+# ruff's configuration is in pyproject.toml (line length 120; .ci/run runs the same check).
 lint:
-	$(PY) -m pyflakes sb3_cacc tests scripts tuning
+	$(PY) -m ruff check .
+
+# mypy on the package (configuration in pyproject.toml; needs the dev extra: pip install -e ".[dev]").
+type:
+	$(PY) -m mypy

@@ -111,8 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     # train
     t = sub.add_parser("train", formatter_class=_Formatter, help="train a model into a run folder",
-                       description="Train DAMARL / MADDPG / an SB3 learner / IA2C / ConseNet / NeurComm into a run folder (config.yml, command.txt, "
-                                   "metadata.json, model.zip,\ncheckpoints/, tb/, eval_log.csv, train_log.csv, "
+                       description="Train DAMARL / MADDPG / an SB3 learner / IA2C / ConseNet / NeurComm into a run "
+                                   "folder (config.yml, command.txt, metadata.json, model.zip,\ncheckpoints/, tb/, "
+                                   "eval_log.csv, train_log.csv, "
                                    "final_eval.json, curves.png).\n\nConfig precedence: the algo's shipped "
                                    "YAML < --config FILE < the shortcut flags < --set.\n"
                                    "Ctrl-C (exit 130) or SIGTERM (exit 143) saves model.zip and a checkpoint; "
@@ -161,7 +162,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "on the\nsame seeds: episode e uses seed + e. Prints the table; --json writes "
                                    "all metrics.")
     e.add_argument("model", nargs="?", metavar="MODEL.zip", help="a saved model (safe loading, no unpickling)")
-    e.add_argument("--controller", choices=tuple(CONTROLLERS), help="evaluate a classical controller instead of a model (default: none)")
+    e.add_argument("--controller", choices=tuple(CONTROLLERS),
+                   help="evaluate a classical controller instead of a model (default: none)")
     _gains_flag(e)
     _env_flags(e, "the model's training setting; for controllers: catchup, 8 vehicles, liu2024, 0.5 s")
     e.add_argument("--episodes", type=int, default=50, help="episodes (default: 50)")
@@ -204,7 +206,8 @@ def build_parser() -> argparse.ArgumentParser:
     pe = psub.add_parser("episode", formatter_class=_Formatter, help="headway and velocity per vehicle (Fig. 4)",
                          description="Headway and velocity of each vehicle over one episode (the paper's Fig. 4).")
     pe.add_argument("model", nargs="?", metavar="MODEL.zip", help="a saved model")
-    pe.add_argument("--controller", choices=tuple(CONTROLLERS), help="plot a classical controller instead of a model (default: none)")
+    pe.add_argument("--controller", choices=tuple(CONTROLLERS),
+                    help="plot a classical controller instead of a model (default: none)")
     _gains_flag(pe)
     _env_flags(pe, "the model's training setting; for controllers: catchup, 8 vehicles, liu2024, 0.5 s")
     pe.add_argument("--seed", type=int, default=0, help="episode seed (default: 0)")
@@ -319,7 +322,8 @@ def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
 
 def _settings(args: argparse.Namespace, base: EnvSettings) -> EnvSettings:
     """``base`` with the command's environment flags applied (:func:`~sb3_cacc.run_config.evaluation_settings`)."""
-    return evaluation_settings(base, scenario=getattr(args, "scenario", None), n_vehicles=getattr(args, "n_vehicles", None),
+    return evaluation_settings(base, scenario=getattr(args, "scenario", None),
+                               n_vehicles=getattr(args, "n_vehicles", None),
                                delay=_parse_delay(getattr(args, "delay", None)), preset=getattr(args, "preset", None),
                                overrides=parse_assignments(_flat(getattr(args, "set", []) or [])))
 

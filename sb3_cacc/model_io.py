@@ -188,7 +188,8 @@ def load_saved(path: str | Path, meta: dict[str, Any] | None = None, trust_pickl
     name = algo_name(meta["algo"])
     try:
         if trust_pickle:
-            return algo_class(name).load(path, device="cpu")
+            cls: Any = algo_class(name)  # every learner class has SB3's classmethod load
+            return cls.load(path, device="cpu")
         if is_sb3(name):
             from .sb3_algos import safe_load_sb3
 

@@ -129,8 +129,7 @@ class EnvSettings:
         cost-to-go (:func:`~sb3_cacc.envs.config.scoring_env_kwargs`, the one rule), and one fixed
         setting: a randomised run's base setting (its slot count ``N_max``, the configured delays)."""
         return dataclasses.replace(self, reward_shaping=False, collision_cost_to_go=False, randomize=None,
-                                   overrides={k: v for k, v in self.overrides.items() if k not in REWARD_FIELDS},
-                                   alpha_range=list(self.alpha_range), beta_range=list(self.beta_range))
+                                   overrides={k: v for k, v in self.overrides.items() if k not in REWARD_FIELDS})
 
     def effective_delay(self) -> float | list[float]:
         """The action delay in seconds: ``delay``, or the preset's when it is ``None``."""
@@ -319,7 +318,8 @@ class TrainConfig:
     log_freq: int = 1_000
     """Write the learner's scalars (TensorBoard, ``diagnostics.csv``) every this many platoon steps (0 = never)."""
     checkpoint_keep: int = 3
-    """Model checkpoints kept in ``checkpoints/`` (the newest; 0 = keep all). The replay buffer is kept for the latest only."""
+    """Model checkpoints kept in ``checkpoints/`` (the newest; 0 = keep all). The replay buffer is kept for the
+    latest only."""
     final_eval_episodes: int = 50
     """Episodes of the final evaluation written to ``final_eval.json`` (0 = skip)."""
 
@@ -398,7 +398,8 @@ class TrainConfig:
             raise ValueError(f"{algo} (SB3's) has no critic_action, reward_scale or actor_reg: set "
                              "learner.critic_action=proposal, reward_scale=1, actor_reg=0")
         if lr.critic_learning_rate not in (None, lr.learning_rate):
-            raise ValueError(f"{algo} has one learning rate for actor and critic: set learner.critic_learning_rate=null")
+            raise ValueError(f"{algo} has one learning rate for actor and critic: "
+                             "set learner.critic_learning_rate=null")
         if not lr.share_parameters:
             raise ValueError(f"{algo} always shares one policy across agents: learner.share_parameters must be true")
         if algo in ON_POLICY and lr.n_steps != 1:
@@ -410,7 +411,8 @@ class TrainConfig:
 
 def check_warm_start_budget(steps: int, actor_steps: int, critic_steps: int, noise_std: float,
                             learning_rate: float, q_weight: float | None) -> None:
-    """ValueError unless the warm start's budget is usable (the config's and :func:`sb3_cacc.warm_start.warm_start`'s check)."""
+    """ValueError unless the warm start's budget is usable (the config's and
+    :func:`sb3_cacc.warm_start.warm_start`'s check)."""
     if steps < 1 or actor_steps < 0 or critic_steps < 0 or noise_std < 0 or learning_rate <= 0 \
             or (q_weight is not None and q_weight < 0):
         raise ValueError("warm_start needs steps >= 1, actor_steps, critic_steps, noise_std >= 0, "
@@ -428,7 +430,8 @@ def default_config_path(algo: str) -> Path:
     """The shipped default YAML of ``algo`` (``sb3_cacc/configs/{algo}.yaml``)."""
     if algo not in ALGOS:
         raise ValueError(f"algo={algo!r} is not known; allowed values: {', '.join(ALGOS)}")
-    return Path(str(resources.files("sb3_cacc").joinpath("configs", f"{algo}.yaml")))
+    # one name per joinpath: Python 3.10's Traversable.joinpath takes one
+    return Path(str(resources.files("sb3_cacc").joinpath("configs").joinpath(f"{algo}.yaml")))
 
 
 def read_yaml(path: str | Path) -> dict[str, Any]:
@@ -600,8 +603,8 @@ def _check_keys(data: dict[str, Any], prefix: str) -> None:
 def _merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
     out = dict(base)
     for key, value in update.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict) and key not in ("policy_kwargs",
-                                                                                     "algo_kwargs", "controller_kwargs"):
+        if isinstance(value, dict) and isinstance(out.get(key), dict) \
+                and key not in ("policy_kwargs", "algo_kwargs", "controller_kwargs"):
             out[key] = _merge(out[key], value)
         else:
             out[key] = value
@@ -721,6 +724,7 @@ def config_to_yaml(cfg: TrainConfig) -> str:
 
 
 __all__ = [
-    "ALGOS", "EnvSettings", "LearnerConfig", "WarmStartConfig", "TrainConfig", "load_train_config", "default_config_path",
-    "parse_assignments", "parse_value", "apply_env_overrides", "evaluation_settings", "valid_keys", "config_to_yaml", "read_yaml", "SCENARIOS", "PRESETS",
+    "ALGOS", "EnvSettings", "LearnerConfig", "WarmStartConfig", "TrainConfig", "load_train_config",
+    "default_config_path", "parse_assignments", "parse_value", "apply_env_overrides", "evaluation_settings",
+    "valid_keys", "config_to_yaml", "read_yaml", "SCENARIOS", "PRESETS",
 ]

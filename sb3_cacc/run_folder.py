@@ -148,7 +148,7 @@ class RunFolder:
                   "num_timesteps": steps,
                   "sb3_num_timesteps": int(model.num_timesteps), "time": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
         if off_policy:
-            atomic_save_replay_buffer(model, self.checkpoints / latest["replay_buffer"])
+            atomic_save_replay_buffer(model, self.checkpoints / str(latest["replay_buffer"]))
         for log in logs:
             log.flush()
         atomic_write_json(self.checkpoints / "latest.json", latest)
@@ -190,8 +190,8 @@ def load_checkpoint(cfg: TrainConfig, run_dir: Path, env: Any, verbose: int = 0)
     if not latest.is_file():
         raise RunFolderError(f"{run_dir} has no checkpoint to resume from (checkpoints/latest.json is missing)")
     info = json.loads(latest.read_text())
-    model = algo_class(cfg.algo).load(run_dir / "checkpoints" / info["model"], env=env, verbose=verbose,
-                                      device=cfg.learner.device)
+    cls: Any = algo_class(cfg.algo)  # every learner class has SB3's classmethod load
+    model = cls.load(run_dir / "checkpoints" / info["model"], env=env, verbose=verbose, device=cfg.learner.device)
     buffer = run_dir / "checkpoints" / (info.get("replay_buffer") or "")  # none for on-policy learners
     if buffer.is_file():
         load_replay_buffer(model, buffer)  # the compact format, or an older full pickle

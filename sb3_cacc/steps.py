@@ -74,7 +74,7 @@ class PlatoonProgressBarCallback(PlatoonStepCallback):
     def __init__(self, file: Any = None) -> None:
         super().__init__()
         self.file = file if file is not None else sys.stderr
-        self.bar = None
+        self.bar: Any = None
         self._shown = 0
 
     def _on_training_start(self) -> None:
@@ -87,6 +87,7 @@ class PlatoonProgressBarCallback(PlatoonStepCallback):
                         dynamic_ncols=True)
 
     def _on_step(self) -> bool:
+        assert self.bar is not None, "the bar is made at the training start"
         steps = min(self.steps, self.bar.total)
         self.bar.update(steps - self._shown)
         self._shown = steps

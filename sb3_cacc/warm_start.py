@@ -15,8 +15,9 @@ The recipe, in the spirit of DDPG from demonstrations (Večerík et al., 2017) a
 Then :meth:`learn` runs MATD3 (or MADDPG) on the replay buffer that already holds the
 demonstrations; with ``q_weight`` set the actor loss keeps the teacher as a regulariser,
 ``-q_weight · Q / mean|Q| + ‖μ(o) − teacher(o)‖²`` (TD3+BC's form, with the teacher's action on
-the sampled observation in place of the dataset action), otherwise it is MATD3's own. Environment steps spent on demonstrations are not counted in
-``num_timesteps``; :func:`warm_start` returns them (and the cloning loss) for the run's records.
+the sampled observation in place of the dataset action), otherwise it is MATD3's own.
+Environment steps spent on demonstrations are not counted in ``num_timesteps``;
+:func:`warm_start` returns them (and the cloning loss) for the run's records.
 """
 
 from __future__ import annotations

@@ -91,7 +91,8 @@ def grid(args: argparse.Namespace) -> list[dict[str, Any]]:
             kw = dict(base.env_kwargs(), scenario=scenario, n_vehicles=n, delay=hetero)
             cells.append(_cell("universal", scenario, n, hetero, "hetero", _run(universal.policy, kw, args)))
             sensor, comm = args.sensor_comm
-            kw = dict(base.env_kwargs(), scenario=scenario, n_vehicles=n, delay=0.5, sensor_delay=sensor, comm_delay=comm)
+            kw = dict(base.env_kwargs(), scenario=scenario, n_vehicles=n, delay=0.5, sensor_delay=sensor,
+                      comm_delay=comm)
             cells.append(_cell("universal", scenario, n, 0.5, f"0.5+s{sensor:g}+c{comm:g}",
                                _run(universal.policy, kw, args)))
             print(f"universal {scenario} N={n}: done ({time.strftime('%H:%M:%S')})", flush=True)
@@ -113,7 +114,8 @@ def report(cells: list[dict[str, Any]], args: argparse.Namespace) -> str:
     """Markdown: one table per scenario (rows N, columns delay: R̄ and collisions), the bar check."""
     lines = []
     for scenario in args.scenarios:
-        mine = [c for c in cells if c["label"] == "universal" and c["scenario"] == scenario and c["column"] != "own setting"]
+        mine = [c for c in cells
+                if c["label"] == "universal" and c["scenario"] == scenario and c["column"] != "own setting"]
         columns = list(dict.fromkeys(c["column"] for c in mine))
         lines += [f"\n**{scenario}**: universal model, R̄ (collisions / {args.episodes})\n",
                   "| N | " + " | ".join(f"τ = {c} s" if c[0].isdigit() and "+" not in c else c for c in columns) + " |",
@@ -131,8 +133,9 @@ def report(cells: list[dict[str, Any]], args: argparse.Namespace) -> str:
             ok = uni["mean_reward"] >= own["mean_reward"] - 0.1 * abs(own["mean_reward"])
             lines.append(f"| {scenario}, N = {n} | {own['mean_reward']:.1f} ({own['collisions']}) | "
                          f"{uni['mean_reward']:.1f} ({uni['collisions']}) | {'yes' if ok else 'NO'} |")
-    bar = [c for c in cells if c["label"] == "universal" and c["column"] != "own setting" and 4 <= c["n_vehicles"] <= 16 and (
-        c["column"] == "hetero" or (isinstance(c["delay"], float) and 0.1 - 1e-9 <= c["delay"] <= 1.0 + 1e-9))]
+    bar = [c for c in cells
+           if c["label"] == "universal" and c["column"] != "own setting" and 4 <= c["n_vehicles"] <= 16
+           and (c["column"] == "hetero" or (isinstance(c["delay"], float) and 0.1 - 1e-9 <= c["delay"] <= 1.0 + 1e-9))]
     crashed = [c for c in bar if c["collisions"]]
     lines.append(f"\nNo-collision bar (N in 4..16, τ in [0.1, 1.0] s and heterogeneous): {len(bar) - len(crashed)} of "
                  f"{len(bar)} cells collision-free" + ("" if not crashed else ": collisions at " + ", ".join(

@@ -159,7 +159,7 @@ def _draws(seed: int, episodes: int = 3):
     env = make_vec_env(6, seed=seed, randomize=RANDOM, ovm_filter=True, horizon=10)
     base, out = env.pipeline.base, []
     obs = env.reset()
-    for e in range(episodes):
+    for _ in range(episodes):
         out.append((base.n_active.copy(), base.scenarios.copy(), {k: v.copy() for k, v in base.drawn_delays.items()},
                     base.h.copy(), obs.copy()))
         for _ in range(10):

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -16,6 +15,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from conftest import script_env
 
 from sb3_cacc.cli import build_parser, main
 from sb3_cacc.loading import read_metadata
@@ -29,15 +29,8 @@ EVAL_TINY = ["--episodes", "3"]
 JSON_KEYS = {"episodes", "collisions", "avg_headway", "avg_velocity", "mean_reward"}
 
 
-pytestmark = pytest.mark.usefixtures("one_torch_thread")  # conftest.py
-
-
 def run_cli(*argv: str) -> int:
     return main([str(a) for a in argv])
-
-
-def script_env() -> dict[str, str]:
-    return dict(os.environ, OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
 
 
 def assert_png(path: Path) -> None:
@@ -165,7 +158,8 @@ def test_compare_table_csv_markdown_and_bars(run_dir: Path, tmp_path: Path, caps
                    "--episodes", "2", "--csv", csv_path, "--markdown", md, "--plot", png) == 0
     table = md.read_text()
     assert "| | TD3 | ovm | linear |" in table
-    assert "Catchup (N = 2) collisions (of 2)" in table and "Slowdown R̄ (mean episode reward, no unit), N = 2 / 3" in table
+    assert "Catchup (N = 2) collisions (of 2)" in table
+    assert "Slowdown R̄ (mean episode reward, no unit), N = 2 / 3" in table
     assert table.strip() in capsys.readouterr().out
     rows = list(csv.DictReader(open(csv_path)))
     assert len(rows) == 3 * 2 * 2  # methods x scenarios x sizes
@@ -199,6 +193,7 @@ def test_plot_episode_and_curves(run_dir: Path, tmp_path: Path) -> None:
 
 # -- interruption and resume ------------------------------------------------------------------
 
+@pytest.mark.slow  # a training subprocess, interrupted and resumed
 def test_ctrl_c_saves_and_resume_continues_to_the_total(tmp_path: Path) -> None:
     """The user's path: Ctrl-C (SIGINT) on the running script, then ``--resume``."""
     out = tmp_path / "run"
@@ -332,6 +327,7 @@ def test_bad_input_is_one_line_error(argv, bad_files, capsys) -> None:
     assert len(lines) == 1 and "error" in lines[0] and "Traceback" not in err, err
 
 
+@pytest.mark.slow  # one subprocess per bad input
 def test_bad_input_from_the_script_has_no_traceback(bad_files) -> None:
     proc = subprocess.run([sys.executable, "-m", "sb3_cacc.cli", "evaluate", str(bad_files["corrupt"])],
                           capture_output=True, text=True, env=script_env(), timeout=120)

@@ -19,20 +19,18 @@ from pathlib import Path
 import optuna
 import pytest
 import yaml
+from conftest import TUNE_TINY_SET
 from optuna.trial import TrialState
 
 from pg_server import PostgresUnavailable, start_server
 from sb3_cacc.tuning import open_storage
 from sb3_cacc.tuning.storage import WORKER_ATTR
 
-pytestmark = pytest.mark.postgres
+pytestmark = [pytest.mark.postgres, pytest.mark.slow]  # three worker subprocesses per test
 
-REPO = Path(__file__).resolve().parents[1]
 SPACE = {"study": {"poll_interval": 0.5, "heartbeat_interval": 1, "grace_period": 3},
          "params": {"env.w3": {"type": "float", "low": -1.0, "high": -0.05},
                     "env.reward_scale": {"type": "float", "low": 5.0, "high": 30.0, "log": True}}}
-TINY_SET = {"env.horizon": "50", "learner.learning_starts": "100", "learner.net_arch": "[16]", "n_platoons": "4",
-            "learner.batch_size": "32", "learner.buffer_size": "2000"}
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +51,7 @@ def worker_cmd(url: str, study: str, out: Path, space: Path, n_trials: int, time
     flags = ["--algo", "maddpg", "--n-vehicles", "2", "--timesteps", str(timesteps), "--eval-episodes", "2",
              "--n-evaluations", "1", "--n-trials", str(n_trials), "--study-name", study, "--storage", url,
              "--search-space", str(space), "--out", str(out)]
-    flags += [a for k, v in TINY_SET.items() for a in ("--set", f"{k}={v}")]
+    flags += [a for k, v in TUNE_TINY_SET.items() for a in ("--set", f"{k}={v}")]
     return [sys.executable, "-m", "sb3_cacc.tuning", *flags]
 
 
@@ -85,7 +83,8 @@ def assert_no_password(server, tmp_path: Path, study: optuna.Study) -> None:
     for path in tmp_path.rglob("*"):
         if path.is_file():
             assert secret.encode() not in path.read_bytes(), f"password in {path}"
-    attrs = [study.user_attrs, study._storage.get_study_system_attrs(study._study_id)] + [a for t in study.trials for a in (t.user_attrs, t.system_attrs)]
+    attrs = [study.user_attrs, study._storage.get_study_system_attrs(study._study_id)]
+    attrs += [a for t in study.trials for a in (t.user_attrs, t.system_attrs)]
     assert secret not in json.dumps(attrs, default=str)
 
 

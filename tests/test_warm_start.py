@@ -14,8 +14,6 @@ from sb3_cacc.run_config import load_train_config
 from sb3_cacc.training import train
 from sb3_cacc.warm_start import warm_start
 
-th.set_num_threads(1)
-
 TINY_ATTENTION = dict(net_arch=dict(pi=[], qf=[16]),
                       features_extractor_kwargs=dict(encoder_arch=[16], attention_dim=16, n_heads=2, decoder_arch=[16]))
 
@@ -64,6 +62,7 @@ def _damarl(env, **kwargs):
                  policy_kwargs=TINY_ATTENTION, **kwargs)
 
 
+@pytest.mark.slow  # a full warm start
 def test_warm_start_clones_the_teacher():
     env = make_vec_env(n_platoons=4, n_vehicles=3, scenario="catchup", delay_aware=True, ovm_filter=True, seed=0)
     model = _damarl(env)

@@ -9,7 +9,7 @@ space has lost them (e.g. a plain ``Box`` after a wrapper).
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Any, Sequence
 
 import gymnasium as gym
 import torch as th
@@ -54,8 +54,10 @@ def read_pending_layout(space: gym.spaces.Box, token_dim: int,
     win; ``pending_layout`` is the fallback for a plain ``Box``.
     """
     n = getattr(space, "n_pending", None)
+    layout: tuple[int, ...] | None
     if n is not None:
-        layout = (space.pending_index, space.pending_mask_index, n) if n else None
+        token_space: Any = space  # a TokenBox: the pending layout is its attributes
+        layout = (token_space.pending_index, token_space.pending_mask_index, n) if n else None
     else:
         layout = None if pending_layout is None else tuple(int(x) for x in pending_layout)
     if layout is None:

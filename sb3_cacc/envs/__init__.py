@@ -59,6 +59,7 @@ def make_vec_env(n_platoons: int = 16, seed: int | None = 0, **kwargs: Any) -> C
 
 
 __all__ = [
-    "PRESETS", "SCENARIOS", "Preset", "PlatoonConfig", "DelayConfig", "Randomization", "resolve_config", "CACCParallelEnv",
+    "PRESETS", "SCENARIOS", "Preset", "PlatoonConfig", "DelayConfig", "Randomization", "resolve_config",
+    "CACCParallelEnv",
     "CACCVecEnv", "TokenBox", "token_layout", "agent_names", "parallel_env", "make_vec_env", "wrap_parallel",
 ]

@@ -391,7 +391,7 @@ def _resolve_randomization(randomize: dict[str, Any] | Randomization | None, p: 
             raise ValueError("randomize.scenarios must name at least one scenario")
         for s in scenarios:
             _check_choice("randomize.scenarios", s, SCENARIOS)
-    ranges = {}
+    ranges: dict[str, tuple[int, int] | None] = {}
     for key in ("delay", "sensor_delay", "comm_delay"):
         value = randomize.get(key)
         if value is None:

@@ -135,10 +135,10 @@ class PlatoonBatch(Stage):
         self._low = np.array([preset.u_min])
         self._high = np.array([preset.u_max])
 
-    base = property(lambda self: self)  # type: ignore[assignment]
-    action_low = property(lambda self: self._low)  # type: ignore[assignment]
-    action_high = property(lambda self: self._high)  # type: ignore[assignment]
-    extra_columns = property(lambda self: ())  # type: ignore[assignment]
+    base = property(lambda self: self)
+    action_low = property(lambda self: self._low)
+    action_high = property(lambda self: self._high)
+    extra_columns = property(lambda self: ())
 
     def stages(self) -> list[Stage]:
         return [self]
@@ -217,6 +217,7 @@ class PlatoonBatch(Stage):
         """The randomised settings of one episode of each platoon in ``todo`` (one draw sequence
         per generator: size, scenario, then each randomised delay kind; vectorized over vehicles)."""
         r, n = self.randomize, self.n_vehicles
+        assert r is not None, "only a randomised batch draws episodes"
         for k, rng in zip(todo.tolist(), rngs):
             if r.n_vehicles is not None:
                 out["n"][k] = rng.integers(r.n_vehicles[0], r.n_vehicles[1] + 1)
@@ -395,7 +396,7 @@ class ObservationDelayStage(Stage):
                 raise ValueError(f"{name} steps must be {base.n_vehicles} integers >= 0, got {list(s)}")
         longest = int(max(self.sensor.max(initial=0), self.comm.max(initial=0)))
         self.padded = max_steps is not None
-        if self.padded and longest > max_steps:
+        if max_steps is not None and longest > max_steps:
             raise ValueError(f"sensor/communication delay steps up to {longest} exceed max_delay={max_steps} steps; "
                              f"use delays <= {max_steps} steps or a larger max_delay")
         drawn = getattr(base, "drawn_delays", {})
@@ -404,7 +405,8 @@ class ObservationDelayStage(Stage):
             raise ValueError("randomised sensor/communication delays need a fixed observation width: set max_delay")
         if self.padded:
             shape = (base.n_platoons, base.n_vehicles)
-            self.sensor, self.comm = np.broadcast_to(self.sensor, shape).copy(), np.broadcast_to(self.comm, shape).copy()
+            self.sensor = np.broadcast_to(self.sensor, shape).copy()
+            self.comm = np.broadcast_to(self.comm, shape).copy()
         self.depth = (longest if max_steps is None else int(max_steps)) + 1
         self._platoons = np.arange(base.n_platoons)[:, None]
         self._ages()
@@ -416,7 +418,7 @@ class ObservationDelayStage(Stage):
     def _record(self, fill: bool) -> None:
         """Push the inner rows into the history; ``fill`` overwrites all of it (first reset)."""
         own, pub = self.inner.own_rows(), self.inner.published_rows()
-        if fill or self._own_hist is None:
+        if fill or self._own_hist is None or self._pub_hist is None:
             shape = (own.shape[0], self.depth) + own.shape[1:]
             self._own_hist, self._pub_hist = np.empty(shape), np.empty(shape)
             self._own_hist[:] = own[:, None]
@@ -448,7 +450,7 @@ class ObservationDelayStage(Stage):
             getattr(self, kind)[mask] = self.base.drawn_delays[kind][mask]
         if self.randomized:
             self._ages()
-        if self._own_hist is None or mask.all():
+        if self._own_hist is None or self._pub_hist is None or mask.all():
             self._record(fill=True)
         else:  # platoons just reset: their whole history is the reset state
             own, pub = self.inner.own_rows(), self.inner.published_rows()
@@ -462,6 +464,7 @@ class ObservationDelayStage(Stage):
 
     def own_rows(self) -> np.ndarray:
         rows = self.inner.own_rows().copy()
+        assert self._own_hist is not None, "reset() first"
         stale = self._stale(self._own_hist, self.sensor)
         rows[..., : core.N_FEATURES] = stale[..., : core.N_FEATURES]
         if self.padded:
@@ -469,6 +472,7 @@ class ObservationDelayStage(Stage):
         return rows
 
     def published_rows(self) -> np.ndarray:
+        assert self._pub_hist is not None, "reset() first"
         rows = self._stale(self._pub_hist, self.comm)
         if self.padded:
             return np.concatenate([rows, np.broadcast_to(self._pub_age, rows.shape[:-1] + (1,))], axis=-1)
@@ -505,8 +509,8 @@ class OVMFilterStage(Stage):
         self._low = np.array([alpha_range[0], beta_range[0], p.u_min])
         self._high = np.array([alpha_range[1], beta_range[1], p.u_max])
 
-    action_low = property(lambda self: self._low)  # type: ignore[assignment]
-    action_high = property(lambda self: self._high)  # type: ignore[assignment]
+    action_low = property(lambda self: self._low)
+    action_high = property(lambda self: self._high)
 
     def filter_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(h, v, v_lead)`` the filter decides on: the current state, or (``delay_aware``) the
@@ -637,8 +641,8 @@ class OVMGainStage(Stage):
         self._low = np.array([alpha_range[0], beta_range[0]])
         self._high = np.array([alpha_range[1], beta_range[1]])
 
-    action_low = property(lambda self: self._low)  # type: ignore[assignment]
-    action_high = property(lambda self: self._high)  # type: ignore[assignment]
+    action_low = property(lambda self: self._low)
+    action_high = property(lambda self: self._high)
 
     def step(self, actions: np.ndarray) -> StepResult:
         base = self.base
@@ -707,7 +711,8 @@ def build_stack(config, n_platoons: int) -> Pipeline:
     if d.max_observation > 0 or max_delay is not None:
         stage = ObservationDelayStage(stage, d.sensor, d.comm, max_delay)
     if config.ovm_filter:
-        stage = OVMFilterStage(stage, config.alpha_range, config.beta_range, getattr(config, "delay_aware_filter", False))
+        stage = OVMFilterStage(stage, config.alpha_range, config.beta_range,
+                               getattr(config, "delay_aware_filter", False))
     if getattr(config, "gain_action", False):
         stage = OVMGainStage(stage, config.alpha_range, config.beta_range)
     return Pipeline(stage, config.comm_range)

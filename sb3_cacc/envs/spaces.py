@@ -38,10 +38,11 @@ class TokenBox(spaces.Box):
         self.presence_index = PRESENCE_INDEX
         masks = [j for j, c in enumerate(self.columns) if c.startswith(MASK_PREFIX)]
         self.n_pending = len(masks)
-        self.pending_index = self.columns.index(f"{PENDING_PREFIX}0") if masks else None
-        self.pending_mask_index = masks[0] if masks else None
+        self.pending_index: int | None = self.columns.index(f"{PENDING_PREFIX}0") if masks else None
+        self.pending_mask_index: int | None = masks[0] if masks else None
+        start = self.pending_index or 0
         if masks and (masks != list(range(masks[0], masks[0] + len(masks)))
-                      or self.columns[self.pending_index:self.pending_index + len(masks)]
+                      or self.columns[start:start + len(masks)]
                       != tuple(f"{PENDING_PREFIX}{j}" for j in range(len(masks)))):
             raise ValueError(f"the pending columns and their masks must be two contiguous blocks, got {self.columns}")
 

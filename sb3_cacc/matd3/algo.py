@@ -540,7 +540,8 @@ class MATD3(TD3):
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
         if self.critic_action == "executed" and self._executed is None:
-            raise ValueError("critic_action='executed' needs the env to train on: pass env= to the constructor or load()")
+            raise ValueError("critic_action='executed' needs the env to train on: pass env= to the constructor "
+                             "or load()")
         actor_losses, critic_losses, q_values, saturation = [], [], [], []
         actor_params = list(self.actor.parameters())
         online_params = list(self.critic.parameters()) + actor_params

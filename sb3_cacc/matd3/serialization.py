@@ -277,5 +277,5 @@ def load_weights(policy: th.nn.Module, weights: bytes, label: str, device: th.de
     policy.set_training_mode(False)
 
 
-__all__ = ["safe_load", "load_weights", "read_metadata", "model_metadata", "add_metadata", "SafeModel", "check_env_spaces",
-           "encode_space", "decode_space", "METADATA_NAME", "FORMAT"]
+__all__ = ["safe_load", "load_weights", "read_metadata", "model_metadata", "add_metadata", "SafeModel",
+           "check_env_spaces", "encode_space", "decode_space", "METADATA_NAME", "FORMAT", "MATD3_CLASSES"]

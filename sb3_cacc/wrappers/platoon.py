@@ -102,7 +102,8 @@ class OVMFilter(_StageWrapper):
     def __init__(self, env: ParallelEnv, alpha_range: Sequence[float] = (0.0, 1.0),
                  beta_range: Sequence[float] = (0.0, 1.0), delay_aware: bool = False) -> None:
         inner = self._inner_pipeline(env, "OVMFilter")
-        alpha_range, beta_range = check_gain_range("alpha_range", alpha_range), check_gain_range("beta_range", beta_range)
+        alpha_range = check_gain_range("alpha_range", alpha_range)
+        beta_range = check_gain_range("beta_range", beta_range)
         stage = OVMFilterStage(inner.top, alpha_range, beta_range, delay_aware)
         super().__init__(env, stage, ovm_filter=True, alpha_range=alpha_range, beta_range=beta_range,
                          delay_aware_filter=bool(delay_aware))
@@ -115,6 +116,7 @@ class OVMGainAction(_StageWrapper):
     def __init__(self, env: ParallelEnv, alpha_range: Sequence[float] = (0.0, 1.0),
                  beta_range: Sequence[float] = (0.0, 1.0)) -> None:
         inner = self._inner_pipeline(env, "OVMGainAction")
-        alpha_range, beta_range = check_gain_range("alpha_range", alpha_range), check_gain_range("beta_range", beta_range)
+        alpha_range = check_gain_range("alpha_range", alpha_range)
+        beta_range = check_gain_range("beta_range", beta_range)
         stage = OVMGainStage(inner.top, alpha_range, beta_range)
         super().__init__(env, stage, gain_action=True, alpha_range=alpha_range, beta_range=beta_range)
