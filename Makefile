@@ -22,6 +22,6 @@ bench:
 lint:
 	$(PY) -m ruff check .
 
-# mypy on the package (configuration in pyproject.toml; needs the dev extra: pip install -e ".[dev]").
+# mypy on the package (configuration in pyproject.toml; .ci/run runs the same check).
 type:
 	$(PY) -m mypy

@@ -39,7 +39,8 @@ class EpisodeLog(_PlatoonCallback):
         super().__init__()
         self.n_agents, self.horizon, self.path = n_agents, horizon, path
         self.recent: deque[tuple[float, bool]] = deque(maxlen=window)
-        self._file = None
+        self._file: Any = None  # the open train_log.csv while training
+        self._writer: Any = None
 
     def _on_training_start(self) -> None:
         if self.path is not None:
@@ -180,9 +181,11 @@ class DiagnosticsLog(_PlatoonCallback):
         self.model.dump_logs()
 
     def _write(self, row: dict[str, Any]) -> None:
+        assert self.path is not None, "a DiagnosticsLog without a path writes no rows"
+        path = self.path
         new = [k for k in row if k not in self._columns]
-        if new or not self.path.exists():
-            rows = read_csv(self.path)
+        if new or not path.exists():
+            rows = read_csv(path)
             self._columns = self._columns + sorted(new, key=lambda k: (k not in ("timesteps", "wall_time"), k))
             from .utils import atomic_write_with
 
@@ -192,8 +195,8 @@ class DiagnosticsLog(_PlatoonCallback):
                     writer.writeheader()
                     writer.writerows(rows)
 
-            atomic_write_with(self.path, write)
-        with open(self.path, "a", newline="") as f:
+            atomic_write_with(path, write)
+        with open(path, "a", newline="") as f:
             csv.DictWriter(f, fieldnames=self._columns).writerow({k: _fmt(v) for k, v in row.items()})
 
 
@@ -231,8 +234,8 @@ class FiniteGuard(BaseCallback):
         for key in ("new_obs", "rewards"):
             value = self.locals.get(key)
             if value is not None:
-                require_finite(value, lambda key=key: f"non-finite {key.replace('new_', '')} at platoon step "
-                                                      f"{platoon_steps(self.model)}")
+                require_finite(value, f"non-finite {key.replace('new_', '')} at platoon step "
+                                      f"{platoon_steps(self.model)}")
         if self.n_calls % self.param_check_freq == 0:
             check_parameters(self.model)
         return True
@@ -244,9 +247,8 @@ def check_parameters(model: Any) -> None:
 
     with torch.no_grad():
         for name, param in model.policy.named_parameters():
-            require_finite(param, lambda name=name: f"non-finite network parameter {name} at platoon step "
-                                                    f"{platoon_steps(model)} (the losses diverged; try a smaller "
-                                                    "learning rate)")
+            require_finite(param, f"non-finite network parameter {name} at platoon step {platoon_steps(model)} "
+                                  "(the losses diverged; try a smaller learning rate)")
 
 
 class ProgressBar(_PlatoonCallback):
@@ -257,7 +259,7 @@ class ProgressBar(_PlatoonCallback):
         super().__init__()
         self.total, self.episode_log, self.eval_cb = total, episode_log, eval_cb
         self.file = file if file is not None else sys.stderr
-        self.bar = None
+        self.bar: Any = None  # a tqdm bar from the training start on
         self._shown = 0
         self._next_postfix = 0.0
 
@@ -276,8 +278,8 @@ class ProgressBar(_PlatoonCallback):
         if now >= self._next_postfix:
             self._next_postfix = now + 0.5
             reward, collisions = self.episode_log.stats()
-            postfix = {}
-            if reward is not None:
+            postfix: dict[str, str] = {}
+            if reward is not None and collisions is not None:
                 postfix["reward"] = f"{reward:.2f}"
                 postfix["collisions"] = f"{100 * collisions:.0f}%"
             if self.eval_cb is not None and self.eval_cb.last_metrics is not None:

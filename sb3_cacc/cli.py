@@ -416,6 +416,8 @@ STRUCTURAL = ("delay_aware", "ovm_filter", "gain_action", "alpha_range", "beta_r
 
 
 def _list(text: str | None, kind: type, flag: str) -> list[Any]:
+    if text is None:
+        return []
     try:
         return [kind(x) for x in text.split(",") if x.strip()]
     except ValueError:

@@ -71,7 +71,7 @@ def sb3_class(algo: str) -> type:
 
 
 def signature_names(cls: type) -> set[str]:
-    return set(inspect.signature(cls.__init__).parameters) - {"self"}
+    return set(inspect.signature(cls).parameters) - {"self"}
 
 
 def check_algo_kwargs(algo: str, algo_kwargs: dict[str, Any]) -> None:
@@ -205,7 +205,7 @@ def safe_load_sb3(path: Path, meta: dict[str, Any]) -> SafeSB3Model:
 
     from .matd3.serialization import _decode, decode_space, load_weights
 
-    cls = sb3_class(CLASS_NAMES[meta["algo"]])
+    cls: Any = sb3_class(CLASS_NAMES[meta["algo"]])  # an SB3 algorithm class (policy_aliases)
     policy_class = cls.policy_aliases.get(meta.get("policy"))
     if policy_class is None:
         raise ValueError(f"{path}: a {meta['algo']} policy {meta.get('policy')!r} cannot be rebuilt safely "

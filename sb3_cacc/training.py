@@ -75,6 +75,8 @@ def run_warm_start(model: Any, cfg: TrainConfig) -> dict[str, Any]:
     from .warm_start import warm_start
 
     ws = cfg.warm_start
+    if ws.controller is None:
+        raise ValueError("warm_start.controller is not set: name the teacher (predictive, linear or ovm)")
     teacher = make_controller(ws.controller, **ws.controller_kwargs)
     stats = warm_start(model, teacher, steps=ws.steps, noise_std=ws.noise_std, actor_steps=ws.actor_steps,
                        critic_steps=ws.critic_steps, batch_size=cfg.learner.batch_size,
@@ -158,65 +160,66 @@ def train(cfg: TrainConfig, out_dir: str | Path | None = None, callbacks: list |
 
 def _train(cfg: TrainConfig, out_dir: str | Path | None, callbacks: list | None, progress_bar: bool, verbose: int,
            resume: bool, force: bool, command: str | None) -> Any:
-    run = None
+    run: RunFolder | None = None
     if out_dir is not None:
-        out_dir = Path(out_dir)
+        folder = Path(out_dir)
         if resume:
-            old = read_run_config(out_dir)
+            old = read_run_config(folder)
             if dict(old.to_dict(), timesteps=0) != dict(cfg.to_dict(), timesteps=0):
-                raise RunFolderError(f"cannot resume {out_dir} with another config "
+                raise RunFolderError(f"cannot resume {folder} with another config "
                                      f"({first_difference(old.to_dict(), cfg.to_dict())})")
         else:
-            prepare_run_dir(out_dir, cfg, force=force)
-        run = RunFolder(out_dir)
+            prepare_run_dir(folder, cfg, force=force)
+        run = RunFolder(folder)
     elif resume:
         raise ValueError("resume=True needs the run folder (out_dir)")
 
-    if resume and finished_steps(out_dir, cfg.timesteps) is not None:  # nothing to do, nothing written
-        env = make_train_env(cfg)
-        return algo_class(cfg.algo).load(out_dir / "model.zip", env=env, device=cfg.learner.device)
-    if resume:  # a write killed half-way leaves its temporary file behind
-        for folder in (out_dir, out_dir / "checkpoints"):
-            if folder.is_dir():
-                remove_stale_temporaries(folder)
     start_steps = 0
-    if resume:
-        start_steps = json.loads((out_dir / "checkpoints" / "latest.json").read_text())["num_timesteps"] \
-            if (out_dir / "checkpoints" / "latest.json").is_file() else 0
+    if resume and run is not None:
+        if finished_steps(run.path, cfg.timesteps) is not None:  # nothing to do, nothing written
+            cls: Any = algo_class(cfg.algo)  # every learner class has SB3's classmethod load
+            return cls.load(run.path / "model.zip", env=make_train_env(cfg), device=cfg.learner.device)
+        for stale in (run.path, run.checkpoints):  # a write killed half-way leaves its temporary file behind
+            if stale.is_dir():
+                remove_stale_temporaries(stale)
+        latest = run.checkpoints / "latest.json"
+        start_steps = json.loads(latest.read_text())["num_timesteps"] if latest.is_file() else 0
     env = make_train_env(cfg, seed=cfg.seed + start_steps)
-    model = load_checkpoint(cfg, out_dir, env, verbose) if resume else build_model(cfg, env, verbose)
+    model = load_checkpoint(cfg, run.path, env, verbose) if resume and run is not None else \
+        build_model(cfg, env, verbose)
     start_steps = platoon_steps(model)
     warm = None
     if cfg.warm_start.enabled and not resume:
         warm = run_warm_start(model, cfg)
         if run is not None:
-            atomic_write_json(out_dir / "warm_start.json", warm)
+            atomic_write_json(run.path / "warm_start.json", warm)
     if run is not None:
         run.start(cfg, command, resume)
-        if cfg.timesteps != read_run_config(out_dir).timesteps:
-            atomic_write_text(out_dir / "config.yml", config_to_yaml(cfg))
+        if cfg.timesteps != read_run_config(run.path).timesteps:
+            atomic_write_text(run.path / "config.yml", config_to_yaml(cfg))
         for log in ("eval_log.csv", "train_log.csv", "diagnostics.csv"):
-            truncate_csv(out_dir / log, start_steps)
+            truncate_csv(run.path / log, start_steps)
         from stable_baselines3.common.logger import configure
 
-        model.set_logger(configure(str(out_dir / "tb"), ["stdout", "tensorboard"] if verbose else ["tensorboard"]))
+        model.set_logger(configure(str(run.path / "tb"), ["stdout", "tensorboard"] if verbose else ["tensorboard"]))
 
     episode_log = EpisodeLog(env.n_agents, env.config.preset.horizon,
-                             out_dir / "train_log.csv" if run is not None else None)
+                             run.path / "train_log.csv" if run is not None else None)
     cb_list: list[Any] = [FiniteGuard(), episode_log]
     eval_cb = None
     if run is not None:
+        here = run  # not Optional inside the lambdas
         if cfg.eval_freq:
             eval_cb = PeriodicEval(lambda m: evaluate_model(m, cfg, cfg.eval_episodes), cfg.eval_freq,
-                                   out_dir / "eval_log.csv", out_dir / "best_model.zip",
+                                   here.path / "eval_log.csv", here.path / "best_model.zip",
                                    eval_at_start=warm is not None,  # the cloned policy is a candidate too
                                    save_fn=lambda m, path: save_model(m, path, cfg, env))
             cb_list.append(eval_cb)
         if cfg.checkpoint_freq:
-            cb_list.append(Checkpointer(lambda: run.checkpoint(model, cfg, env, [episode_log]),
+            cb_list.append(Checkpointer(lambda: here.checkpoint(model, cfg, env, [episode_log]),
                                         cfg.checkpoint_freq))
         if cfg.log_freq:
-            cb_list.append(DiagnosticsLog(cfg.log_freq, out_dir / "diagnostics.csv"))
+            cb_list.append(DiagnosticsLog(cfg.log_freq, here.path / "diagnostics.csv"))
     cb_list += list(callbacks or [])
     bar = ProgressBar(cfg.timesteps, episode_log, eval_cb) if progress_bar else None
     if bar is not None:
@@ -236,7 +239,7 @@ def _train(cfg: TrainConfig, out_dir: str | Path | None, callbacks: list | None,
         if run is not None:
             with _no_sigint():
                 episode_log.flush()
-                save_model(model, out_dir / "model.zip", cfg, env)
+                save_model(model, run.path / "model.zip", cfg, env)
                 run.checkpoint(model, cfg, env, [episode_log])
                 run.write_metadata("interrupted", model, cfg)
         raise
@@ -254,13 +257,13 @@ def _train(cfg: TrainConfig, out_dir: str | Path | None, callbacks: list | None,
         bar.close()
     if run is not None:
         with _no_sigint():
-            save_model(model, out_dir / "model.zip", cfg, env)
+            save_model(model, run.path / "model.zip", cfg, env)
             run.checkpoint(model, cfg, env, [episode_log])
         if cfg.final_eval_episodes:
             metrics = evaluate_model(model, cfg, cfg.final_eval_episodes)
             metrics["settings"] = _jsonable(scoring_env_kwargs(cfg.env.env_kwargs()))
             metrics["num_timesteps"] = platoon_steps(model)
-            atomic_write_json(out_dir / "final_eval.json", metrics)
+            atomic_write_json(run.path / "final_eval.json", metrics)
         run.write_metadata("finished", model, cfg)
     return model
 

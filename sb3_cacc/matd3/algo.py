@@ -48,6 +48,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise, VectorizedActionNoise
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.save_util import open_path
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, RolloutReturn, Schedule, \
     TrainFreq
@@ -60,7 +61,7 @@ from ..common.guards import require_finite
 from ..common.noise import DEFAULT_NOISE_STD, DEFAULT_NOISE_TYPE, exploration_noise
 from .buffers import PlatoonReplayBuffer
 from .executed import ExecutedCommand
-from .policies import AttentionPolicy, MATD3Policy, MlpPolicy
+from .policies import AttentionPolicy, CentralizedCritic, MATD3Policy, MlpPolicy, MultiAgentActor
 
 CRITIC_ACTIONS = ("proposal", "executed")
 """What the centralized critics take as each agent's action: the policy's proposal (the paper's
@@ -74,7 +75,7 @@ class SlotGaussianNoise(VectorizedActionNoise):
     SB3's wrapper calls each slot's copy, ~64 calls per VecEnv step here)."""
 
     def __call__(self) -> np.ndarray:
-        base = self.base_noise
+        base: Any = self.base_noise  # a NormalActionNoise (its _mu, _sigma, _dtype)
         shape = (self.n_envs, *np.shape(base._mu))
         return np.random.normal(base._mu, base._sigma, size=shape).astype(base._dtype)
 
@@ -142,7 +143,11 @@ class MATD3(TD3):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy,
                                                              "AttentionPolicy": AttentionPolicy}
-    policy: MATD3Policy
+    policy: MATD3Policy  # type: ignore[assignment]  # SB3 types TD3.policy as TD3Policy
+    actor: MultiAgentActor  # type: ignore[assignment]  # ... and these as its single-agent networks
+    actor_target: MultiAgentActor  # type: ignore[assignment]
+    critic: CentralizedCritic  # type: ignore[assignment]
+    critic_target: CentralizedCritic  # type: ignore[assignment]
     replay_buffer: PlatoonReplayBuffer
     counts_platoon_steps: ClassVar[bool] = True
     """``num_timesteps`` counts platoon steps (:mod:`sb3_cacc.steps`)."""
@@ -188,7 +193,7 @@ class MATD3(TD3):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        super().__init__(policy, env, learning_rate, buffer_size, learning_starts, batch_size, tau, gamma,
+        super().__init__(policy, env, learning_rate, buffer_size, learning_starts, batch_size, tau, gamma,  # type: ignore[arg-type]  # noqa: E501 (SB3 types the policy as TD3Policy and env as required)
                          train_freq, gradient_steps, action_noise=action_noise, n_steps=int(n_steps),
                          replay_buffer_class=replay_buffer_class, replay_buffer_kwargs=replay_buffer_kwargs,
                          optimize_memory_usage=optimize_memory_usage, policy_delay=policy_delay,
@@ -243,7 +248,7 @@ class MATD3(TD3):
         update_learning_rate(self.critic.optimizer, self.critic_lr_schedule(1.0))
         if self.action_noise is None:
             self.action_noise = exploration_noise(DEFAULT_NOISE_TYPE, self.exploration_noise,
-                                                  int(np.prod(self.action_space.shape)))
+                                                  get_action_dim(self.action_space))
 
     def _setup_learn(self, total_timesteps: int, callback: MaybeCallback = None, reset_num_timesteps: bool = True,
                      tb_log_name: str = "run", progress_bar: bool = False) -> tuple[int, BaseCallback]:
@@ -254,7 +259,7 @@ class MATD3(TD3):
                              f"the env's platoons have {self._env_platoon[1]}: it can act on this env "
                              "(predict) but not train on it")
         noise = self.action_noise
-        if isinstance(noise, VectorizedActionNoise) and noise.n_envs != self.env.num_envs:
+        if isinstance(noise, VectorizedActionNoise) and self.env is not None and noise.n_envs != self.env.num_envs:
             self.action_noise = noise.base_noise  # re-vectorized for this env below
         if reset_num_timesteps or getattr(self, "_platoon_episodes", None) is None:
             self._platoon_episodes: deque = deque(maxlen=self._stats_window_size)
@@ -276,7 +281,7 @@ class MATD3(TD3):
         from ..common.torch_layers import read_token_layout
 
         try:
-            return read_token_layout(self.observation_space)[2]
+            return read_token_layout(self.observation_space)[2]  # type: ignore[arg-type]  # a Box or fails
         except (ValueError, AttributeError, TypeError):
             return None
 
@@ -377,6 +382,7 @@ class MATD3(TD3):
         """SB3's loop with platoon counters: ``num_timesteps`` grows by ``P`` per VecEnv step and an
         episode is a platoon episode."""
         self.policy.set_training_mode(False)
+        assert self._env_platoon is not None, "learn() checks the env first"
         n_platoons, n = self._env_platoon
         steps, episodes = 0, 0
         callback.on_rollout_start()
@@ -418,8 +424,8 @@ class MATD3(TD3):
             scaled = np.clip(scaled + action_noise(), -1, 1)
         return self.policy.unscale_action(scaled), scaled
 
-    def store_platoon_transition(self, env: VecEnv, replay_buffer: ReplayBuffer, buffer_actions: np.ndarray,
-                                 new_obs: np.ndarray, rewards: np.ndarray, dones: np.ndarray,
+    def store_platoon_transition(self, env: Any, replay_buffer: ReplayBuffer, buffer_actions: np.ndarray,
+                                 new_obs: Any, rewards: np.ndarray, dones: np.ndarray,
                                  infos: list[dict[str, Any]]) -> None:
         """SB3's ``_store_transition``, after staging the executed commands and filter states of
         ``env.last_info`` when the buffer keeps them (``critic_action="executed"``)."""
@@ -432,17 +438,18 @@ class MATD3(TD3):
 
     def _record_platoon_stats(self, env: VecEnv, dones: np.ndarray, infos: list[dict[str, Any]]) -> None:
         """Platoon episode returns per agent, collisions (termination), OVM filter branch counts."""
+        assert self._env_platoon is not None, "learn() checks the env first"
         n = self._env_platoon[1]
         branch = getattr(env, "last_info", {}).get("filter_ovm")
         if branch is not None:
-            self._filter_counts += (np.count_nonzero(branch), np.size(branch))
+            self._filter_counts += np.array([np.count_nonzero(branch), np.size(branch)])
         for p in np.flatnonzero(np.asarray(dones)[::n]):
             slots = infos[p * n : (p + 1) * n]
             returns = [info.get("episode", {}).get("r", np.nan) for info in slots]
             collision = not slots[0].get("TimeLimit.truncated", False)  # collisions are the only termination
             self._platoon_episodes.append({"r": returns, "collision": collision})
 
-    def _check_finite(self, what: str, value: np.ndarray | th.Tensor | float) -> None:
+    def _check_finite(self, what: str, value: Any) -> None:
         """The package's NaN guard (:func:`~sb3_cacc.common.guards.require_finite`), with where it happened."""
         require_finite(value, lambda: f"MATD3 stopped: NaN or inf in {what} at platoon step {self.num_timesteps} "
                                       f"(update {self._n_updates}); the parameters and any saved checkpoint are "
@@ -509,7 +516,7 @@ class MATD3(TD3):
             data, start = self.replay_buffer.sample(rows, env=self._vec_normalize_env), 0
             for size in groups[i:j]:
                 stop = start + size * batch_size
-                yield type(data)(*(None if t is None else t[start:stop] for t in data))
+                yield type(data)(*(None if t is None else t[start:stop] for t in data))  # type: ignore[arg-type]  # noqa: E501 (fields are None exactly where data's are)
                 start = stop
             i = j
 
@@ -543,9 +550,9 @@ class MATD3(TD3):
             raise ValueError("critic_action='executed' needs the env to train on: pass env= to the constructor "
                              "or load()")
         actor_losses, critic_losses, q_values, saturation = [], [], [], []
-        actor_params = list(self.actor.parameters())
-        online_params = list(self.critic.parameters()) + actor_params
-        target_params = list(self.critic_target.parameters()) + list(self.actor_target.parameters())
+        actor_params: list[th.Tensor] = list(self.actor.parameters())
+        online_params: list[th.Tensor] = [*self.critic.parameters(), *actor_params]
+        target_params: list[th.Tensor] = [*self.critic_target.parameters(), *self.actor_target.parameters()]
         if len(online_params) != len(target_params):
             raise ValueError("the target networks do not match the online networks")
         groups = self._target_groups(gradient_steps)
@@ -557,7 +564,8 @@ class MATD3(TD3):
                 rows = slice(k * batch_size, (k + 1) * batch_size)
                 obs = group.observations[rows]  # (B, N, D): platoons
                 # (B, N, A) proposals or (B, N, 1) executed commands
-                actions = group.actions[rows] if self.critic_action == "proposal" else executed[rows]
+                actions = group.actions[rows] if executed is None or self.critic_action == "proposal" \
+                    else executed[rows]
                 target_q = group_targets[rows]
                 present = self.agent_mask(obs)
                 if present is not None:
@@ -590,7 +598,7 @@ class MATD3(TD3):
                         if self.teacher is None:
                             actor_loss = -q_own.mean()
                         else:  # TD3+BC form (Fujimoto & Gu 2021): -λ Q / mean|Q| + ‖μ(o) − teacher(o)‖²
-                            lam = self.teacher_q_weight / q_own.abs().mean().detach().clamp_min(1e-6)
+                            lam = float(self.teacher_q_weight or 0.0) / q_own.abs().mean().detach().clamp_min(1e-6)
                             actor_loss = -lam * q_own.mean() + F.mse_loss(pi, self.teacher_actions(obs))
                         if self.actor_reg > 0:  # keeps the actor off tanh's flat tails
                             actor_loss = actor_loss + self.actor_reg * pre.pow(2).mean()

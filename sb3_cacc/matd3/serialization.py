@@ -24,6 +24,7 @@ from typing import Any, Union
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
 
@@ -95,8 +96,9 @@ def encode_space(space: spaces.Space) -> dict[str, Any]:
         return {"type": type(space).__name__, "unsupported": repr(space)}
     data = {"type": "Box", "shape": list(space.shape), "dtype": str(space.dtype),
             "low": _encode_array(space.low), "high": _encode_array(space.high)}
-    if callable(getattr(space, "layout", None)):
-        data["token_layout"] = space.layout()
+    layout = getattr(space, "layout", None)  # a TokenBox's token layout
+    if callable(layout):
+        data["token_layout"] = layout()
     return data
 
 
@@ -142,7 +144,8 @@ def model_metadata(model: Any) -> dict[str, Any]:
         "n_agents": int(model.n_agents),
         "observation_space": encode_space(model.observation_space),
         "action_space": encode_space(model.action_space),
-        "env_config": json.loads(json.dumps(config.to_dict(), default=str)) if hasattr(config, "to_dict") else None,
+        "env_config": (json.loads(json.dumps(config.to_dict(), default=str))
+                       if config is not None and hasattr(config, "to_dict") else None),
         "num_timesteps": int(model.num_timesteps),
         "timesteps_unit": "platoon steps",
         "hyperparameters": _hyperparameters(model),
@@ -227,7 +230,7 @@ class SafeModel:
         self.algo = metadata["algo"]
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: np.ndarray | None = None,
-                deterministic: bool = True) -> tuple[np.ndarray, None]:
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
         return self.policy.predict(observation, state, episode_start, deterministic)
 
     def __repr__(self) -> str:
@@ -261,7 +264,7 @@ def safe_load(path: PathLike, env: Any = None, device: th.device | str = "cpu") 
     return SafeModel(policy, metadata)
 
 
-def load_weights(policy: th.nn.Module, weights: bytes, label: str, device: th.device | str = "cpu") -> None:
+def load_weights(policy: BasePolicy, weights: bytes, label: str, device: th.device | str = "cpu") -> None:
     """Load ``policy.pth`` bytes into ``policy`` with ``torch.load(weights_only=True)`` (never
     unpickling objects) and put it in evaluation mode; a one-line ``ValueError`` for data that is
     not plain tensors or does not fit the network. Every safe loader of the package uses it."""

@@ -89,7 +89,7 @@ class SuperSuitVecEnv(WholeEnvAttributes, VecEnv):
 
     def _update_last_info(self, infos: list[dict[str, Any]], terminated: np.ndarray) -> None:
         p, n = self.n_platoons, self.n_agents
-        self.last_info = {"collision": terminated.reshape(p, n).any(axis=1)}
+        self.last_info = {"collision": np.asarray(terminated.reshape(p, n).any(axis=1))}
         if "filter_branch" in infos[0]:
             self.last_info["filter_ovm"] = np.array([i.get("filter_branch") == "ovm" for i in infos]).reshape(p, n)
 
