@@ -14,24 +14,27 @@ from typing import Any
 from pettingzoo import ParallelEnv
 
 from .config import PRESETS, SCENARIOS, DelayConfig, PlatoonConfig, Preset, Randomization, resolve_config
+from .pipeline import stage_plan
 from .platoon_env import CACCParallelEnv, agent_names
 from .spaces import TokenBox, token_layout
 from .vec_env import CACCVecEnv
 
 
 def wrap_parallel(env: ParallelEnv, config: PlatoonConfig) -> ParallelEnv:
-    """Apply the delay and filter wrappers a config asks for, in the canonical order."""
+    """Apply the delay and filter wrappers a config asks for, in the canonical order
+    (:func:`sb3_cacc.envs.pipeline.stage_plan`, the same as the batched stack's)."""
+    # The wrappers import this package (they are PettingZoo views of its stages): imported here.
     from ..wrappers import ActionDelay, ObservationDelay, OVMFilter, OVMGainAction
 
-    d, max_delay = config.delays, config.max_delay
-    if d.max_action > 0 or max_delay is not None:
-        env = ActionDelay(env, delay_aware=config.delay_aware, steps=d.action, max_steps=max_delay)
-    if d.max_observation > 0 or max_delay is not None:
-        env = ObservationDelay(env, steps=(d.sensor, d.comm), max_steps=max_delay)
-    if config.ovm_filter:
-        env = OVMFilter(env, config.alpha_range, config.beta_range, delay_aware=config.delay_aware_filter)
-    if config.gain_action:
-        env = OVMGainAction(env, config.alpha_range, config.beta_range)
+    for kind, a in stage_plan(config):
+        if kind == "action_delay":
+            env = ActionDelay(env, delay_aware=a["aware"], steps=a["steps"], max_steps=a["max_steps"])
+        elif kind == "observation_delay":
+            env = ObservationDelay(env, steps=(a["sensor"], a["comm"]), max_steps=a["max_steps"])
+        elif kind == "ovm_filter":
+            env = OVMFilter(env, a["alpha_range"], a["beta_range"], delay_aware=a["delay_aware"])
+        else:
+            env = OVMGainAction(env, a["alpha_range"], a["beta_range"])
     return env
 
 

@@ -699,21 +699,37 @@ class Pipeline:
         return self.top.step(actions)
 
 
-def build_stack(config, n_platoons: int) -> Pipeline:
-    """The canonical stack for a :class:`~sb3_cacc.envs.config.PlatoonConfig`:
-    base → action delay → observation delay → OVM filter or OVM gain action."""
+def stage_plan(config: Any) -> list[tuple[str, dict[str, Any]]]:
+    """The layers a :class:`~sb3_cacc.envs.config.PlatoonConfig` asks for above the base, in the
+    canonical order — action delay → observation delay → OVM filter or OVM gain action — as
+    ``(kind, arguments)``. The one source of that order: :func:`build_stack` (the batched stages)
+    and :func:`sb3_cacc.envs.wrap_parallel` (the PettingZoo wrappers) both follow it."""
     max_delay = getattr(config, "max_delay", None)
+    d, plan = config.delays, []
+    if d.max_action > 0 or max_delay is not None:  # the padded layout (issue 14) has the stages at any delay
+        plan.append(("action_delay", dict(steps=d.action, aware=config.delay_aware, max_steps=max_delay)))
+    if d.max_observation > 0 or max_delay is not None:
+        plan.append(("observation_delay", dict(sensor=d.sensor, comm=d.comm, max_steps=max_delay)))
+    if config.ovm_filter:
+        plan.append(("ovm_filter", dict(alpha_range=config.alpha_range, beta_range=config.beta_range,
+                                        delay_aware=getattr(config, "delay_aware_filter", False))))
+    if getattr(config, "gain_action", False):
+        plan.append(("ovm_gain", dict(alpha_range=config.alpha_range, beta_range=config.beta_range)))
+    return plan
+
+
+def build_stack(config: Any, n_platoons: int) -> Pipeline:
+    """The batched stack of :func:`stage_plan` over ``n_platoons`` platoons."""
     stage: Stage = PlatoonBatch(config.preset, config.scenario, config.n_vehicles, n_platoons, config.reward_shaping,
                                 getattr(config, "randomize", None))
-    d = config.delays
-    if d.max_action > 0 or max_delay is not None:  # the padded layout (issue 14) has the stages at any delay
-        stage = ActionDelayStage(stage, d.action, config.delay_aware, max_delay)
-    if d.max_observation > 0 or max_delay is not None:
-        stage = ObservationDelayStage(stage, d.sensor, d.comm, max_delay)
-    if config.ovm_filter:
-        stage = OVMFilterStage(stage, config.alpha_range, config.beta_range,
-                               getattr(config, "delay_aware_filter", False))
-    if getattr(config, "gain_action", False):
-        stage = OVMGainStage(stage, config.alpha_range, config.beta_range)
+    for kind, a in stage_plan(config):
+        if kind == "action_delay":
+            stage = ActionDelayStage(stage, a["steps"], a["aware"], a["max_steps"])
+        elif kind == "observation_delay":
+            stage = ObservationDelayStage(stage, a["sensor"], a["comm"], a["max_steps"])
+        elif kind == "ovm_filter":
+            stage = OVMFilterStage(stage, a["alpha_range"], a["beta_range"], a["delay_aware"])
+        else:
+            stage = OVMGainStage(stage, a["alpha_range"], a["beta_range"])
     return Pipeline(stage, config.comm_range)
 
