@@ -461,7 +461,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
                                     "episodes", "collisions", "avg_headway", "avg_velocity", "mean_reward",
                                     "reward_std", "collision_rate", "min_headway")}})
     table = compare_table(results, labels, scenarios, sizes, args.episodes)
-    caption = setting.describe().split(", ", 2)[2]  # the delay, preset and overrides of every setting
+    caption = setting.describe(setting=False)  # the delay, preset and overrides of every setting
     print(f"{', '.join(scenarios)}; N = {', '.join(map(str, sizes))}; {caption}; {args.episodes} episodes per "
           f"setting, seeds {args.seed}..{args.seed + args.episodes - 1}\n")
     print(table)

@@ -25,13 +25,13 @@ from . import __version__
 from .callbacks import check_parameters
 from .common.noise import exploration_noise
 from .matd3.serialization import FORMAT, METADATA_NAME, encode_space
-from .nc.config import NC_ALGOS
+from .nc.config import NC_ALGOS, NC_CLASS_NAMES
 from .run_config import ALGOS, TrainConfig
 from .sb3_algos import SB3_ALGOS, is_sb3
 from .steps import platoon_steps, slot_factor
 from .utils import atomic_write_with
 
-NC_CLASSES = {"ia2c": "IA2C", "consenet": "ConseNet", "neurcomm": "NeurComm"}
+NC_CLASSES = NC_CLASS_NAMES
 LEARNER_CLASSES: dict[str, str] = {"damarl": "MATD3", "maddpg": "MADDPG",
                                    **{algo: cls for algo, (_, cls) in SB3_ALGOS.items()},
                                    **{algo: NC_CLASSES[algo] for algo in NC_ALGOS}}

@@ -135,12 +135,14 @@ class EnvSettings:
         """The action delay in seconds: ``delay``, or the preset's when it is ``None``."""
         return self.delay if self.delay is not None else float(PRESETS[self.preset].delay)
 
-    def describe(self) -> str:
-        """One line for table captions: ``catchup, N = 8, delay 0.5 s, preset liu2024``."""
+    def describe(self, setting: bool = True) -> str:
+        """One line for table captions: ``catchup, N = 8, delay 0.5 s, preset liu2024`` (without
+        the scenario and size with ``setting=False``, for tables that span several)."""
         delay = self.effective_delay()
         text = ",".join(f"{d:g}" for d in delay) if isinstance(delay, list) else f"{delay:g}"
         extra = "".join(f", {k}={v}" for k, v in self.overrides.items())
-        return f"{self.scenario}, N = {self.n_vehicles}, delay {text} s, preset {self.preset}{extra}"
+        conditions = f"delay {text} s, preset {self.preset}{extra}"
+        return f"{self.scenario}, N = {self.n_vehicles}, {conditions}" if setting else conditions
 
     @classmethod
     def from_platoon_config(cls, config: dict[str, Any]) -> "EnvSettings":

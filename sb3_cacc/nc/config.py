@@ -10,6 +10,8 @@ NC_ALGOS: tuple[str, ...] = ("ia2c", "consenet", "neurcomm")
 """``ia2c`` = independent A2C (no communication, no consensus); ``consenet`` = per-agent networks
 whose critic parameters are averaged with the neighbours' after every update; ``neurcomm`` =
 learned differentiable messages between neighbours (Chu, Chinchali, Katti, ICLR 2020)."""
+NC_CLASS_NAMES: dict[str, str] = {"ia2c": "IA2C", "consenet": "ConseNet", "neurcomm": "NeurComm"}
+"""``--algo`` name -> the class name a model's metadata stores (``algo``)."""
 ACTION_TYPES: tuple[str, ...] = ("discrete", "continuous")
 
 
