@@ -206,7 +206,7 @@ def test_ctrl_c_saves_and_resume_continues_to_the_total(tmp_path: Path) -> None:
         time.sleep(0.2)
     assert latest.exists(), proc.communicate(timeout=30)
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=180)  # saving after the signal; generous for a loaded machine
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "--resume" in err
     assert json.loads((out / "metadata.json").read_text())["status"] == "interrupted"

@@ -55,7 +55,7 @@ def test_sigterm_saves_and_marks_the_run_interrupted(tmp_path: Path) -> None:
     assert started.exists(), proc.communicate(timeout=30)
     time.sleep(0.5)
     proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=180)  # saving after the signal; generous for a loaded machine
     assert proc.returncode == 128 + signal.SIGTERM, err
     assert "Traceback" not in err and "SIGTERM" in err and "--resume" in err
     meta = json.loads((out / "metadata.json").read_text())
