@@ -136,7 +136,7 @@ def train(cfg: TrainConfig, out_dir: str | Path | None = None, callbacks: list |
     :param out_dir: run folder to write (layout in the module docstring); ``None`` = nothing on disk,
         no periodic evaluation or checkpoints.
     :param callbacks: extra SB3 callbacks, appended to the list (after evaluation/checkpoints, so a
-        pruning callback sees ``eval_log.csv`` up to date); :func:`sb3_cacc.callbacks.platoon_steps`
+        pruning callback sees ``eval_log.csv`` up to date); :func:`sb3_cacc.steps.platoon_steps`
         gives their ``self.model``'s progress in platoon steps, :func:`evaluate_model` evaluates it.
         A callback returning False stops training early (the run is then saved as finished).
     :param progress_bar: show a tqdm bar over platoon steps with live reward / collision rate.

@@ -128,7 +128,7 @@ class TrialEvalCallback(BaseCallback):
 
     @property
     def platoon_steps(self) -> int:
-        from ..callbacks import platoon_steps
+        from ..steps import platoon_steps
 
         return platoon_steps(self.model)
 
