@@ -14,6 +14,9 @@ env:
   reward_shaping: null
   collision_cost_to_go: true
   comm_range: 1
+  max_delay: null
+  delay_aware_filter: false
+  randomize: null
   overrides: {}
 learner:
   policy: AttentionPolicy
@@ -75,7 +78,7 @@ a2c:
   normalize_advantage: false
   device: cpu
 timesteps: 200000
-seed: 0
+seed: 2
 n_platoons: 8
 eval_freq: 10000
 eval_episodes: 10

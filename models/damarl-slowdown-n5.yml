@@ -8,6 +8,7 @@ env:
   comm_delay: 0.0
   delay_aware: true
   ovm_filter: true
+  gain_action: false
   alpha_range: [0.0, 1.0]
   beta_range: [0.0, 1.0]
   reward_shaping: null
@@ -18,6 +19,7 @@ learner:
   policy: AttentionPolicy
   learning_rate: 0.0001
   critic_learning_rate: 0.0005
+  lr_schedule: constant
   buffer_size: 200000
   learning_starts: 5000
   batch_size: 128
@@ -39,6 +41,7 @@ learner:
   reward_scale: 0.1
   actor_reg: 0.01
   policy_kwargs: {}
+  algo_kwargs: {}
   device: auto
 warm_start:
   controller: null
@@ -49,12 +52,35 @@ warm_start:
   critic_steps: 2000
   learning_rate: 0.001
   q_weight: null
+a2c:
+  n_steps: 60
+  learning_rate: 0.0005
+  gamma: 0.99
+  spatial_discount: 0.9
+  entropy_coef: 0.05
+  value_coef: 0.5
+  max_grad_norm: 40.0
+  reward_norm: 1000.0
+  reward_clip: null
+  rms_alpha: 0.99
+  rms_eps: 1.0e-05
+  n_fc: 64
+  n_lstm: 64
+  action_type: discrete
+  gain_values: [0.0, 0.5]
+  share_parameters: null
+  fingerprints: true
+  log_std_init: -0.5
+  log_interval: 10
+  normalize_advantage: false
+  device: cpu
 timesteps: 200000
-seed: 0
+seed: 1
 n_platoons: 8
 eval_freq: 10000
 eval_episodes: 10
 eval_seed: 1000000
 checkpoint_freq: 20000
 log_freq: 1000
+checkpoint_keep: 3
 final_eval_episodes: 50

@@ -41,6 +41,7 @@ learner:
   reward_scale: 0.1
   actor_reg: 0.01
   policy_kwargs: {}
+  algo_kwargs: {}
   device: auto
 warm_start:
   controller: null
@@ -74,7 +75,7 @@ a2c:
   normalize_advantage: false
   device: cpu
 timesteps: 200000
-seed: 0
+seed: 2
 n_platoons: 8
 eval_freq: 10000
 eval_episodes: 10
