@@ -34,6 +34,15 @@ TUNE_TINY_SET = {"env.horizon": "50", "learner.learning_starts": "100", "learner
                  "learner.batch_size": "32", "learner.buffer_size": "2000"}
 
 
+def default_signals() -> None:
+    """``preexec_fn`` of a CLI subprocess that a test signals: SIGINT back to its default, so the
+    child gets Python's KeyboardInterrupt even when pytest itself runs as a background job of a
+    non-interactive shell (which starts it with SIGINT ignored, and children inherit that)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def script_env() -> dict[str, str]:
     """The environment of a CLI subprocess: one OpenMP thread, unbuffered output."""
     return dict(os.environ, OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")

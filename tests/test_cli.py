@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from conftest import script_env
+from conftest import default_signals, script_env
 
 from sb3_cacc.cli import build_parser, main
 from sb3_cacc.loading import read_metadata
@@ -199,7 +199,8 @@ def test_ctrl_c_saves_and_resume_continues_to_the_total(tmp_path: Path) -> None:
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "sb3_cacc.cli", "train", "--algo", "td3", "--timesteps", "1000000", *TINY,
            "--set", "checkpoint_freq=100", "--out", str(out)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=script_env(), text=True)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=script_env(), text=True,
+                            preexec_fn=default_signals)
     latest = out / "checkpoints" / "latest.json"
     deadline = time.monotonic() + 90
     while not latest.exists() and proc.poll() is None and time.monotonic() < deadline:

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import script_env
+from conftest import default_signals, script_env
 
 from sb3_cacc.cli import main
 from sb3_cacc.run_config import load_train_config
@@ -47,7 +47,8 @@ def test_sigterm_saves_and_marks_the_run_interrupted(tmp_path: Path) -> None:
     cmd = [sys.executable, "-m", "sb3_cacc.cli", "train", "--algo", "td3", "--timesteps", "1000000", *TINY,
            "--out", str(out)]
     env = script_env()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True,
+                            preexec_fn=default_signals)
     started = out / "train_log.csv"  # opened when learn() starts
     deadline = time.monotonic() + 90
     while not started.exists() and proc.poll() is None and time.monotonic() < deadline:
