@@ -18,7 +18,7 @@ from typing import Any, Callable
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-from .common.guards import TrainingDivergedError, require_finite  # noqa: F401 (TrainingDivergedError: re-exported)
+from .common.guards import TrainingDivergedError, is_finite
 from .steps import PlatoonProgressBarCallback, platoon_steps  # noqa: F401 (the bar: re-exported)
 from .steps import PlatoonStepCallback as _PlatoonCallback
 from .utils import atomic_save_model
@@ -233,9 +233,9 @@ class FiniteGuard(BaseCallback):
     def _on_step(self) -> bool:
         for key in ("new_obs", "rewards"):
             value = self.locals.get(key)
-            if value is not None:
-                require_finite(value, f"non-finite {key.replace('new_', '')} at platoon step "
-                                      f"{platoon_steps(self.model)}")
+            if value is not None and not is_finite(value):  # the message only when it is needed
+                raise TrainingDivergedError(f"non-finite {key.replace('new_', '')} at platoon step "
+                                            f"{platoon_steps(self.model)}")
         if self.n_calls % self.param_check_freq == 0:
             check_parameters(self.model)
         return True
@@ -247,8 +247,10 @@ def check_parameters(model: Any) -> None:
 
     with torch.no_grad():
         for name, param in model.policy.named_parameters():
-            require_finite(param, f"non-finite network parameter {name} at platoon step {platoon_steps(model)} "
-                                  "(the losses diverged; try a smaller learning rate)")
+            if not is_finite(param):
+                raise TrainingDivergedError(f"non-finite network parameter {name} at platoon step "
+                                            f"{platoon_steps(model)} (the losses diverged; try a smaller "
+                                            "learning rate)")
 
 
 class ProgressBar(_PlatoonCallback):

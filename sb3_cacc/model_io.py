@@ -31,10 +31,9 @@ from .sb3_algos import SB3_ALGOS, is_sb3
 from .steps import platoon_steps, slot_factor
 from .utils import atomic_write_with
 
-NC_CLASSES = NC_CLASS_NAMES
 LEARNER_CLASSES: dict[str, str] = {"damarl": "MATD3", "maddpg": "MADDPG",
                                    **{algo: cls for algo, (_, cls) in SB3_ALGOS.items()},
-                                   **{algo: NC_CLASSES[algo] for algo in NC_ALGOS}}
+                                   **{algo: NC_CLASS_NAMES[algo] for algo in NC_ALGOS}}
 """``--algo`` name -> the class that trains it, as a model's metadata names it (``algo``)."""
 MODEL_CLASSES: tuple[str, ...] = tuple(dict.fromkeys(LEARNER_CLASSES.values()))
 """The ``algo`` entry of a model's metadata: the class that saved it."""
@@ -54,10 +53,10 @@ def algo_name(algo: str) -> str:
 def algo_class(algo: str) -> type:
     """The learner class of ``algo``: an ``--algo`` name or a class name (``MATD3``, ``PPO``, ``ConseNet``, ...)."""
     name = algo_name(algo)
-    if name in NC_CLASSES:
+    if name in NC_CLASS_NAMES:
         from .nc.algo import NC_CLASSES as classes  # keyed by class name
 
-        return classes[NC_CLASSES[name]]
+        return classes[NC_CLASS_NAMES[name]]
     if is_sb3(name):
         from .sb3_algos import sb3_class
 
@@ -93,7 +92,7 @@ def build_model(cfg: TrainConfig, env: Any, verbose: int = 0) -> Any:
     """A fresh learner for ``cfg`` on ``env`` (:func:`sb3_cacc.training.make_train_env`); replay
     capacity and ``learning_starts`` are converted from platoon steps to the learner's unit."""
     cls = algo_class(cfg.algo)
-    if cfg.algo in NC_CLASSES:  # the networked A2C family has its own config section
+    if cfg.algo in NC_CLASS_NAMES:  # the networked A2C family has its own config section
         from .nc.algo import build_from_config
 
         return build_from_config(cfg, env, verbose)
@@ -194,7 +193,7 @@ def load_saved(path: str | Path, meta: dict[str, Any] | None = None, trust_pickl
             from .sb3_algos import safe_load_sb3
 
             return safe_load_sb3(path, meta)
-        if name in NC_CLASSES:
+        if name in NC_CLASS_NAMES:
             from .nc.algo import load_model as load_nc
 
             return load_nc(path)
