@@ -157,8 +157,18 @@ def run_one(algo: str, scenario: str, n: int, seed: int, args: argparse.Namespac
     loaded = load_model(model)
     metrics = evaluate(loaded.policy, n_episodes=args.episodes, seed=args.eval_seed, **scoring_env(loaded))
     return {"method": LABELS[algo], "algo": algo, "scenario": scenario, "n": n, "seed": seed, "run": str(run_dir),
-            "model": str(model), "validation": validation,
+            "model": str(model), "validation": validation, "curve": eval_curve(run_dir),
             "train_seconds": info["train_seconds"], "timesteps": info["timesteps"], **_summary(metrics)}
+
+
+def eval_curve(run_dir: Path) -> list[list[float]]:
+    """The run's periodic evaluations as ``[platoon steps, R̄]`` pairs (``eval_log.csv``), kept in
+    ``results.json`` so a later invocation can draw the curves without the run folder."""
+    log = run_dir / "eval_log.csv"
+    if not log.exists():
+        return []
+    with log.open() as f:
+        return [[int(x["timesteps"]), float(x["mean_reward"])] for x in csv.DictReader(f)]
 
 
 def select_model(run_dir: Path, args: argparse.Namespace) -> tuple[Path, dict[str, Any] | None]:
@@ -264,15 +274,9 @@ def curves(rows: list[dict[str, Any]], scenario: str, n: int, path: Path) -> Pat
     """Fig. 3: periodic-evaluation R̄ over platoon steps, mean over seeds, per learner."""
     fig, axes = _figure(1, size=(7.0, 4.0))
     ax, drawn = axes[0, 0], False
-    rows = [r for r in rows if r.get("run") and not r.get("previous")]  # --previous rows: their runs are gone
+    rows = [r for r in rows if r.get("curve")]  # rows of an older results.json may carry no curve
     for algo in dict.fromkeys(r["algo"] for r in rows):
-        series = []
-        for r in rows:
-            log = Path(r.get("run") or "") / "eval_log.csv"
-            if r["algo"] == algo and r["scenario"] == scenario and r["n"] == n and log.exists():
-                with log.open() as f:
-                    series.append([(int(x["timesteps"]), float(x["mean_reward"])) for x in csv.DictReader(f)])
-        series = [s for s in series if s]
+        series = [r["curve"] for r in rows if r["algo"] == algo and r["scenario"] == scenario and r["n"] == n]
         if not series:
             continue
         length = min(len(s) for s in series)
