@@ -27,6 +27,7 @@ import json
 import platform
 import shutil
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +36,7 @@ import numpy as np
 from . import __version__
 from .model_io import algo_class, save_model
 from .run_config import TrainConfig, config_to_yaml, read_yaml
-from .steps import platoon_steps
+from .steps import platoon_steps, slot_factor
 from .utils import atomic_save_replay_buffer, atomic_write_json, atomic_write_text, load_replay_buffer
 
 RUN_ENTRIES = ("config.yml", "command.txt", "metadata.json", "model.zip", "best_model.zip", "checkpoints", "tb",
@@ -192,9 +193,15 @@ def load_checkpoint(cfg: TrainConfig, run_dir: Path, env: Any, verbose: int = 0)
     info = json.loads(latest.read_text())
     cls: Any = algo_class(cfg.algo)  # every learner class has SB3's classmethod load
     model = cls.load(run_dir / "checkpoints" / info["model"], env=env, verbose=verbose, device=cfg.learner.device)
-    buffer = run_dir / "checkpoints" / (info.get("replay_buffer") or "")  # none for on-policy learners
-    if buffer.is_file():
-        load_replay_buffer(model, buffer)  # the compact format, or an older full pickle
+    name = info.get("replay_buffer")  # none for on-policy learners
+    if name and (run_dir / "checkpoints" / name).is_file():
+        load_replay_buffer(model, run_dir / "checkpoints" / name)  # the compact format, or an older full pickle
+    elif name and getattr(model, "replay_buffer", None) is not None:
+        # A run folder copied without its buffer (e.g. an archived run): refill the buffer as a
+        # fresh run does, learning_starts platoon steps of random actions, before training again.
+        warnings.warn(f"{run_dir}: the replay buffer {name} is missing; resuming with an empty buffer that "
+                      f"{cfg.learner.learning_starts} platoon steps of random actions refill first", stacklevel=2)
+        model.learning_starts = model.num_timesteps + cfg.learner.learning_starts * slot_factor(model, env)
     return model
 
 

@@ -114,6 +114,9 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=None, metavar="N",
                    help="torch CPU threads of this process (default 1: several reproduce processes side by side "
                         "do not oversubscribe the cores)")
+    p.add_argument("--keep-figures", action="store_true",
+                   help="keep the figures and the size-transfer table already in --out instead of redrawing them "
+                        "(for a page regenerated from --previous rows whose run folders are gone)")
     p.add_argument("--ship", type=Path, default=None, metavar="DIR",
                    help="copy each setting's best model to DIR, e.g. models (default: do not)")
     return p.parse_args()
@@ -353,12 +356,14 @@ def main() -> None:
     figures = []
     for scenario in args.scenarios:
         for n in args.sizes:
-            path = curves(rows, scenario, n, args.out / f"curves_{scenario}_n{n}.png")
-            if path:
+            path = args.out / f"curves_{scenario}_n{n}.png"
+            if args.keep_figures and path.exists() or not args.keep_figures and curves(rows, scenario, n, path):
                 figures.append(path.name)
     best = best_runs(rows)
+    if args.keep_figures:
+        figures += sorted(p.name for p in args.out.glob("episode_*.png"))
     for (algo, scenario, n), r in best.items():
-        if n == (8 if 8 in args.sizes else args.sizes[0]):
+        if n == (8 if 8 in args.sizes else args.sizes[0]) and not args.keep_figures:
             loaded = load_model(r["model"])
             trace = record_episode(loaded.policy, seed=args.eval_seed, **scoring_env(loaded))
             name = f"episode_{algo}_{scenario}_n{n}.png"
@@ -368,8 +373,13 @@ def main() -> None:
             args.ship.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(r["model"], args.ship / f"{algo}-{scenario}-n{n}.zip")
             shutil.copyfile(Path(r["run"]) / "config.yml", args.ship / f"{algo}-{scenario}-n{n}.yml")
-    transfer, transfer_rows = size_transfer(best, args)
-    (args.out / "size_transfer.md").write_text(transfer + "\n")
+    if args.keep_figures:  # the table and its records as the previous invocation wrote them
+        transfer = (args.out / "size_transfer.md").read_text().strip() if (args.out / "size_transfer.md").exists() \
+            else ""
+        transfer_rows = json.loads(args.previous.read_text()).get("size_transfer", []) if args.previous else []
+    else:
+        transfer, transfer_rows = size_transfer(best, args)
+        (args.out / "size_transfer.md").write_text(transfer + "\n")
     (args.out / "results.json").write_text(json.dumps({"budget": args.budget, "seeds": args.seeds,
                                                        "episodes": args.episodes, "eval_seed": args.eval_seed,
                                                        "overrides": args.overrides, "rows": rows,
@@ -422,6 +432,7 @@ def results_page(args: argparse.Namespace, table1: str, table2: str, figures: li
                         *(["--no-train"] if args.no_train else []),
                         *([f"--select {args.select}"] if args.select != "validation" else []),
                         f"--episodes {args.episodes}", f"--eval-seed {args.eval_seed}",
+                        *(["--keep-figures"] if args.keep_figures else []),
                         *([f"--ship {args.ship}"] if args.ship else []),
                         *([f"--readme {args.readme}"] if args.readme else [])])
     times = "\n".join(f"| {r['method']}{' (previous page)' if r.get('previous') else ''} | {r['scenario']} | "

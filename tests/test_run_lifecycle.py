@@ -92,6 +92,25 @@ def test_resume_removes_a_killed_writes_temporaries(finished_run: Path, tmp_path
     assert json.loads((run / "metadata.json").read_text())["num_timesteps"] == 400
 
 
+def test_resume_without_the_replay_buffer_refills_it_first(finished_run: Path, tmp_path: Path) -> None:
+    """An archived run folder (the buffer left out): resuming warns, then collects learning_starts
+    platoon steps before training again, instead of training on a near-empty buffer."""
+    from sb3_cacc.run_folder import load_checkpoint, read_run_config
+    from sb3_cacc.training import make_train_env
+
+    run = tmp_path / "run"
+    shutil.copytree(finished_run, run)
+    for buffer in (run / "checkpoints").glob("replay_buffer_*"):
+        buffer.unlink()
+    cfg = read_run_config(run)
+    env = make_train_env(cfg)
+    with pytest.warns(UserWarning, match="replay buffer .* is missing"):
+        model = load_checkpoint(cfg, run, env)
+    assert model.replay_buffer.size() == 0
+    assert model.learning_starts == model.num_timesteps + 100 * 2  # SB3's TD3 counts agent slots (2 per platoon)
+    env.close()
+
+
 def test_replay_checkpoint_holds_only_the_filled_rows(tmp_path: Path) -> None:
     """The default buffer preallocates 1M rows; its checkpoint after 300 steps stays small, and
     loads back equal; an old full pickle (SB3's save_replay_buffer) still loads."""
