@@ -116,7 +116,8 @@ def parse_args() -> argparse.Namespace:
                         "do not oversubscribe the cores)")
     p.add_argument("--keep-figures", action="store_true",
                    help="keep the figures and the size-transfer table already in --out instead of redrawing them "
-                        "(for a page regenerated from --previous rows whose run folders are gone)")
+                        "(for a page regenerated from --previous rows whose run folders are gone); the curves of "
+                        "--algos go to curves_{scenario}_n{N}_{algos}.png beside the kept ones")
     p.add_argument("--ship", type=Path, default=None, metavar="DIR",
                    help="copy each setting's best model to DIR, e.g. models (default: do not)")
     return p.parse_args()
@@ -357,7 +358,12 @@ def main() -> None:
     for scenario in args.scenarios:
         for n in args.sizes:
             path = args.out / f"curves_{scenario}_n{n}.png"
-            if args.keep_figures and path.exists() or not args.keep_figures and curves(rows, scenario, n, path):
+            if args.keep_figures:  # the kept figure, and this invocation's learners' curves beside it
+                figures += [path.name] if path.exists() else []
+                extra = args.out / f"curves_{scenario}_n{n}_{'-'.join(args.algos)}.png"
+                if curves([r for r in rows if not r.get("previous")], scenario, n, extra):
+                    figures.append(extra.name)
+            elif curves(rows, scenario, n, path):
                 figures.append(path.name)
     best = best_runs(rows)
     if args.keep_figures:
