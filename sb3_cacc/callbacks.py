@@ -224,14 +224,19 @@ class Checkpointer(_PlatoonCallback):
 
 class FiniteGuard(BaseCallback):
     """Raise :class:`TrainingDivergedError` on a non-finite observation or reward (every step) or
-    network parameter (every ``param_check_freq`` steps and before every save)."""
+    network parameter (every ``param_check_freq`` steps and before every save). A learner that
+    checks its own observations and rewards (MATD3's ``check_finite``) is not checked twice."""
 
     def __init__(self, param_check_freq: int = 1000) -> None:
         super().__init__()
         self.param_check_freq = param_check_freq
+        self._check_data = True
+
+    def _init_callback(self) -> None:
+        self._check_data = not getattr(self.model, "check_finite", False)
 
     def _on_step(self) -> bool:
-        for key in ("new_obs", "rewards"):
+        for key in ("new_obs", "rewards") if self._check_data else ():
             value = self.locals.get(key)
             if value is not None and not is_finite(value):  # the message only when it is needed
                 raise TrainingDivergedError(f"non-finite {key.replace('new_', '')} at platoon step "

@@ -358,7 +358,11 @@ def test_out_folder_with_another_run_needs_force(run_dir: Path, tmp_path: Path, 
     assert (forced / "notes.txt").read_text() == "kept"  # --force removes run files only
 
 
-def test_training_divergence_is_a_one_line_error(tmp_path: Path, capsys, monkeypatch) -> None:
+@pytest.mark.parametrize("algo, message", [("td3", "non-finite rewards at platoon step 60"),  # FiniteGuard
+                                            ("maddpg", "NaN or inf in rewards from the env at platoon step 60")])
+def test_training_divergence_is_a_one_line_error(algo: str, message: str, tmp_path: Path, capsys,
+                                                 monkeypatch) -> None:
+    """SB3's TD3 is stopped by the run's FiniteGuard; MATD3 checks its own data (checked once)."""
     import numpy as np
 
     from sb3_cacc.envs.vec_env import CACCVecEnv
@@ -374,12 +378,12 @@ def test_training_divergence_is_a_one_line_error(tmp_path: Path, capsys, monkeyp
 
     monkeypatch.setattr(CACCVecEnv, "step_wait", poisoned)
     out = tmp_path / "nan"
-    assert main(["train", "--algo", "td3", "--timesteps", "200", *TINY, "--set", "checkpoint_freq=20",
+    assert main(["train", "--algo", algo, "--timesteps", "200", *TINY, "--set", "checkpoint_freq=20",
                  "--out", str(out)]) == 1
     err = capsys.readouterr().err
     errors = [line for line in err.splitlines() if "error" in line]
     assert "Traceback" not in err and len(errors) == 1
-    assert "diverged" in errors[0] and "non-finite rewards at platoon step 60" in errors[0]
+    assert "diverged" in errors[0] and message in errors[0]
     assert json.loads((out / "metadata.json").read_text())["status"] == "failed"
     latest = json.loads((out / "checkpoints/latest.json").read_text())
     assert latest["num_timesteps"] == 40 and (out / "checkpoints" / latest["model"]).is_file()

@@ -389,10 +389,10 @@ class MATD3(TD3):
         while should_collect_more_steps(train_freq, steps, episodes):
             actions, buffer_actions = self._sample_action(learning_starts, action_noise, env.num_envs)
             new_obs, rewards, dones, infos = env.step(actions)
+            self.num_timesteps += n_platoons  # this step's count: where a NaN guard's message says it happened
             if self.check_finite:
                 self._check_finite("observations from the env", new_obs)
                 self._check_finite("rewards from the env", rewards)
-            self.num_timesteps += n_platoons
             steps += 1
             callback.update_locals(locals())
             if not callback.on_step():
