@@ -9,8 +9,10 @@ default config: DAMARL and MADDPG train from scratch with the package's defaults
 "Learning from scratch"); ``damarl_ws`` / ``maddpg_ws`` warm-start from the delay-compensating
 CACC controller with the gains ``scripts/tune_teacher.py`` found for the setting
 (``scripts/teacher_gains.yaml``) and keep it as a regulariser (:mod:`sb3_cacc.warm_start`).
-``--previous results.json`` takes the rows of learners not trained in this invocation from an
-earlier page (same held-out seeds), so one learner can be regenerated without retraining the others.
+``--previous results.json ...`` takes the rows of learners not trained in this invocation from
+earlier pages (same held-out seeds; a learner's rows from the last file that has it), so one
+learner can be regenerated without retraining the others, and ``--algos`` with no name rebuilds
+the page from such files alone (with ``--keep-figures`` when the older runs' folders are gone).
 ``--budget`` scales the paper's 1M platoon steps per model. Runs go to ``--runs`` (one run folder
 per algorithm, scenario, size and seed); a finished run is reused and an interrupted one resumed,
 so the command can be re-run after a crash or with more seeds. Every model is evaluated on
@@ -80,15 +82,16 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds (default 0 1 2)")
     p.add_argument("--scenarios", nargs="+", default=["catchup", "slowdown"], help="(default catchup slowdown)")
     p.add_argument("--sizes", type=int, nargs="+", default=[5, 8, 10], help="platoon sizes (default 5 8 10)")
-    p.add_argument("--algos", nargs="+", default=["damarl", "maddpg"],
+    p.add_argument("--algos", nargs="*", default=["damarl", "maddpg"],
                    help="learners: recipe names in --recipes (default damarl maddpg; also maddpg_ws, consenet, "
                         "neurcomm, ia2c: the package configs when no recipe file)")
     p.add_argument("--set", dest="overrides", nargs="*", default=[], metavar="KEY=VALUE",
                    help="train-config overrides for every run, e.g. learner.batch_size=64 (default: none)")
     p.add_argument("--eval-freq", type=int, default=10_000,
                    help="platoon steps between periodic evaluations, the learning curves' points (default 10000)")
-    p.add_argument("--previous", type=Path, default=None, metavar="RESULTS_JSON",
-                   help="rows of learners not in --algos from an earlier results.json (default: none)")
+    p.add_argument("--previous", type=Path, nargs="+", default=[], metavar="RESULTS_JSON",
+                   help="rows of learners not in --algos from earlier results.json files; a learner's rows come "
+                        "from the last file that has it (default: none)")
     p.add_argument("--no-train", action="store_true",
                    help="use finished run folders only: skip (and leave out) every run that is missing or unfinished")
     p.add_argument("--select", choices=["validation", "best"], default="validation",
@@ -201,13 +204,16 @@ def select_model(run_dir: Path, args: argparse.Namespace) -> tuple[Path, dict[st
 def previous_rows(args: argparse.Namespace, scenario: str, n: int) -> list[dict[str, Any]]:
     """The learner rows of ``--previous`` for a setting, for learners this invocation does not train
     (their numbers were measured on the same held-out seeds; marked ``"previous": true``)."""
-    if args.previous is None:
-        return []
-    old = json.loads(args.previous.read_text())
-    if (old.get("episodes"), old.get("eval_seed")) != (args.episodes, args.eval_seed):
-        raise SystemExit(f"{args.previous} was evaluated on other episodes; use the same --episodes / --eval-seed")
-    return [dict(r, previous=True) for r in old["rows"] if r.get("run") and r["algo"] not in args.algos
-            and r["scenario"] == scenario and r["n"] == n]
+    source: dict[str, list[dict[str, Any]]] = {}  # algo -> its rows in the last file that has it
+    for path in args.previous:
+        old = json.loads(path.read_text())
+        if (old.get("episodes"), old.get("eval_seed")) != (args.episodes, args.eval_seed):
+            raise SystemExit(f"{path} was evaluated on other episodes; use the same --episodes / --eval-seed")
+        learners = [r for r in old["rows"] if r.get("run") and r["algo"] not in args.algos]
+        for algo in dict.fromkeys(r["algo"] for r in learners):
+            source[algo] = [r for r in learners if r["algo"] == algo]
+    return [dict(r, previous=True) for rows in source.values() for r in rows if r["scenario"] == scenario
+            and r["n"] == n]
 
 
 def teacher_gains(args: argparse.Namespace, scenario: str, n: int, aware: bool = True) -> dict[str, float]:
@@ -324,8 +330,8 @@ def best_runs(rows: list[dict[str, Any]]) -> dict[tuple[str, str, int], dict[str
     """Per (algo, scenario, N): the seed with the fewest collisions, then the best R̄."""
     best: dict[tuple[str, str, int], dict[str, Any]] = {}
     for r in rows:
-        if not r.get("run") or r.get("previous"):  # rows of --previous have no model here
-            continue
+        if not r.get("run") or r.get("previous") and not Path(r["model"]).is_file():  # a --previous row's
+            continue  # run folder may be gone
         key = (r["algo"], r["scenario"], r["n"])
         if key not in best \
                 or (r["collisions"], -r["mean_reward"]) < (best[key]["collisions"], -best[key]["mean_reward"]):
@@ -360,8 +366,9 @@ def main() -> None:
             path = args.out / f"curves_{scenario}_n{n}.png"
             if args.keep_figures:  # the kept figure, and this invocation's learners' curves beside it
                 figures += [path.name] if path.exists() else []
-                extra = args.out / f"curves_{scenario}_n{n}_{'-'.join(args.algos)}.png"
-                if curves([r for r in rows if not r.get("previous")], scenario, n, extra):
+                drawn = [r for r in rows if r.get("curve")]  # the learners whose rows carry their curves
+                extra = args.out / f"curves_{scenario}_n{n}_{'-'.join(dict.fromkeys(r['algo'] for r in drawn))}.png"
+                if drawn and curves(drawn, scenario, n, extra):
                     figures.append(extra.name)
             elif curves(rows, scenario, n, path):
                 figures.append(path.name)
@@ -382,7 +389,8 @@ def main() -> None:
     if args.keep_figures:  # the table and its records as the previous invocation wrote them
         transfer = (args.out / "size_transfer.md").read_text().strip() if (args.out / "size_transfer.md").exists() \
             else ""
-        transfer_rows = json.loads(args.previous.read_text()).get("size_transfer", []) if args.previous else []
+        transfer_rows = next((t for t in (json.loads(p.read_text()).get("size_transfer") for p in args.previous)
+                              if t), [])
     else:
         transfer, transfer_rows = size_transfer(best, args)
         (args.out / "size_transfer.md").write_text(transfer + "\n")
@@ -429,17 +437,19 @@ def results_page(args: argparse.Namespace, table1: str, table2: str, figures: li
     """The generated part of the results page: command, budget, tables, times, figures."""
     command = " ".join(["python scripts/reproduce_paper.py", f"--budget {args.budget:g}",
                         "--seeds " + " ".join(map(str, args.seeds)), "--scenarios " + " ".join(args.scenarios),
-                        "--sizes " + " ".join(map(str, args.sizes)), "--algos " + " ".join(args.algos),
+                        "--sizes " + " ".join(map(str, args.sizes)), "--algos" + "".join(" " + a for a in args.algos),
                         *(["--set " + " ".join(args.overrides)] if args.overrides else []),
                         *([f"--recipes {args.recipes}"] if args.recipes != SCRIPTS / "recipes" else []),
                         *([f"--teacher-gains {args.teacher_gains}"]
                           if args.teacher_gains != SCRIPTS / "teacher_gains.yaml" else []),
-                        *([f"--previous {args.previous}"] if args.previous else []),
+                        *(["--previous " + " ".join(map(str, args.previous))] if args.previous else []),
                         *(["--no-train"] if args.no_train else []),
                         *([f"--select {args.select}"] if args.select != "validation" else []),
                         f"--episodes {args.episodes}", f"--eval-seed {args.eval_seed}",
                         *(["--keep-figures"] if args.keep_figures else []),
                         *([f"--ship {args.ship}"] if args.ship else []),
+                        *(["--ship-algos " + " ".join(args.ship_algos)]
+                          if args.ship and args.ship_algos != ["damarl", "maddpg"] else []),
                         *([f"--readme {args.readme}"] if args.readme else [])])
     times = "\n".join(f"| {r['method']}{' (previous page)' if r.get('previous') else ''} | {r['scenario']} | "
                       f"{r['n']} | {r['seed']} | {r['timesteps']:,} | {r['train_seconds'] / 60:.1f} |"
