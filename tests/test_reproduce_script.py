@@ -1,0 +1,67 @@
+"""scripts/reproduce_paper.py's bookkeeping: rows of earlier pages (``--previous``) and the curves
+kept in results.json, so a page can be rebuilt after its run folders are gone."""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import REPO
+
+
+@pytest.fixture(scope="module")
+def reproduce():
+    spec = importlib.util.spec_from_file_location("reproduce_paper", REPO / "scripts" / "reproduce_paper.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["reproduce_paper"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def _row(algo: str, seed: int, reward: float, n: int = 5) -> dict:
+    return {"method": algo.upper(), "algo": algo, "scenario": "catchup", "n": n, "seed": seed,
+            "run": f"runs/{algo}-{seed}", "model": f"runs/{algo}-{seed}/model.zip", "mean_reward": reward,
+            "collisions": 0, "curve": [[10, reward]]}
+
+
+def _page(path: Path, rows: list[dict], episodes: int = 50) -> Path:
+    path.write_text(json.dumps({"episodes": episodes, "eval_seed": 100000, "rows": rows}))
+    return path
+
+
+def test_previous_rows_take_each_learner_from_the_last_file_that_has_it(reproduce, tmp_path: Path) -> None:
+    old = _page(tmp_path / "old.json", [_row("damarl", 0, -15.0), _row("maddpg", 0, -300.0),
+                                       _row("maddpg", 1, -310.0)])
+    new = _page(tmp_path / "new.json", [_row("maddpg", s, -16.0 - s) for s in (0, 1, 2)])
+    args = argparse.Namespace(previous=[old, new], algos=[], episodes=50, eval_seed=100000)
+    rows = reproduce.previous_rows(args, "catchup", 5)
+    assert sorted((r["algo"], r["seed"], r["mean_reward"]) for r in rows) == [
+        ("damarl", 0, -15.0), ("maddpg", 0, -16.0), ("maddpg", 1, -17.0), ("maddpg", 2, -18.0)]
+    assert all(r["previous"] for r in rows)
+    assert reproduce.previous_rows(args, "catchup", 8) == []  # another setting
+    args.algos = ["damarl"]  # trained in this invocation: not taken from the files
+    assert {r["algo"] for r in reproduce.previous_rows(args, "catchup", 5)} == {"maddpg"}
+
+
+def test_previous_rows_refuse_pages_evaluated_on_other_episodes(reproduce, tmp_path: Path) -> None:
+    other = _page(tmp_path / "other.json", [_row("damarl", 0, -15.0)], episodes=10)
+    args = argparse.Namespace(previous=[other], algos=[], episodes=50, eval_seed=100000)
+    with pytest.raises(SystemExit, match="other episodes"):
+        reproduce.previous_rows(args, "catchup", 5)
+
+
+def test_rows_keep_their_curve_and_best_runs_skip_missing_models(reproduce, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "eval_log.csv").write_text("timesteps,mean_reward\n10000,-300.5\n20000,-20.25\n")
+    assert reproduce.eval_curve(run) == [[10000, -300.5], [20000, -20.25]]
+    assert reproduce.eval_curve(tmp_path / "missing") == []
+    here = dict(_row("maddpg", 0, -16.0), model=str(run / "eval_log.csv"), previous=True)  # a file that exists
+    gone = dict(_row("maddpg", 1, -15.0), previous=True)  # its run folder is gone
+    best = reproduce.best_runs([here, gone])
+    assert best[("maddpg", "catchup", 5)]["seed"] == 0
