@@ -10,7 +10,8 @@ default config: DAMARL and MADDPG train from scratch with the package's defaults
 CACC controller with the gains ``scripts/tune_teacher.py`` found for the setting
 (``scripts/teacher_gains.yaml``) and keep it as a regulariser (:mod:`sb3_cacc.warm_start`).
 ``--previous results.json ...`` takes the rows of learners not trained in this invocation from
-earlier pages (same held-out seeds; a learner's rows from the last file that has it), so one
+earlier pages (same held-out seeds; a learner's rows of a setting from the last file that has
+them), so one
 learner can be regenerated without retraining the others, and ``--algos`` with no name rebuilds
 the page from such files alone (with ``--keep-figures`` when the older runs' folders are gone).
 ``--budget`` scales the paper's 1M platoon steps per model. Runs go to ``--runs`` (one run folder
@@ -90,8 +91,8 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--eval-freq", type=int, default=10_000,
                    help="platoon steps between periodic evaluations, the learning curves' points (default 10000)")
     p.add_argument("--previous", type=Path, nargs="+", default=[], metavar="RESULTS_JSON",
-                   help="rows of learners not in --algos from earlier results.json files; a learner's rows come "
-                        "from the last file that has it (default: none)")
+                   help="rows of learners not in --algos from earlier results.json files; a learner's rows of a "
+                        "setting come from the last file that has them (default: none)")
     p.add_argument("--no-train", action="store_true",
                    help="use finished run folders only: skip (and leave out) every run that is missing or unfinished")
     p.add_argument("--select", choices=["validation", "best"], default="validation",
@@ -204,16 +205,16 @@ def select_model(run_dir: Path, args: argparse.Namespace) -> tuple[Path, dict[st
 def previous_rows(args: argparse.Namespace, scenario: str, n: int) -> list[dict[str, Any]]:
     """The learner rows of ``--previous`` for a setting, for learners this invocation does not train
     (their numbers were measured on the same held-out seeds; marked ``"previous": true``)."""
-    source: dict[str, list[dict[str, Any]]] = {}  # algo -> its rows in the last file that has it
+    source: dict[str, list[dict[str, Any]]] = {}  # algo -> its rows of this setting in the last file that has them
     for path in args.previous:
         old = json.loads(path.read_text())
         if (old.get("episodes"), old.get("eval_seed")) != (args.episodes, args.eval_seed):
             raise SystemExit(f"{path} was evaluated on other episodes; use the same --episodes / --eval-seed")
-        learners = [r for r in old["rows"] if r.get("run") and r["algo"] not in args.algos]
+        learners = [r for r in old["rows"] if r.get("run") and r["algo"] not in args.algos
+                    and r["scenario"] == scenario and r["n"] == n]
         for algo in dict.fromkeys(r["algo"] for r in learners):
             source[algo] = [r for r in learners if r["algo"] == algo]
-    return [dict(r, previous=True) for rows in source.values() for r in rows if r["scenario"] == scenario
-            and r["n"] == n]
+    return [dict(r, previous=True) for rows in source.values() for r in rows]
 
 
 def teacher_gains(args: argparse.Namespace, scenario: str, n: int, aware: bool = True) -> dict[str, float]:

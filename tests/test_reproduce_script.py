@@ -34,7 +34,7 @@ def _page(path: Path, rows: list[dict], episodes: int = 50) -> Path:
     return path
 
 
-def test_previous_rows_take_each_learner_from_the_last_file_that_has_it(reproduce, tmp_path: Path) -> None:
+def test_previous_rows_take_each_learner_and_setting_from_the_last_file_that_has_it(reproduce, tmp_path: Path) -> None:
     old = _page(tmp_path / "old.json", [_row("damarl", 0, -15.0), _row("maddpg", 0, -300.0),
                                        _row("maddpg", 1, -310.0)])
     new = _page(tmp_path / "new.json", [_row("maddpg", s, -16.0 - s) for s in (0, 1, 2)])
@@ -44,6 +44,11 @@ def test_previous_rows_take_each_learner_from_the_last_file_that_has_it(reproduc
         ("damarl", 0, -15.0), ("maddpg", 0, -16.0), ("maddpg", 1, -17.0), ("maddpg", 2, -18.0)]
     assert all(r["previous"] for r in rows)
     assert reproduce.previous_rows(args, "catchup", 8) == []  # another setting
+    other = _page(tmp_path / "n8.json", [_row("maddpg", 0, -20.0, n=8)])  # a learner's other setting only:
+    args.previous = [old, new, other]  # its N = 5 rows stay those of new.json
+    assert [r["mean_reward"] for r in reproduce.previous_rows(args, "catchup", 5) if r["algo"] == "maddpg"] == [
+        -16.0, -17.0, -18.0]
+    assert [r["mean_reward"] for r in reproduce.previous_rows(args, "catchup", 8)] == [-20.0]
     args.algos = ["damarl"]  # trained in this invocation: not taken from the files
     assert {r["algo"] for r in reproduce.previous_rows(args, "catchup", 5)} == {"maddpg"}
 
