@@ -11,9 +11,9 @@ CACC controller with the gains ``scripts/tune_teacher.py`` found for the setting
 (``scripts/teacher_gains.yaml``) and keep it as a regulariser (:mod:`sb3_cacc.warm_start`).
 ``--previous results.json ...`` takes the rows of learners not trained in this invocation from
 earlier pages (same held-out seeds; a learner's rows of a setting from the last file that has
-them), so one
-learner can be regenerated without retraining the others, and ``--algos`` with no name rebuilds
-the page from such files alone (with ``--keep-figures`` when the older runs' folders are gone).
+them), so one learner can be regenerated without retraining the others, and ``--algos`` with no
+name rebuilds the page from such files alone (with ``--keep-figures`` when the older runs'
+folders are gone).
 ``--budget`` scales the paper's 1M platoon steps per model. Runs go to ``--runs`` (one run folder
 per algorithm, scenario, size and seed); a finished run is reused and an interrupted one resumed,
 so the command can be re-run after a crash or with more seeds. Every model is evaluated on
