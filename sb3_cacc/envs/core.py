@@ -12,6 +12,11 @@ import numpy as np
 
 from .config import Preset
 
+try:  # np.clip's ufunc: np.clip's Python wrapper costs more than the clip itself on a few thousand numbers
+    from numpy._core.umath import clip as _clip  # type: ignore[attr-defined]  # not in numpy's stubs
+except ImportError:  # numpy 1.x
+    from numpy.core.umath import clip as _clip  # type: ignore[no-redef]
+
 N_FEATURES = 5
 """v_state, vdiff, vhdiff, h_state, u_state (SPEC §6)."""
 FEATURE_NAMES = ("v_state", "vdiff", "vhdiff", "h_state", "u_state")
@@ -22,7 +27,7 @@ PRESENCE_INDEX = N_FEATURES
 def ovm_velocity(h: np.ndarray, p: Preset) -> np.ndarray:
     """Optimal velocity ``v°(h)`` (SPEC §3): 0 below h_s, cosine ramp, v_max above h_g."""
     # Clamping h to [h_s, h_g] gives exactly 0 and v_max outside (cos 0 = 1, cos π = -1), fewer ops than np.where.
-    h = np.minimum(np.maximum(h, p.h_s), p.h_g)
+    h = _clip(h, p.h_s, p.h_g)
     return 0.5 * p.v_max * (1.0 - np.cos(np.pi * (h - p.h_s) / (p.h_g - p.h_s)))
 
 
@@ -33,8 +38,8 @@ def ovm_acceleration(h, v, v_lead, alpha, beta, p: Preset) -> np.ndarray:
 
 def speed_update(v, command, p: Preset):
     """``v[t+1] = clip(v + clip(c, u_min, u_max) dt, 0, v_max)`` and the applied ``u = Δv / dt`` (SPEC §2)."""
-    # min/max rather than np.clip: the same numbers with far less call overhead on small arrays.
-    v_next = np.minimum(np.maximum(v + np.minimum(np.maximum(command, p.u_min), p.u_max) * p.dt, 0.0), p.v_max)
+    # The clip ufunc rather than np.clip: the same numbers with far less call overhead on small arrays.
+    v_next = _clip(v + _clip(command, p.u_min, p.u_max) * p.dt, 0.0, p.v_max)
     return v_next, (v_next - v) / p.dt
 
 
@@ -120,15 +125,20 @@ def predecessor_speeds(v, v_lead):
 
 
 def vehicle_features(h, v, u, v_pred, p: Preset) -> np.ndarray:
-    """The five features of every vehicle, shape ``(..., N, 5)`` (SPEC §6)."""
+    """The five features of every vehicle, shape ``(..., N, 5)`` (SPEC §6).
+
+    The result is a view of a feature-major ``(5, ..., N)`` array: each feature is written
+    contiguously (a strided write costs twice as much), and copies of it that iterate in memory
+    order (``TokenAssembler``) keep that fast order.
+    """
     dv = v_pred - v
-    out = np.empty(np.shape(v) + (N_FEATURES,))
-    np.divide(v - p.v_star, p.v_star, out=out[..., 0])
-    np.minimum(np.maximum(dv / 5.0, -2.0), 2.0, out=out[..., 1])
-    np.minimum(np.maximum((ovm_velocity(h, p) - v) / 5.0, -2.0), 2.0, out=out[..., 2])
-    np.divide(h + dv * p.dt - p.h_star, p.h_star, out=out[..., 3])
-    np.divide(u, p.u_max, out=out[..., 4])
-    return out
+    out = np.empty((N_FEATURES,) + np.shape(v))
+    np.divide(v - p.v_star, p.v_star, out=out[0])
+    _clip(dv / 5.0, -2.0, 2.0, out=out[1])
+    _clip((ovm_velocity(h, p) - v) / 5.0, -2.0, 2.0, out=out[2])
+    np.divide(h + dv * p.dt - p.h_star, p.h_star, out=out[3])
+    np.divide(u, p.u_max, out=out[4])
+    return out.transpose(tuple(range(1, out.ndim)) + (0,))
 
 
 def neighbour_offsets(comm_range: int) -> np.ndarray:

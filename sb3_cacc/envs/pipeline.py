@@ -175,7 +175,7 @@ class PlatoonBatch(Stage):
         else:  # the features of the reset platoons only (new array: the old may be referenced)
             if rows is None:
                 rows = core.vehicle_features(h, v, np.zeros_like(h), core.predecessor_speeds(v, leader[:, 0]), p)
-            self._rows = self._rows.copy()
+            self._rows = self._rows.copy(order="K")  # "K": keeps the feature-major layout
             self._rows[index] = rows
 
     def _next_initial_states(self, index: np.ndarray):
@@ -598,14 +598,16 @@ class TokenAssembler:
 
     def _fill(self, dst: np.ndarray, rows: np.ndarray, platoons: np.ndarray | None = None) -> None:
         """Copy ``rows`` into the table around the presence column (of ``platoons`` only, if given)."""
-        if platoons is not None:
-            dst[platoons, :, : core.N_FEATURES] = rows[platoons, :, : core.N_FEATURES]
-            if self.width > core.N_FEATURES:
-                dst[platoons, :, core.N_FEATURES + 1 :] = rows[platoons, :, core.N_FEATURES :]
+        sel = slice(None) if platoons is None else platoons
+        f = core.N_FEATURES
+        if platoons is None and rows.strides[-1] != rows.itemsize:  # feature-major rows (core.vehicle_features)
+            # One copy per column: numpy would copy (and cast) the whole block five numbers at a time.
+            for k in range(rows.shape[-1]):
+                dst[sel, :, k + (k >= f)] = rows[sel, :, k]
             return
-        dst[..., : core.N_FEATURES] = rows[..., : core.N_FEATURES]
-        if self.width > core.N_FEATURES:
-            dst[..., core.N_FEATURES + 1 :] = rows[..., core.N_FEATURES :]
+        dst[sel, :, :f] = rows[sel, :, :f]
+        if self.width > f:
+            dst[sel, :, f + 1 :] = rows[sel, :, f:]
 
     def __call__(self, own: np.ndarray, published: np.ndarray, platoons: np.ndarray | None = None) -> np.ndarray:
         """``(P', N, tokens * (W + 1))`` float32 tokens of the platoons selected (all by default)."""
