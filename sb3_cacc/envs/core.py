@@ -104,8 +104,11 @@ def platoon_rewards(h, v, u, p: Preset, shaping: bool, t=None, present=None):
     if shaping:
         r = r + safety_shaping(h, p)
     if collision.any():  # r is a new array: overwrite the collided platoons' rows in place
-        steps = p.horizon if t is None else np.broadcast_to(t, collision.shape)[collision]
-        r[collision] = np.asarray(collision_rewards(steps, p))[..., None]
+        if p.collision_cost_to_go:  # a value per platoon, by its step count
+            steps = p.horizon if t is None else np.broadcast_to(t, collision.shape)[collision]
+            r[collision] = np.asarray(collision_rewards(steps, p))[..., None]
+        else:  # collision_rewards is one constant: no step counts to gather
+            r[collision] = p.collision_penalty
     if present is not None:
         r = np.where(present, r, 0.0)
     return r, collision
