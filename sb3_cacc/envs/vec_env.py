@@ -188,14 +188,14 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
         self._returns += rewards
         self._lengths += 1
         done = result.terminated | result.truncated
-        obs = pipe.observations().reshape(self.num_envs, -1)
         infos = self._blank_infos()
         if done.any():
-            self._finish_episodes(done, result.truncated, obs, infos)
+            finished = np.flatnonzero(done)
+            # The finished platoons' terminal observations, then their reset: one observation of all after it.
+            self._finish_episodes(finished, result.truncated, pipe.observations(finished), infos)
             pipe.reset(done)
             self._reset_infos_stale |= done
-            # Only the platoons that reset get new observations.
-            obs.reshape(self.n_platoons, n, -1)[done] = pipe.observations(done)
+        obs = pipe.observations().reshape(self.num_envs, -1)
         return obs, rewards.astype(np.float32), np.repeat(done, n), infos
 
     def _blank_infos(self) -> list[dict[str, Any]]:
@@ -209,20 +209,20 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
             self._blank = _InfoPool(self.num_envs)
         return list(self._blank.dicts)
 
-    def _finish_episodes(self, done, truncated, obs, infos) -> None:
+    def _finish_episodes(self, finished: np.ndarray, truncated: np.ndarray, final: np.ndarray,
+                         infos: list[dict[str, Any]]) -> None:
+        """The episode-end infos of the slots of the platoons ``finished``, whose terminal
+        observations are ``final`` ``(len(finished), N, obs_dim)``; their returns and lengths restart."""
         n = self.n_agents
-        finished = np.flatnonzero(done)
-        # One copy for all finished platoons; each slot's terminal observation is a row of it.
-        final = list(obs.reshape(self.n_platoons, n, -1)[finished].reshape(len(finished) * n, -1))
-        returns = self._returns.reshape(self.n_platoons, n)[finished].ravel().tolist()
-        lengths, truncs = self._lengths[finished].tolist(), truncated[finished].tolist()
-        k = 0
-        for p, length, trunc in zip(finished.tolist(), lengths, truncs):
-            for slot in range(p * n, (p + 1) * n):
-                infos[slot] = {"terminal_observation": final[k], "TimeLimit.truncated": trunc,
-                               "episode": {"r": returns[k], "l": length}}
-                k += 1
-        self._returns.reshape(self.n_platoons, n)[finished] = 0.0
+        returns = self._returns.reshape(self.n_platoons, n)
+        # One list of rows for all finished slots: each terminal observation is a view of ``final``.
+        rows, slot_returns = list(final.reshape(len(finished) * n, -1)), returns[finished].ravel().tolist()
+        for k, (p, length, trunc) in enumerate(zip(finished.tolist(), self._lengths[finished].tolist(),
+                                                   truncated[finished].tolist())):
+            infos[p * n : (p + 1) * n] = [{"terminal_observation": o, "TimeLimit.truncated": trunc,
+                                           "episode": {"r": r, "l": length}}
+                                          for o, r in zip(rows[k * n : (k + 1) * n], slot_returns[k * n : (k + 1) * n])]
+        returns[finished] = 0.0
         self._lengths[finished] = 0
 
     # -- the rest of the VecEnv interface -------------------------------------------------
