@@ -124,7 +124,7 @@ class PlatoonBatch(Stage):
         """``(P, N)`` steps of each randomised delay kind for the current episodes."""
         shape = (n_platoons, n_vehicles)
         self.h, self.v, self.u = np.zeros(shape), np.zeros(shape), np.zeros(shape)
-        self.initial_h, self.initial_v = np.zeros(shape), np.zeros(shape)  # of each platoon's current episode
+        self._initial = np.zeros((2,) + shape)  # h and v at the start of each platoon's current episode
         self.leader = np.full((n_platoons, preset.horizon + 1), preset.v_star)
         self.t = np.zeros(n_platoons, dtype=np.intp)
         self._v0 = self.leader[:, 0].copy()  # leader[p, t[p]], kept up to date by step and reset
@@ -148,25 +148,26 @@ class PlatoonBatch(Stage):
         self.rngs = [np.random.default_rng(s) for s in seeds]
 
     def reset(self, mask: np.ndarray, options: dict[str, Any] | None = None) -> None:
-        p = self.preset
-        # New arrays: the last step's info arrays must keep the terminal state.
-        # (The leader profile is in no info, so it is overwritten in place: no 2.4 MB copy per reset at P = 256.)
-        self.h, self.v, self.u = self.h.copy(), self.v.copy(), self.u.copy()
-        index = np.flatnonzero(mask)
+        index = np.asarray(mask).nonzero()[0]
         if not len(index):
             return
-        h, v, leader, rows, episode = self._next_initial_states(index)
+        state, leader, rows, episode = self._next_initial_states(index)
         if episode is not None:
             self._apply_episode(index, episode)
         if options:
             drawn = []
-            for x in zip(h, v, leader):  # a loop, not a comprehension: the warning's stacklevel counts frames
+            for x in zip(state[0], state[1], leader):  # a loop, not a comprehension: the warning counts frames
                 drawn.append(self._apply_options(options, *x))
-            h, v, leader = (np.stack(x) for x in zip(*drawn))
+            state[0], state[1], leader = (np.stack(x) for x in zip(*drawn))
             rows = None
-        self.h[index], self.v[index], self.leader[index] = h, v, leader
-        self.initial_h[index], self.initial_v[index] = h, v  # the views' reset infos
-        self.u[index] = 0.0  # SPEC §6: the applied acceleration is 0 at reset
+        # New arrays: the last step's info arrays must keep the terminal state. h, v and u become
+        # views of one new array, so the reset platoons' rows are one copy.
+        # (The leader profile is in no info, so it is overwritten in place: no 2.4 MB copy per reset at P = 256.)
+        new = np.array((self.h, self.v, self.u))
+        new[:, index] = state  # SPEC §6: the applied acceleration is 0 at reset
+        self.h, self.v, self.u = new
+        self._initial[:, index] = state[:2]  # the views' reset infos
+        self.leader[index] = leader
         self.t[index] = 0
         self._v0 = self._v0.copy()
         self._v0[index] = leader[:, 0]
@@ -174,12 +175,24 @@ class PlatoonBatch(Stage):
             self._rows = None
         else:  # the features of the reset platoons only (new array: the old may be referenced)
             if rows is None:
-                rows = core.vehicle_features(h, v, np.zeros_like(h), core.predecessor_speeds(v, leader[:, 0]), p)
+                h, v, u = state
+                rows = core.vehicle_features(h, v, u, core.predecessor_speeds(v, leader[:, 0]), self.preset)
             self._rows = self._rows.copy(order="K")  # "K": keeps the feature-major layout
             self._rows[index] = rows
 
+    @property
+    def initial_h(self) -> np.ndarray:
+        """``(P, N)`` headways at the start of each platoon's current episode (the views' reset infos)."""
+        return self._initial[0]
+
+    @property
+    def initial_v(self) -> np.ndarray:
+        """``(P, N)`` speeds at the start of each platoon's current episode."""
+        return self._initial[1]
+
     def _next_initial_states(self, index: np.ndarray):
-        """The next scenario draw of the platoons in ``index``: ``(h, v, leader, rows)``.
+        """The next scenario draw of the platoons in ``index``: ``(state, leader, rows, episode)``,
+        ``state`` ``(3, len(index), N)`` their initial ``h, v, u`` (``u = 0``).
 
         Each platoon's generator is used in the same order as one draw per reset, but the draws
         and their features are made ahead, for every platoon at once: a VecEnv resetting one or
@@ -191,10 +204,10 @@ class PlatoonBatch(Stage):
             episode = None if self.randomize is None else {
                 "n": np.empty(self.n_platoons, dtype=np.intp), "scenario": self.scenarios.copy(),
                 **{kind: np.empty_like(a) for kind, a in self.drawn_delays.items()}}
-            self._ahead = (self.rngs, ready, np.empty((self.n_platoons, self.n_vehicles)),
-                           np.empty((self.n_platoons, self.n_vehicles)), np.empty_like(self.leader),
-                           np.empty((self.n_platoons, self.n_vehicles, core.N_FEATURES)), episode)
-        rngs, ready, h, v, leader, rows, episode = self._ahead
+            self._ahead = (self.rngs, ready, np.zeros((3, self.n_platoons, self.n_vehicles)),
+                           np.empty_like(self.leader), np.empty((self.n_platoons, self.n_vehicles, core.N_FEATURES)),
+                           episode)
+        rngs, ready, state, leader, rows, episode = self._ahead
         if not ready[index].all():  # draw for every platoon that has nothing drawn ahead
             todo = np.flatnonzero(~ready)
             if episode is not None:  # the episode's settings first, then its initial state (same generator)
@@ -204,14 +217,14 @@ class PlatoonBatch(Stage):
                 scenario_of = np.full(len(todo), SCENARIOS.index(self.scenario))
             for s in np.unique(scenario_of):  # one vectorized draw per scenario
                 group = todo[scenario_of == s]
-                h[group], v[group], leader[group] = core.sample_initial_states(
+                state[0, group], state[1, group], leader[group] = core.sample_initial_states(
                     SCENARIOS[s], self.n_vehicles, [rngs[k] for k in group], self.preset)
-            rows[todo] = core.vehicle_features(h[todo], v[todo], np.zeros((len(todo), self.n_vehicles)),
-                                               core.predecessor_speeds(v[todo], leader[todo, 0]), self.preset)
+            h, v, u = state[:, todo]  # u stays 0
+            rows[todo] = core.vehicle_features(h, v, u, core.predecessor_speeds(v, leader[todo, 0]), self.preset)
             ready[todo] = True
         ready[index] = False
         drawn = None if episode is None else {k: a[index] for k, a in episode.items()}
-        return h[index], v[index], leader[index], rows[index], drawn
+        return state[:, index], leader[index], rows[index], drawn
 
     def _draw_episodes(self, todo: np.ndarray, rngs: list[np.random.Generator], out: dict[str, np.ndarray]) -> None:
         """The randomised settings of one episode of each platoon in ``todo`` (one draw sequence
