@@ -636,7 +636,7 @@ class TokenAssembler:
             self._fill(self._own, own, platoons)
             if not same:
                 self._fill(self._pub, published, platoons)
-        return np.take(self._table, index, axis=0).reshape(len(index), self.n_vehicles, -1)
+        return self._table.take(index, axis=0).reshape(len(index), self.n_vehicles, -1)
 
 
 class OVMGainStage(Stage):

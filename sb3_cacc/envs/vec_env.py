@@ -113,7 +113,6 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
         self._platoon_seeds: list[int | None] | None = None
         self._actions: np.ndarray | None = None
         self._returns = np.zeros(self.num_envs)
-        self._lengths = np.zeros(self.n_platoons, dtype=np.int64)
         self.last_info: dict[str, np.ndarray] = {}
         self._blank = _InfoPool(self.num_envs)
         self._reset_infos_stale = np.zeros(self.n_platoons, dtype=bool)  # platoons reset since last read
@@ -144,7 +143,6 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
         self._reset_options()
         self._reset_seeds()
         self._returns[:] = 0.0
-        self._lengths[:] = 0
         self._reset_infos_stale[:] = True
         return self.pipeline.observations().reshape(self.num_envs, -1)
 
@@ -186,7 +184,6 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
             self.last_info["present"] = pipe.present
         rewards = result.rewards.reshape(-1)
         self._returns += rewards
-        self._lengths += 1
         done = result.terminated | result.truncated
         infos = self._blank_infos()
         if done.any():
@@ -196,7 +193,7 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
             pipe.reset(done)
             self._reset_infos_stale |= done
         obs = pipe.observations().reshape(self.num_envs, -1)
-        return obs, rewards.astype(np.float32), np.repeat(done, n), infos
+        return obs, rewards.astype(np.float32), done.repeat(n), infos
 
     def _blank_infos(self) -> list[dict[str, Any]]:
         """A new list of the slots' empty info dicts (SB3 wants one dict per slot).
@@ -212,18 +209,18 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
     def _finish_episodes(self, finished: np.ndarray, truncated: np.ndarray, final: np.ndarray,
                          infos: list[dict[str, Any]]) -> None:
         """The episode-end infos of the slots of the platoons ``finished``, whose terminal
-        observations are ``final`` ``(len(finished), N, obs_dim)``; their returns and lengths restart."""
+        observations are ``final`` ``(len(finished), N, obs_dim)``; their returns restart."""
         n = self.n_agents
         returns = self._returns.reshape(self.n_platoons, n)
         # One list of rows for all finished slots: each terminal observation is a view of ``final``.
         rows, slot_returns = list(final.reshape(len(finished) * n, -1)), returns[finished].ravel().tolist()
-        for k, (p, length, trunc) in enumerate(zip(finished.tolist(), self._lengths[finished].tolist(),
-                                                   truncated[finished].tolist())):
+        # An episode's length is its platoon's step count (the base's t, 0 at a reset).
+        lengths = self.pipeline.base.t[finished].tolist()
+        for k, (p, length, trunc) in enumerate(zip(finished.tolist(), lengths, truncated[finished].tolist())):
             infos[p * n : (p + 1) * n] = [{"terminal_observation": o, "TimeLimit.truncated": trunc,
                                            "episode": {"r": r, "l": length}}
                                           for o, r in zip(rows[k * n : (k + 1) * n], slot_returns[k * n : (k + 1) * n])]
         returns[finished] = 0.0
-        self._lengths[finished] = 0
 
     # -- the rest of the VecEnv interface -------------------------------------------------
     def close(self) -> None:
