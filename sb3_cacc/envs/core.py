@@ -54,16 +54,17 @@ def step_dynamics(h, v, v_lead, v_lead_next, command, p: Preset):
     return gap_update(h, v, v_next, v_lead, v_lead_next, p), v_next, u
 
 
-def platoon_step(h, v, v0, v0_next, command, p: Preset):
+def platoon_step(h, v, v0, v0_next, command, p: Preset, v_pred=None):
     """One synchronous step of whole platoons ``(..., N)`` behind leaders at ``v0 → v0_next``.
 
     Every vehicle updates from the same state (SPEC §2). Commands outside ``[u_min, u_max]``
     are clipped and speeds to ``[0, v_max]``, so the applied acceleration can differ from the
-    command. Returns ``(h_next, v_next, u_applied, v_pred_next)``.
+    command. ``v_pred``: the predecessors' speeds now, ``predecessor_speeds(v, v0)``, if the
+    caller has them (the last step's ``v_pred_next``). Returns ``(h_next, v_next, u_applied, v_pred_next)``.
     """
     v_next, u = speed_update(v, command, p)
     v_pred_next = predecessor_speeds(v_next, v0_next)
-    h_next = gap_update(h, v, v_next, predecessor_speeds(v, v0), v_pred_next, p)
+    h_next = gap_update(h, v, v_next, predecessor_speeds(v, v0) if v_pred is None else v_pred, v_pred_next, p)
     return h_next, v_next, u, v_pred_next
 
 

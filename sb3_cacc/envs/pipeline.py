@@ -128,6 +128,7 @@ class PlatoonBatch(Stage):
         self.leader = np.full((n_platoons, preset.horizon + 1), preset.v_star)
         self.t = np.zeros(n_platoons, dtype=np.intp)
         self._v0 = self.leader[:, 0].copy()  # leader[p, t[p]], kept up to date by step and reset
+        self._v_pred = core.predecessor_speeds(self.v, self._v0)  # kept as well: the speeds each vehicle follows
         self.rngs = [np.random.default_rng() for _ in range(n_platoons)]
         self._rows: np.ndarray | None = None
         self._ahead: tuple | None = None  # scenario draws made ahead (see _next_initial_states)
@@ -159,13 +160,14 @@ class PlatoonBatch(Stage):
             for x in zip(state[0], state[1], leader):  # a loop, not a comprehension: the warning counts frames
                 drawn.append(self._apply_options(options, *x))
             state[0], state[1], leader = (np.stack(x) for x in zip(*drawn))
+            state[3] = core.predecessor_speeds(state[1], leader[:, 0])
             rows = None
-        # New arrays: the last step's info arrays must keep the terminal state. h, v and u become
-        # views of one new array, so the reset platoons' rows are one copy.
+        # New arrays: the last step's info arrays must keep the terminal state. h, v, u and the
+        # predecessor speeds become views of one new array, so the reset platoons' rows are one copy.
         # (The leader profile is in no info, so it is overwritten in place: no 2.4 MB copy per reset at P = 256.)
-        new = np.array((self.h, self.v, self.u))
+        new = np.array((self.h, self.v, self.u, self._v_pred))
         new[:, index] = state  # SPEC §6: the applied acceleration is 0 at reset
-        self.h, self.v, self.u = new
+        self.h, self.v, self.u, self._v_pred = new
         self._initial[:, index] = state[:2]  # the views' reset infos
         self.leader[index] = leader
         self.t[index] = 0
@@ -175,8 +177,8 @@ class PlatoonBatch(Stage):
             self._rows = None
         else:  # the features of the reset platoons only (new array: the old may be referenced)
             if rows is None:
-                h, v, u = state
-                rows = core.vehicle_features(h, v, u, core.predecessor_speeds(v, leader[:, 0]), self.preset)
+                h, v, u, v_pred = state
+                rows = core.vehicle_features(h, v, u, v_pred, self.preset)
             self._rows = self._rows.copy(order="K")  # "K": keeps the feature-major layout
             self._rows[index] = rows
 
@@ -192,7 +194,7 @@ class PlatoonBatch(Stage):
 
     def _next_initial_states(self, index: np.ndarray):
         """The next scenario draw of the platoons in ``index``: ``(state, leader, rows, episode)``,
-        ``state`` ``(3, len(index), N)`` their initial ``h, v, u`` (``u = 0``).
+        ``state`` ``(4, len(index), N)`` their initial ``h, v, u`` (``u = 0``) and predecessor speeds.
 
         Each platoon's generator is used in the same order as one draw per reset, but the draws
         and their features are made ahead, for every platoon at once: a VecEnv resetting one or
@@ -204,7 +206,7 @@ class PlatoonBatch(Stage):
             episode = None if self.randomize is None else {
                 "n": np.empty(self.n_platoons, dtype=np.intp), "scenario": self.scenarios.copy(),
                 **{kind: np.empty_like(a) for kind, a in self.drawn_delays.items()}}
-            self._ahead = (self.rngs, ready, np.zeros((3, self.n_platoons, self.n_vehicles)),
+            self._ahead = (self.rngs, ready, np.zeros((4, self.n_platoons, self.n_vehicles)),
                            np.empty_like(self.leader), np.empty((self.n_platoons, self.n_vehicles, core.N_FEATURES)),
                            episode)
         rngs, ready, state, leader, rows, episode = self._ahead
@@ -219,8 +221,9 @@ class PlatoonBatch(Stage):
                 group = todo[scenario_of == s]
                 state[0, group], state[1, group], leader[group] = core.sample_initial_states(
                     SCENARIOS[s], self.n_vehicles, [rngs[k] for k in group], self.preset)
-            h, v, u = state[:, todo]  # u stays 0
-            rows[todo] = core.vehicle_features(h, v, u, core.predecessor_speeds(v, leader[todo, 0]), self.preset)
+            state[3, todo] = core.predecessor_speeds(state[1, todo], leader[todo, 0])
+            h, v, u, v_pred = state[:, todo]  # u stays 0
+            rows[todo] = core.vehicle_features(h, v, u, v_pred, self.preset)
             ready[todo] = True
         ready[index] = False
         drawn = None if episode is None else {k: a[index] for k, a in episode.items()}
@@ -278,18 +281,19 @@ class PlatoonBatch(Stage):
         return self.leader[self._platoons, self.t + offset]
 
     def predecessor_speeds(self) -> np.ndarray:
-        """``(P, N)``: the speed each vehicle follows right now."""
-        return core.predecessor_speeds(self.v, self.leader_speed())
+        """``(P, N)``: the speed each vehicle follows right now (kept by step and reset)."""
+        return self._v_pred
 
     def step(self, actions: np.ndarray) -> StepResult:
         p = self.preset
         command = actions[..., 0]
         v0_next = self.leader_speed(1)
-        self.h, self.v, self.u, v_pred_next = core.platoon_step(self.h, self.v, self._v0, v0_next, command, p)
+        self.h, self.v, self.u, self._v_pred = core.platoon_step(self.h, self.v, self._v0, v0_next, command, p,
+                                                                 self._v_pred)
         self.t = self.t + 1
         self._v0 = v0_next
         rewards, collision = core.platoon_rewards(self.h, self.v, self.u, p, self.shaping, self.t, self.present)
-        self._rows = core.vehicle_features(self.h, self.v, self.u, v_pred_next, p)
+        self._rows = core.vehicle_features(self.h, self.v, self.u, self._v_pred, p)
         truncated = (self.t >= p.horizon) & ~collision
         info = {"headway": self.h, "velocity": self.v, "acceleration": self.u, "command": command,
                 "collision": collision}
