@@ -135,12 +135,13 @@ def vehicle_features(h, v, u, v_pred, p: Preset) -> np.ndarray:
     contiguously (a strided write costs twice as much), and copies of it that iterate in memory
     order (``TokenAssembler``) keep that fast order.
     """
-    dv = v_pred - v
     out = np.empty((N_FEATURES,) + np.shape(v))
+    dv = np.subtract(v_pred, v, out=out[1])  # vdiff unscaled for now: h_state needs it
     np.divide(v - p.v_star, p.v_star, out=out[0])
-    _clip(dv / 5.0, -2.0, 2.0, out=out[1])
-    _clip((ovm_velocity(h, p) - v) / 5.0, -2.0, 2.0, out=out[2])
     np.divide(h + dv * p.dt - p.h_star, p.h_star, out=out[3])
+    np.subtract(ovm_velocity(h, p), v, out=out[2])
+    vdiffs = out[1:3]  # vdiff and vhdiff are scaled and clipped alike: one call each for both
+    _clip(np.divide(vdiffs, 5.0, out=vdiffs), -2.0, 2.0, out=vdiffs)
     np.divide(u, p.u_max, out=out[4])
     return out.transpose(tuple(range(1, out.ndim)) + (0,))
 
