@@ -71,7 +71,7 @@ def platoon_step(h, v, v0, v0_next, command, p: Preset, v_pred=None):
 def tracking_reward(h, v, u, p: Preset) -> np.ndarray:
     """Per-agent reward ``(w1 (h - h*)² + w2 (v - v*)² + w3 u²) / C`` (SPEC §5, paper eq. 8)."""
     r = p.w1 * (h - p.h_star) ** 2 + p.w2 * (v - p.v_star) ** 2 + p.w3 * u**2
-    return r / p.reward_scale
+    return r if p.reward_scale == 1.0 else r / p.reward_scale  # x / 1 is x: one call fewer (chu2020)
 
 
 def safety_shaping(h, p: Preset) -> np.ndarray:
@@ -104,7 +104,7 @@ def platoon_rewards(h, v, u, p: Preset, shaping: bool, t=None, present=None):
     r = tracking_reward(h, v, u, p)
     if shaping:
         r = r + safety_shaping(h, p)
-    if collision.any():  # r is a new array: overwrite the collided platoons' rows in place
+    if np.count_nonzero(collision):  # (faster than .any()) r is a new array: overwrite the collided rows in place
         if p.collision_cost_to_go:  # a value per platoon, by its step count
             steps = p.horizon if t is None else np.broadcast_to(t, collision.shape)[collision]
             r[collision] = np.asarray(collision_rewards(steps, p))[..., None]

@@ -42,7 +42,7 @@ def _validate_actions(actions: np.ndarray, shape: tuple[int, ...]) -> np.ndarray
             actions = actions.reshape(shape)
         else:
             raise ValueError(f"actions have shape {actions.shape}, expected {shape} (platoons, vehicles, action dim)")
-    if not np.isfinite(actions).all():
+    if np.count_nonzero(np.isfinite(actions)) != actions.size:  # ndarray.all() goes through a Python wrapper
         raise ValueError("actions contain NaN or inf; every command must be a finite number")
     return actions
 

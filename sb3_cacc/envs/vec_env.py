@@ -186,7 +186,7 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
         self._returns += rewards
         done = result.terminated | result.truncated
         infos = self._blank_infos()
-        if done.any():
+        if np.count_nonzero(done):  # ndarray.any() goes through a Python wrapper
             finished = np.flatnonzero(done)
             # The finished platoons' terminal observations, then their reset: one observation of all after it.
             self._finish_episodes(finished, result.truncated, pipe.observations(finished), infos)
