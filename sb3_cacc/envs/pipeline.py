@@ -210,7 +210,7 @@ class PlatoonBatch(Stage):
                            np.empty_like(self.leader), np.empty((self.n_platoons, self.n_vehicles, core.N_FEATURES)),
                            episode)
         rngs, ready, state, leader, rows, episode = self._ahead
-        if not ready[index].all():  # draw for every platoon that has nothing drawn ahead
+        if np.count_nonzero(ready[index]) < len(index):  # draw for every platoon that has nothing drawn ahead
             todo = np.flatnonzero(~ready)
             if episode is not None:  # the episode's settings first, then its initial state (same generator)
                 self._draw_episodes(todo, [rngs[k] for k in todo], episode)

@@ -187,7 +187,7 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
         done = result.terminated | result.truncated
         infos = self._blank_infos()
         if np.count_nonzero(done):  # ndarray.any() goes through a Python wrapper
-            finished = np.flatnonzero(done)
+            finished = done.nonzero()[0]
             # The finished platoons' terminal observations, then their reset: one observation of all after it.
             self._finish_episodes(finished, result.truncated, pipe.observations(finished), infos)
             pipe.reset(done)
