@@ -124,8 +124,14 @@ def any_last_axis(flags: np.ndarray) -> np.ndarray:
 
 
 def predecessor_speeds(v, v_lead):
-    """Speed of each vehicle's predecessor: the leader for vehicle 1, else vehicle i-1."""
-    return np.concatenate([np.asarray(v_lead)[..., None], v[..., :-1]], axis=-1)
+    """Speed of each vehicle's predecessor: the leader for vehicle 1, else vehicle i-1 (float64)."""
+    v = np.asarray(v)
+    out = np.empty(v.shape)
+    # One copy shifted by one in memory order (half the cost of np.concatenate's copy per platoon), then
+    # every platoon's first vehicle gets its leader, over what the shift brought from the platoon before.
+    out.reshape(-1)[1:] = v.reshape(-1)[:-1]
+    out[..., 0] = v_lead
+    return out
 
 
 def vehicle_features(h, v, u, v_pred, p: Preset) -> np.ndarray:
