@@ -8,6 +8,10 @@ controllers all call these.
 
 from __future__ import annotations
 
+import dataclasses
+import types
+from typing import Any
+
 import numpy as np
 
 from .config import Preset
@@ -16,6 +20,29 @@ try:  # np.clip's ufunc: np.clip's Python wrapper costs more than the clip itsel
     from numpy._core.umath import clip as _clip  # type: ignore[attr-defined]  # not in numpy's stubs
 except ImportError:  # numpy 1.x
     from numpy.core.umath import clip as _clip  # type: ignore[no-redef]
+
+_NUMBERS: dict[int, tuple[Preset, Any]] = {}
+
+
+def _numbers(p: Preset) -> Any:
+    """``p``'s numbers, and constants of the formulas below, as 0-d float64 arrays (cached).
+
+    NumPy 2 resolves a Python float operand's "weak" type in every ufunc call (NEP 50), ~0.3 us a
+    call on the VecEnv's arrays; a 0-d float64 array is the same number without that cost, so with
+    float64 arrays the results are the same, bit for bit. (An entry keeps its preset alive, so its
+    id cannot be reused while cached.)
+    """
+    entry = _NUMBERS.get(id(p))
+    if entry is None or entry[0] is not p:
+        if len(_NUMBERS) >= 64:  # presets made on the fly (tuning): keep the cache small
+            _NUMBERS.clear()
+        values = {f.name: getattr(p, f.name) for f in dataclasses.fields(p)}
+        numbers = {k: v for k, v in values.items() if isinstance(v, float)}
+        numbers.update(half_dt=0.5 * p.dt, half_v_max=0.5 * p.v_max, ovm_span=p.h_g - p.h_s,
+                       neg_shaping_weight=-p.shaping_weight, pi=np.pi, zero=0.0, one=1.0)
+        entry = _NUMBERS[id(p)] = (p, types.SimpleNamespace(**{k: np.array(v) for k, v in numbers.items()}))
+    return entry[1]
+
 
 N_FEATURES = 5
 """v_state, vdiff, vhdiff, h_state, u_state (SPEC §6)."""
@@ -26,9 +53,16 @@ PRESENCE_INDEX = N_FEATURES
 
 def ovm_velocity(h: np.ndarray, p: Preset) -> np.ndarray:
     """Optimal velocity ``v°(h)`` (SPEC §3): 0 below h_s, cosine ramp, v_max above h_g."""
+    c = _numbers(p)
     # Clamping h to [h_s, h_g] gives exactly 0 and v_max outside (cos 0 = 1, cos π = -1), fewer ops than np.where.
-    h = _clip(h, p.h_s, p.h_g)
-    return 0.5 * p.v_max * (1.0 - np.cos(np.pi * (h - p.h_s) / (p.h_g - p.h_s)))
+    x = _clip(h, c.h_s, c.h_g)
+    # 0.5 v_max (1 - cos(π (h - h_s) / (h_g - h_s))), in place where it can (a product is the same either way round)
+    x -= c.h_s
+    x *= c.pi
+    x /= c.ovm_span
+    x = c.one - np.cos(x)
+    x *= c.half_v_max
+    return x
 
 
 def ovm_acceleration(h, v, v_lead, alpha, beta, p: Preset) -> np.ndarray:
@@ -39,13 +73,14 @@ def ovm_acceleration(h, v, v_lead, alpha, beta, p: Preset) -> np.ndarray:
 def speed_update(v, command, p: Preset):
     """``v[t+1] = clip(v + clip(c, u_min, u_max) dt, 0, v_max)`` and the applied ``u = Δv / dt`` (SPEC §2)."""
     # The clip ufunc rather than np.clip: the same numbers with far less call overhead on small arrays.
-    v_next = _clip(v + _clip(command, p.u_min, p.u_max) * p.dt, 0.0, p.v_max)
-    return v_next, (v_next - v) / p.dt
+    c = _numbers(p)
+    v_next = _clip(v + _clip(command, c.u_min, c.u_max) * c.dt, c.zero, c.v_max)
+    return v_next, (v_next - v) / c.dt
 
 
 def gap_update(h, v, v_next, v_lead, v_lead_next, p: Preset):
     """``h[t+1] = h + dt/2 (vl[t] + vl[t+1] - v[t] - v[t+1])`` (SPEC §2, trapezoidal rule)."""
-    return h + 0.5 * p.dt * (v_lead + v_lead_next - v - v_next)
+    return h + _numbers(p).half_dt * (v_lead + v_lead_next - v - v_next)
 
 
 def step_dynamics(h, v, v_lead, v_lead_next, command, p: Preset):
@@ -70,13 +105,28 @@ def platoon_step(h, v, v0, v0_next, command, p: Preset, v_pred=None):
 
 def tracking_reward(h, v, u, p: Preset) -> np.ndarray:
     """Per-agent reward ``(w1 (h - h*)² + w2 (v - v*)² + w3 u²) / C`` (SPEC §5, paper eq. 8)."""
-    r = p.w1 * (h - p.h_star) ** 2 + p.w2 * (v - p.v_star) ** 2 + p.w3 * u**2
-    return r if p.reward_scale == 1.0 else r / p.reward_scale  # x / 1 is x: one call fewer (chu2020)
+    c = _numbers(p)
+    # Term by term, in place where it can (a product is the same either way round), summed left to right.
+    r = h - c.h_star
+    r **= 2
+    r *= c.w1
+    term = v - c.v_star
+    term **= 2
+    term *= c.w2
+    r += term
+    term = u**2
+    term *= c.w3
+    r += term
+    return r if p.reward_scale == 1.0 else r / c.reward_scale  # x / 1 is x: one call fewer (chu2020)
 
 
 def safety_shaping(h, p: Preset) -> np.ndarray:
     """Training-only shaping ``-weight * min(h - h_shaping, 0)²`` (SPEC §4, Chu et al.)."""
-    return -p.shaping_weight * np.minimum(h - p.shaping_headway, 0.0) ** 2
+    c = _numbers(p)
+    x = np.minimum(h - c.shaping_headway, c.zero)
+    x **= 2
+    x *= c.neg_shaping_weight
+    return x
 
 
 def collision_rewards(t, p: Preset) -> np.ndarray:
@@ -100,10 +150,11 @@ def platoon_rewards(h, v, u, p: Preset, shaping: bool, t=None, present=None):
     agent of that platoon :func:`collision_rewards` and no shaping. ``present`` ``(..., N)``
     (platoons smaller than their slots, issue 14): absent vehicles get reward 0 and cannot collide.
     """
-    collision = any_last_axis(h < p.h_min if present is None else (h < p.h_min) & present)
+    h_min = _numbers(p).h_min
+    collision = any_last_axis(h < h_min if present is None else (h < h_min) & present)
     r = tracking_reward(h, v, u, p)
     if shaping:
-        r = r + safety_shaping(h, p)
+        r += safety_shaping(h, p)  # r is a new array (or a scalar)
     if np.count_nonzero(collision):  # (faster than .any()) r is a new array: overwrite the collided rows in place
         if p.collision_cost_to_go:  # a value per platoon, by its step count
             steps = p.horizon if t is None else np.broadcast_to(t, collision.shape)[collision]
@@ -142,13 +193,14 @@ def vehicle_features(h, v, u, v_pred, p: Preset) -> np.ndarray:
     order (``TokenAssembler``) keep that fast order.
     """
     out = np.empty((N_FEATURES,) + np.shape(v))
+    c = _numbers(p)
     dv = np.subtract(v_pred, v, out=out[1])  # vdiff unscaled for now: h_state needs it
-    np.divide(v - p.v_star, p.v_star, out=out[0])
-    np.divide(h + dv * p.dt - p.h_star, p.h_star, out=out[3])
+    np.divide(v - c.v_star, c.v_star, out=out[0])
+    np.divide(h + dv * c.dt - c.h_star, c.h_star, out=out[3])
     np.subtract(ovm_velocity(h, p), v, out=out[2])
     vdiffs = out[1:3]  # vdiff and vhdiff are scaled and clipped alike: one call each for both
     _clip(np.divide(vdiffs, 5.0, out=vdiffs), -2.0, 2.0, out=vdiffs)
-    np.divide(u, p.u_max, out=out[4])
+    np.divide(u, c.u_max, out=out[4])
     return out.transpose(tuple(range(1, out.ndim)) + (0,))
 
 
