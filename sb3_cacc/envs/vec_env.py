@@ -148,6 +148,11 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
 
 
     @property
+    def _lengths(self) -> np.ndarray:
+        """``(P,)`` steps of each platoon's current episode: the base's step count ``t`` (0 at a reset)."""
+        return self.pipeline.base.t
+
+    @property
     def reset_infos(self) -> list[dict[str, Any]]:
         """``reset_infos[slot]`` (SB3's attribute): the agent's initial ``headway``, ``velocity`` and
         ``acceleration`` (0) of its current episode, as ``parallel_env().reset()``'s infos.
@@ -214,8 +219,7 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
         returns = self._returns.reshape(self.n_platoons, n)
         # One list of rows for all finished slots: each terminal observation is a view of ``final``.
         rows, slot_returns = list(final.reshape(len(finished) * n, -1)), returns[finished].ravel().tolist()
-        # An episode's length is its platoon's step count (the base's t, 0 at a reset).
-        lengths = self.pipeline.base.t[finished].tolist()
+        lengths = self._lengths[finished].tolist()
         for k, (p, length, trunc) in enumerate(zip(finished.tolist(), lengths, truncated[finished].tolist())):
             infos[p * n : (p + 1) * n] = [{"terminal_observation": o, "TimeLimit.truncated": trunc,
                                            "episode": {"r": r, "l": length}}
