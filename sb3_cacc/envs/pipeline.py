@@ -42,7 +42,7 @@ def _validate_actions(actions: np.ndarray, shape: tuple[int, ...]) -> np.ndarray
             actions = actions.reshape(shape)
         else:
             raise ValueError(f"actions have shape {actions.shape}, expected {shape} (platoons, vehicles, action dim)")
-    if not np.isfinite(actions).all():
+    if np.count_nonzero(np.isfinite(actions)) != actions.size:  # ndarray.all() goes through a Python wrapper
         raise ValueError("actions contain NaN or inf; every command must be a finite number")
     return actions
 
@@ -124,10 +124,11 @@ class PlatoonBatch(Stage):
         """``(P, N)`` steps of each randomised delay kind for the current episodes."""
         shape = (n_platoons, n_vehicles)
         self.h, self.v, self.u = np.zeros(shape), np.zeros(shape), np.zeros(shape)
-        self.initial_h, self.initial_v = np.zeros(shape), np.zeros(shape)  # of each platoon's current episode
+        self._initial = np.zeros((2,) + shape)  # h and v at the start of each platoon's current episode
         self.leader = np.full((n_platoons, preset.horizon + 1), preset.v_star)
         self.t = np.zeros(n_platoons, dtype=np.intp)
         self._v0 = self.leader[:, 0].copy()  # leader[p, t[p]], kept up to date by step and reset
+        self._v_pred = core.predecessor_speeds(self.v, self._v0)  # kept as well: the speeds each vehicle follows
         self.rngs = [np.random.default_rng() for _ in range(n_platoons)]
         self._rows: np.ndarray | None = None
         self._ahead: tuple | None = None  # scenario draws made ahead (see _next_initial_states)
@@ -148,25 +149,27 @@ class PlatoonBatch(Stage):
         self.rngs = [np.random.default_rng(s) for s in seeds]
 
     def reset(self, mask: np.ndarray, options: dict[str, Any] | None = None) -> None:
-        p = self.preset
-        # New arrays: the last step's info arrays must keep the terminal state.
-        # (The leader profile is in no info, so it is overwritten in place: no 2.4 MB copy per reset at P = 256.)
-        self.h, self.v, self.u = self.h.copy(), self.v.copy(), self.u.copy()
-        index = np.flatnonzero(mask)
+        index = np.asarray(mask).nonzero()[0]
         if not len(index):
             return
-        h, v, leader, rows, episode = self._next_initial_states(index)
+        state, leader, rows, episode = self._next_initial_states(index)
         if episode is not None:
             self._apply_episode(index, episode)
         if options:
             drawn = []
-            for x in zip(h, v, leader):  # a loop, not a comprehension: the warning's stacklevel counts frames
+            for x in zip(state[0], state[1], leader):  # a loop, not a comprehension: the warning counts frames
                 drawn.append(self._apply_options(options, *x))
-            h, v, leader = (np.stack(x) for x in zip(*drawn))
+            state[0], state[1], leader = (np.stack(x) for x in zip(*drawn))
+            state[3] = core.predecessor_speeds(state[1], leader[:, 0])
             rows = None
-        self.h[index], self.v[index], self.leader[index] = h, v, leader
-        self.initial_h[index], self.initial_v[index] = h, v  # the views' reset infos
-        self.u[index] = 0.0  # SPEC §6: the applied acceleration is 0 at reset
+        # New arrays: the last step's info arrays must keep the terminal state. h, v, u and the
+        # predecessor speeds become views of one new array, so the reset platoons' rows are one copy.
+        # (The leader profile is in no info, so it is overwritten in place: no 2.4 MB copy per reset at P = 256.)
+        new = np.array((self.h, self.v, self.u, self._v_pred))
+        new[:, index] = state  # SPEC §6: the applied acceleration is 0 at reset
+        self.h, self.v, self.u, self._v_pred = new
+        self._initial[:, index] = state[:2]  # the views' reset infos
+        self.leader[index] = leader
         self.t[index] = 0
         self._v0 = self._v0.copy()
         self._v0[index] = leader[:, 0]
@@ -174,12 +177,24 @@ class PlatoonBatch(Stage):
             self._rows = None
         else:  # the features of the reset platoons only (new array: the old may be referenced)
             if rows is None:
-                rows = core.vehicle_features(h, v, np.zeros_like(h), core.predecessor_speeds(v, leader[:, 0]), p)
-            self._rows = self._rows.copy()
+                h, v, u, v_pred = state
+                rows = core.vehicle_features(h, v, u, v_pred, self.preset)
+            self._rows = self._rows.copy(order="K")  # "K": keeps the feature-major layout
             self._rows[index] = rows
 
+    @property
+    def initial_h(self) -> np.ndarray:
+        """``(P, N)`` headways at the start of each platoon's current episode (the views' reset infos)."""
+        return self._initial[0]
+
+    @property
+    def initial_v(self) -> np.ndarray:
+        """``(P, N)`` speeds at the start of each platoon's current episode."""
+        return self._initial[1]
+
     def _next_initial_states(self, index: np.ndarray):
-        """The next scenario draw of the platoons in ``index``: ``(h, v, leader, rows)``.
+        """The next scenario draw of the platoons in ``index``: ``(state, leader, rows, episode)``,
+        ``state`` ``(4, len(index), N)`` their initial ``h, v, u`` (``u = 0``) and predecessor speeds.
 
         Each platoon's generator is used in the same order as one draw per reset, but the draws
         and their features are made ahead, for every platoon at once: a VecEnv resetting one or
@@ -191,11 +206,11 @@ class PlatoonBatch(Stage):
             episode = None if self.randomize is None else {
                 "n": np.empty(self.n_platoons, dtype=np.intp), "scenario": self.scenarios.copy(),
                 **{kind: np.empty_like(a) for kind, a in self.drawn_delays.items()}}
-            self._ahead = (self.rngs, ready, np.empty((self.n_platoons, self.n_vehicles)),
-                           np.empty((self.n_platoons, self.n_vehicles)), np.empty_like(self.leader),
-                           np.empty((self.n_platoons, self.n_vehicles, core.N_FEATURES)), episode)
-        rngs, ready, h, v, leader, rows, episode = self._ahead
-        if not ready[index].all():  # draw for every platoon that has nothing drawn ahead
+            self._ahead = (self.rngs, ready, np.zeros((4, self.n_platoons, self.n_vehicles)),
+                           np.empty_like(self.leader), np.empty((self.n_platoons, self.n_vehicles, core.N_FEATURES)),
+                           episode)
+        rngs, ready, state, leader, rows, episode = self._ahead
+        if np.count_nonzero(ready[index]) < len(index):  # draw for every platoon that has nothing drawn ahead
             todo = np.flatnonzero(~ready)
             if episode is not None:  # the episode's settings first, then its initial state (same generator)
                 self._draw_episodes(todo, [rngs[k] for k in todo], episode)
@@ -204,14 +219,15 @@ class PlatoonBatch(Stage):
                 scenario_of = np.full(len(todo), SCENARIOS.index(self.scenario))
             for s in np.unique(scenario_of):  # one vectorized draw per scenario
                 group = todo[scenario_of == s]
-                h[group], v[group], leader[group] = core.sample_initial_states(
+                state[0, group], state[1, group], leader[group] = core.sample_initial_states(
                     SCENARIOS[s], self.n_vehicles, [rngs[k] for k in group], self.preset)
-            rows[todo] = core.vehicle_features(h[todo], v[todo], np.zeros((len(todo), self.n_vehicles)),
-                                               core.predecessor_speeds(v[todo], leader[todo, 0]), self.preset)
+            state[3, todo] = core.predecessor_speeds(state[1, todo], leader[todo, 0])
+            h, v, u, v_pred = state[:, todo]  # u stays 0
+            rows[todo] = core.vehicle_features(h, v, u, v_pred, self.preset)
             ready[todo] = True
         ready[index] = False
         drawn = None if episode is None else {k: a[index] for k, a in episode.items()}
-        return h[index], v[index], leader[index], rows[index], drawn
+        return state[:, index], leader[index], rows[index], drawn
 
     def _draw_episodes(self, todo: np.ndarray, rngs: list[np.random.Generator], out: dict[str, np.ndarray]) -> None:
         """The randomised settings of one episode of each platoon in ``todo`` (one draw sequence
@@ -265,18 +281,19 @@ class PlatoonBatch(Stage):
         return self.leader[self._platoons, self.t + offset]
 
     def predecessor_speeds(self) -> np.ndarray:
-        """``(P, N)``: the speed each vehicle follows right now."""
-        return core.predecessor_speeds(self.v, self.leader_speed())
+        """``(P, N)``: the speed each vehicle follows right now (kept by step and reset)."""
+        return self._v_pred
 
     def step(self, actions: np.ndarray) -> StepResult:
         p = self.preset
         command = actions[..., 0]
         v0_next = self.leader_speed(1)
-        self.h, self.v, self.u, v_pred_next = core.platoon_step(self.h, self.v, self._v0, v0_next, command, p)
+        self.h, self.v, self.u, self._v_pred = core.platoon_step(self.h, self.v, self._v0, v0_next, command, p,
+                                                                 self._v_pred)
         self.t = self.t + 1
         self._v0 = v0_next
         rewards, collision = core.platoon_rewards(self.h, self.v, self.u, p, self.shaping, self.t, self.present)
-        self._rows = core.vehicle_features(self.h, self.v, self.u, v_pred_next, p)
+        self._rows = core.vehicle_features(self.h, self.v, self.u, self._v_pred, p)
         truncated = (self.t >= p.horizon) & ~collision
         info = {"headway": self.h, "velocity": self.v, "acceleration": self.u, "command": command,
                 "collision": collision}
@@ -598,14 +615,16 @@ class TokenAssembler:
 
     def _fill(self, dst: np.ndarray, rows: np.ndarray, platoons: np.ndarray | None = None) -> None:
         """Copy ``rows`` into the table around the presence column (of ``platoons`` only, if given)."""
-        if platoons is not None:
-            dst[platoons, :, : core.N_FEATURES] = rows[platoons, :, : core.N_FEATURES]
-            if self.width > core.N_FEATURES:
-                dst[platoons, :, core.N_FEATURES + 1 :] = rows[platoons, :, core.N_FEATURES :]
+        sel = slice(None) if platoons is None else platoons
+        f = core.N_FEATURES
+        if platoons is None and rows.strides[-1] != rows.itemsize:  # feature-major rows (core.vehicle_features)
+            # One copy per column: numpy would copy (and cast) the whole block five numbers at a time.
+            for k in range(rows.shape[-1]):
+                dst[sel, :, k + (k >= f)] = rows[sel, :, k]
             return
-        dst[..., : core.N_FEATURES] = rows[..., : core.N_FEATURES]
-        if self.width > core.N_FEATURES:
-            dst[..., core.N_FEATURES + 1 :] = rows[..., core.N_FEATURES :]
+        dst[sel, :, :f] = rows[sel, :, :f]
+        if self.width > f:
+            dst[sel, :, f + 1 :] = rows[sel, :, f:]
 
     def __call__(self, own: np.ndarray, published: np.ndarray, platoons: np.ndarray | None = None) -> np.ndarray:
         """``(P', N, tokens * (W + 1))`` float32 tokens of the platoons selected (all by default)."""
@@ -621,7 +640,7 @@ class TokenAssembler:
             self._fill(self._own, own, platoons)
             if not same:
                 self._fill(self._pub, published, platoons)
-        return np.take(self._table, index, axis=0).reshape(len(index), self.n_vehicles, -1)
+        return self._table.take(index, axis=0).reshape(len(index), self.n_vehicles, -1)
 
 
 class OVMGainStage(Stage):
