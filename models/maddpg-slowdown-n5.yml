@@ -8,17 +8,23 @@ env:
   comm_delay: 0.0
   delay_aware: false
   ovm_filter: false
+  gain_action: false
   alpha_range: [0.0, 1.0]
   beta_range: [0.0, 1.0]
   reward_shaping: null
+  collision_cost_to_go: true
   comm_range: 1
-  overrides: {collision_cost_to_go: true}
+  max_delay: null
+  delay_aware_filter: false
+  randomize: null
+  overrides: {}
 learner:
   policy: MlpPolicy
-  learning_rate: 0.0005
-  critic_learning_rate: 0.00025
-  buffer_size: 20000
-  learning_starts: 2000
+  learning_rate: 0.0001
+  critic_learning_rate: 0.0005
+  lr_schedule: constant
+  buffer_size: 200000
+  learning_starts: 5000
   batch_size: 128
   gamma: 0.99
   tau: 0.005
@@ -28,12 +34,17 @@ learner:
   target_policy_noise: 0.0
   target_noise_clip: 0.5
   train_freq: 1
-  gradient_steps: -1
+  gradient_steps: 2
   net_arch:
     pi: [64, 64]
     qf: [128, 128]
   share_parameters: true
+  critic_action: proposal
+  n_steps: auto
+  reward_scale: 0.1
+  actor_reg: 0.01
   policy_kwargs: {}
+  algo_kwargs: {}
   device: auto
 warm_start:
   controller: null
@@ -44,11 +55,35 @@ warm_start:
   critic_steps: 2000
   learning_rate: 0.001
   q_weight: null
-timesteps: 20000
+a2c:
+  n_steps: 60
+  learning_rate: 0.0005
+  gamma: 0.99
+  spatial_discount: 0.9
+  entropy_coef: 0.05
+  value_coef: 0.5
+  max_grad_norm: 40.0
+  reward_norm: 1000.0
+  reward_clip: null
+  rms_alpha: 0.99
+  rms_eps: 1.0e-05
+  n_fc: 64
+  n_lstm: 64
+  action_type: discrete
+  gain_values: [0.0, 0.5]
+  share_parameters: null
+  fingerprints: true
+  log_std_init: -0.5
+  log_interval: 10
+  normalize_advantage: false
+  device: cpu
+timesteps: 200000
 seed: 1
 n_platoons: 8
-eval_freq: 4000
+eval_freq: 10000
 eval_episodes: 10
 eval_seed: 1000000
-checkpoint_freq: 0
-final_eval_episodes: 50
+checkpoint_freq: 20000
+log_freq: 1000
+checkpoint_keep: 3
+final_eval_episodes: 0

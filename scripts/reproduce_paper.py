@@ -270,7 +270,7 @@ def tables(rows: list[dict[str, Any]], args: argparse.Namespace) -> tuple[str, s
             f"{_cell([r['avg_headway'] for r in sel[m]])} / {_cell([r['avg_velocity'] for r in sel[m]])}"
             for m in methods) + " |")
         t1.append(f"| {scenario} collisions (of {args.episodes}) | " + " | ".join(
-            _cell([r["collisions"] for r in sel[m]], "{:g}") for m in methods) + " |")
+            _cell([r["collisions"] for r in sel[m]], "{:.3g}") for m in methods) + " |")
     t2 = ["| R̄ | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
     for scenario in args.scenarios:
         cells = []
