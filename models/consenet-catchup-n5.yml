@@ -76,7 +76,7 @@ a2c:
   normalize_advantage: false
   device: cpu
 timesteps: 200000
-seed: 0
+seed: 1
 n_platoons: 8
 eval_freq: 10000
 eval_episodes: 10
