@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import json
 import shutil
 import time
@@ -120,8 +121,8 @@ def parse_args() -> argparse.Namespace:
                         "do not oversubscribe the cores)")
     p.add_argument("--keep-figures", action="store_true",
                    help="keep the figures and the size-transfer table already in --out instead of redrawing them "
-                        "(for a page regenerated from --previous rows whose run folders are gone); the curves of "
-                        "--algos go to curves_{scenario}_n{N}_{algos}.png beside the kept ones")
+                        "(for a page regenerated from --previous rows whose run folders are gone); the curves the "
+                        "rows carry go to curves_{scenario}_n{N}_{their algos}.png beside the kept ones")
     p.add_argument("--ship", type=Path, default=None, metavar="DIR",
                    help="copy each setting's best model to DIR, e.g. models (default: do not)")
     return p.parse_args()
@@ -207,7 +208,7 @@ def previous_rows(args: argparse.Namespace, scenario: str, n: int) -> list[dict[
     (their numbers were measured on the same held-out seeds; marked ``"previous": true``)."""
     source: dict[str, list[dict[str, Any]]] = {}  # algo -> its rows of this setting in the last file that has them
     for path in args.previous:
-        old = json.loads(path.read_text())
+        old = read_page(path)
         if (old.get("episodes"), old.get("eval_seed")) != (args.episodes, args.eval_seed):
             raise SystemExit(f"{path} was evaluated on other episodes; use the same --episodes / --eval-seed")
         learners = [r for r in old["rows"] if r.get("run") and r["algo"] not in args.algos
@@ -215,6 +216,12 @@ def previous_rows(args: argparse.Namespace, scenario: str, n: int) -> list[dict[
         for algo in dict.fromkeys(r["algo"] for r in learners):
             source[algo] = [r for r in learners if r["algo"] == algo]
     return [dict(r, previous=True) for rows in source.values() for r in rows]
+
+
+@functools.lru_cache(maxsize=None)
+def read_page(path: Path) -> dict[str, Any]:
+    """A ``results.json`` of an earlier invocation, read once (every setting and the size table use it; not mutated)."""
+    return json.loads(path.read_text())
 
 
 def teacher_gains(args: argparse.Namespace, scenario: str, n: int, aware: bool = True) -> dict[str, float]:
@@ -362,13 +369,14 @@ def main() -> None:
     (args.out / "table1.md").write_text(table1 + "\n")
     (args.out / "table2.md").write_text(table2 + "\n")
     figures = []
+    drawn = [r for r in rows if r.get("curve")]  # the learners whose rows carry their curves
+    suffix = "-".join(dict.fromkeys(r["algo"] for r in drawn))
     for scenario in args.scenarios:
         for n in args.sizes:
             path = args.out / f"curves_{scenario}_n{n}.png"
-            if args.keep_figures:  # the kept figure, and this invocation's learners' curves beside it
+            if args.keep_figures:  # the kept figure, and the curves the rows carry beside it
                 figures += [path.name] if path.exists() else []
-                drawn = [r for r in rows if r.get("curve")]  # the learners whose rows carry their curves
-                extra = args.out / f"curves_{scenario}_n{n}_{'-'.join(dict.fromkeys(r['algo'] for r in drawn))}.png"
+                extra = args.out / f"curves_{scenario}_n{n}_{suffix}.png"
                 if drawn and curves(drawn, scenario, n, extra):
                     figures.append(extra.name)
             elif curves(rows, scenario, n, path):
@@ -390,8 +398,7 @@ def main() -> None:
     if args.keep_figures:  # the table and its records as the previous invocation wrote them
         transfer = (args.out / "size_transfer.md").read_text().strip() if (args.out / "size_transfer.md").exists() \
             else ""
-        transfer_rows = next((t for t in (json.loads(p.read_text()).get("size_transfer") for p in args.previous)
-                              if t), [])
+        transfer_rows = next((t for t in (read_page(p).get("size_transfer") for p in args.previous) if t), [])
     else:
         transfer, transfer_rows = size_transfer(best, args)
         (args.out / "size_transfer.md").write_text(transfer + "\n")
