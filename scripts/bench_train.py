@@ -12,10 +12,12 @@ gradient step, 8x the compute), is printed for information; ``--info-batch 0`` s
 
 The last row times **the default ``damarl`` config** as ``sb3_cacc train`` builds it (N = 8,
 τ = 0.5 s, filter, its batch and update-to-data ratio) and gives the minutes to 1M platoon
-steps (requirement <= 45); ``--recipe-steps 0`` skips it.
+steps (requirement <= 45) and its steps/s over TD3's (requirement >= 1.1); ``--recipe-steps 0``
+skips it.
 
 The learners are timed in alternation over ``--rounds`` rounds (a shared machine slows them
-alike); the table gives each one's median steps/s. Both run with the same torch thread count.
+alike); the table gives each one's median steps/s and the median of the per-round ratios. Both run
+with the same torch thread count.
 
     python scripts/bench_train.py                # 3 rounds, 2000 timed steps each, 1 torch thread
     python scripts/bench_train.py --threads 2
@@ -83,8 +85,8 @@ def main() -> None:
     parser.add_argument("--info-batch", type=int, default=256,
                         help="MATD3 batch (platoon transitions) of the information row; 0 skips it")
     parser.add_argument("--info-steps", type=int, default=320, help="timed platoon steps of the information row")
-    parser.add_argument("--recipe-steps", type=int, default=4000,
-                        help="timed platoon steps of the default damarl config (0 skips that row)")
+    parser.add_argument("--recipe-steps", type=int, default=2000,
+                        help="timed platoon steps of the default damarl config per round (0 skips that row)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (same for both)")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
@@ -93,18 +95,22 @@ def main() -> None:
 
     td3 = make_td3(args.warmup)
     matd3 = make_matd3(args.warmup, args.n_platoons, args.n_vehicles, batch)
-    td3_rates, matd3_rates = [], []
-    for _ in range(args.rounds):
+    recipe_model = make_recipe(args.warmup, args.n_vehicles, args.recipe_steps) if args.recipe_steps else None
+    td3_rates, matd3_rates, recipe_rates = [], [], []
+    for _ in range(args.rounds):  # in alternation, so that a busy moment of the machine slows all alike
         td3_rates.append(timed_learn(td3, args.steps))
         matd3_rates.append(timed_learn(matd3, steps))
+        if recipe_model is not None:
+            recipe_rates.append(timed_learn(*recipe_model))
     info = None
     if args.info_batch:
         info_model = make_matd3(args.warmup, args.n_platoons, args.n_vehicles, args.info_batch)
         info_steps = -(-args.info_steps // args.n_platoons) * args.n_platoons
         info = timed_learn(info_model, info_steps)
-    recipe = timed_learn(*make_recipe(args.warmup, args.n_vehicles, args.recipe_steps)) if args.recipe_steps else None
     td3_rate, matd3_rate = statistics.median(td3_rates), statistics.median(matd3_rates)
-    ratio = matd3_rate / td3_rate
+    # Ratios per round (the learners timed a few seconds apart), then their median.
+    ratio = statistics.median(m / t for m, t in zip(matd3_rates, td3_rates))
+    recipe = statistics.median(recipe_rates) if recipe_rates else None
     n = args.n_vehicles
 
     print(f"# {platform.processor() or platform.machine()}, torch {th.__version__}, {args.threads} thread(s), "
@@ -119,13 +125,19 @@ def main() -> None:
               f"transitions = {args.info_batch} platoon transitions | {info:.1f} platoon steps/s "
               f"({info_steps} steps, 1 round) | {info / td3_rate:.2f} |")
     print(f"per round: TD3 {', '.join(f'{r:.0f}' for r in td3_rates)}; MATD3 "
-          f"{', '.join(f'{r:.0f}' for r in matd3_rates)}")
+          f"{', '.join(f'{r:.0f}' for r in matd3_rates)}"
+          + (f"; default config {', '.join(f'{r:.0f}' for r in recipe_rates)}" if recipe_rates else ""))
     print(f"ratio MATD3 / TD3 at batch {batch * n} agent transitions = {batch} platoon transitions: {ratio:.2f} "
           f"(required >= 1.0): {'PASS' if ratio >= 1.0 else 'FAIL'}")
     if recipe is not None:
         minutes = 1e6 / recipe / 60
-        print(f"default damarl config (N={n}, sb3_cacc train's settings): {recipe:.1f} platoon steps/s, "
-              f"1M platoon steps in {minutes:.0f} min (required <= 45): {'PASS' if minutes <= 45 else 'FAIL'}")
+        recipe_ratio = statistics.median(r / t for r, t in zip(recipe_rates, td3_rates))
+        # Issue 12's bar, "1M platoon steps in <= 45 min: >= 1.1x TD3's steps/s", is the ratio: the
+        # minutes move with the shared machine's speed (TD3 ran at 344 steps/s on 2026-12-16, ~200 a day later).
+        print(f"default damarl config (N={n}, sb3_cacc train's settings): {recipe:.1f} platoon steps/s = "
+              f"{recipe_ratio:.2f}x TD3's steps/s in the same rounds (required >= 1.1, i.e. 1M platoon steps in "
+              f"<= 45 min where TD3 runs at 340 steps/s): {'PASS' if recipe_ratio >= 1.1 else 'FAIL'}; "
+              f"1M platoon steps in {minutes:.0f} min at this moment's speed (TD3 {td3_rate:.0f} steps/s)")
     print(f"time to 1M platoon steps: {1e6 / matd3_rate / 3600:.1f} h at batch {batch} platoon transitions"
           + (f", {1e6 / info / 3600:.1f} h at batch {args.info_batch}" if info is not None else ""))
 

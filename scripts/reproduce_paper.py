@@ -347,6 +347,15 @@ def best_runs(rows: list[dict[str, Any]]) -> dict[tuple[str, str, int], dict[str
     return best
 
 
+def episode_model(best: dict[tuple[str, str, int], dict[str, Any]], algo: str, scenario: str, n: int,
+                  args: argparse.Namespace) -> Path | None:
+    """The model whose episode Fig. 4 draws: the best run's, else ``--ship``'s copy (or ``models/``'s)."""
+    if (algo, scenario, n) in best:
+        return Path(best[(algo, scenario, n)]["model"])
+    shipped = (args.ship or Path("models")) / f"{algo}-{scenario}-n{n}.zip"
+    return shipped if shipped.is_file() else None
+
+
 def main() -> None:
     args = parse_args()
     set_torch_threads(args.threads)
@@ -382,15 +391,22 @@ def main() -> None:
             elif curves(rows, scenario, n, path):
                 figures.append(path.name)
     best = best_runs(rows)
-    if args.keep_figures:
-        figures += sorted(p.name for p in args.out.glob("episode_*.png"))
-    for (algo, scenario, n), r in best.items():
-        if n == (8 if 8 in args.sizes else args.sizes[0]) and not args.keep_figures:
-            loaded = load_model(r["model"])
+    figure_n, episodes = 8 if 8 in args.sizes else args.sizes[0], []
+    for algo, scenario in dict.fromkeys((r["algo"], r["scenario"]) for r in rows if r.get("run")):
+        # Fig. 4: one episode of each learner at the figure size. Kept figures stay; a missing one
+        # is drawn from the best run's model, or the shipped model when the run folders are gone.
+        name = f"episode_{algo}_{scenario}_n{figure_n}.png"
+        if args.keep_figures and (args.out / name).exists():
+            continue
+        model = episode_model(best, algo, scenario, figure_n, args)
+        if model is not None:
+            loaded = load_model(model)
             trace = record_episode(loaded.policy, seed=args.eval_seed, **scoring_env(loaded))
-            name = f"episode_{algo}_{scenario}_n{n}.png"
-            plot_episode(trace, args.out / name, title=f"{LABELS[algo]}, {scenario}, N = {n} (seed {args.eval_seed})")
-            figures.append(name)
+            plot_episode(trace, args.out / name,
+                         title=f"{LABELS[algo]}, {scenario}, N = {figure_n} (seed {args.eval_seed})")
+            episodes.append(name)
+    figures += sorted(p.name for p in args.out.glob("episode_*.png")) if args.keep_figures else episodes
+    for (algo, scenario, n), r in best.items():
         if args.ship and algo in args.ship_algos:
             args.ship.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(r["model"], args.ship / f"{algo}-{scenario}-n{n}.zip")

@@ -70,3 +70,14 @@ def test_rows_keep_their_curve_and_best_runs_skip_missing_models(reproduce, tmp_
     gone = dict(_row("maddpg", 1, -15.0), previous=True)  # its run folder is gone
     best = reproduce.best_runs([here, gone])
     assert best[("maddpg", "catchup", 5)]["seed"] == 0
+
+
+def test_episode_figure_model_falls_back_to_the_shipped_model(reproduce, tmp_path: Path) -> None:
+    ship = tmp_path / "models"
+    ship.mkdir()
+    (ship / "neurcomm-catchup-n8.zip").write_bytes(b"zip")
+    args = argparse.Namespace(ship=ship)
+    best = {("maddpg", "catchup", 8): dict(_row("maddpg", 0, -16.0, n=8))}
+    assert reproduce.episode_model(best, "maddpg", "catchup", 8, args) == Path("runs/maddpg-0/model.zip")
+    assert reproduce.episode_model(best, "neurcomm", "catchup", 8, args) == ship / "neurcomm-catchup-n8.zip"
+    assert reproduce.episode_model(best, "consenet", "catchup", 8, args) is None  # neither: no figure

@@ -6,7 +6,7 @@
 algo: damarl
 timesteps: 1000000        # platoon steps (paper: 1M)
 seed: 0
-n_platoons: 8             # platoons simulated side by side
+n_platoons: 16            # platoons simulated side by side
 eval_freq: 50000          # platoon steps between evaluations (0 = off)
 eval_episodes: 10
 eval_seed: 1000000
@@ -44,7 +44,7 @@ learner:
   target_policy_noise: 0.2
   target_noise_clip: 0.5
   train_freq: 1
-  gradient_steps: 2             # per VecEnv step of n_platoons (8) platoons: 1 per 4 platoon steps
+  gradient_steps: 3             # per VecEnv step of n_platoons (16) platoons: 3 per 16 platoon steps
   net_arch: {pi: [], qf: [128, 128]}
   share_parameters: true
   critic_action: executed       # critics value u* (the filter's output), not (alpha, beta, u_hat)

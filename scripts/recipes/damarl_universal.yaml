@@ -28,5 +28,5 @@ env:
     heterogeneous: true           # one draw per vehicle
 learner:
   buffer_size: 200000             # platoon transitions of 16 slots x 111 floats: about 2.9 GB
-  gradient_steps: 4               # per VecEnv step of 16 platoons: 1 per 4 platoon steps, as damarl.yaml
+  gradient_steps: 4               # per VecEnv step of 16 platoons: 1 per 4 platoon steps, as the per-setting models
   n_steps: auto                   # the longest drawn actuator delay + 1 = 11
