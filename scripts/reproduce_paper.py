@@ -349,10 +349,11 @@ def best_runs(rows: list[dict[str, Any]]) -> dict[tuple[str, str, int], dict[str
 
 def episode_model(best: dict[tuple[str, str, int], dict[str, Any]], algo: str, scenario: str, n: int,
                   args: argparse.Namespace) -> Path | None:
-    """The model whose episode Fig. 4 draws: the best run's, else ``--ship``'s copy (or ``models/``'s)."""
+    """The model whose episode Fig. 4 draws: the best run's, else ``--ship``'s copy (or the repository's
+    ``models/``, wherever the script is run from)."""
     if (algo, scenario, n) in best:
         return Path(best[(algo, scenario, n)]["model"])
-    shipped = (args.ship or Path("models")) / f"{algo}-{scenario}-n{n}.zip"
+    shipped = (args.ship or SCRIPTS.parent / "models") / f"{algo}-{scenario}-n{n}.zip"
     return shipped if shipped.is_file() else None
 
 
