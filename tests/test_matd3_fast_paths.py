@@ -190,3 +190,68 @@ def test_rollout_actions_are_the_policy_predictions_and_noise_is_drawn_per_slot(
     predicted, _ = model.predict(model._last_obs, deterministic=True)
     assert np.allclose(action, predicted, atol=1e-5)
     assert np.allclose(buffer_action, model.policy.scale_action(predicted), atol=1e-5)
+
+
+def _stepped_pairs(make_optimizer, steps: int = 3):
+    """Two copies of the same parameters and optimizer, stepped with ``optimizer.step()`` and
+    with :func:`adam_step` on the same gradients; returns both parameter lists and optimizers."""
+    from sb3_cacc.common.optim import adam_step
+
+    th.manual_seed(0)
+    base = [th.randn(5, 4, requires_grad=True), th.randn(4, requires_grad=True), th.randn(3, requires_grad=True)]
+    pairs = []
+    for use_helper in (False, True):
+        params = [p.detach().clone().requires_grad_(True) for p in base]
+        opt = make_optimizer(params)
+        th.manual_seed(1)
+        for k in range(steps):
+            for i, p in enumerate(params):
+                p.grad = None if (k == 1 and i == 2) else th.randn_like(p)  # a parameter without gradient once
+            adam_step(opt) if use_helper else opt.step()
+        pairs.append((params, opt))
+    return pairs
+
+
+@pytest.mark.parametrize("make_optimizer", [
+    lambda ps: th.optim.Adam(ps, lr=1e-3, fused=True),
+    lambda ps: th.optim.Adam(ps, lr=3e-3, betas=(0.8, 0.9), weight_decay=0.1, eps=1e-6, fused=True),
+    lambda ps: th.optim.AdamW(ps, lr=1e-3, weight_decay=0.05, fused=True),
+    lambda ps: th.optim.Adam(ps, lr=1e-3),                        # not fused: optimizer.step()
+    lambda ps: th.optim.Adam(ps, lr=1e-3, amsgrad=True, fused=True),  # amsgrad: optimizer.step()
+    lambda ps: th.optim.RMSprop(ps, lr=1e-3),                     # another optimizer: optimizer.step()
+], ids=["adam", "adam-options", "adamw", "adam-unfused", "amsgrad", "rmsprop"])
+def test_adam_step_is_optimizer_step_bit_for_bit(make_optimizer):
+    (ref, ref_opt), (new, new_opt) = _stepped_pairs(make_optimizer)
+    for a, b in zip(ref, new):
+        assert th.equal(a, b)
+    for a, b in zip(ref, new):
+        for key, value in ref_opt.state[a].items():
+            assert th.equal(th.as_tensor(value), th.as_tensor(new_opt.state[b][key])), key
+
+
+def test_adam_step_respects_step_hooks():
+    from sb3_cacc.common.optim import adam_step
+
+    param = th.zeros(3, requires_grad=True)
+    opt = th.optim.Adam([param], lr=1e-2, fused=True)
+    calls = []
+    opt.register_step_post_hook(lambda *_: calls.append(1))
+    for _ in range(2):
+        param.grad = th.ones(3)
+        adam_step(opt)
+    assert calls == [1, 1]
+
+
+def test_adam_step_takes_the_direct_path_after_the_first_step(monkeypatch):
+    from sb3_cacc.common.optim import adam_step
+
+    param = th.zeros(3, requires_grad=True)
+    opt = th.optim.Adam([param], lr=1e-2, fused=True)
+    calls = []
+    original = opt.step
+    monkeypatch.setattr(opt, "step", lambda *a, **k: (calls.append(1), original(*a, **k))[1])
+    for _ in range(3):
+        param.grad = th.ones(3)
+        adam_step(opt)
+    assert calls == [1]  # the first step creates the state; the next two are the fused kernel directly
+    assert opt.state[param]["step"].item() == 3

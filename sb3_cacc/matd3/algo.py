@@ -59,6 +59,7 @@ from torch.nn import functional as F
 
 from ..common.guards import require_finite
 from ..common.noise import DEFAULT_NOISE_STD, DEFAULT_NOISE_TYPE, exploration_noise
+from ..common.optim import adam_step
 from .buffers import PlatoonReplayBuffer
 from .executed import ExecutedCommand
 from .policies import AttentionPolicy, CentralizedCritic, MATD3Policy, MlpPolicy, MultiAgentActor
@@ -579,7 +580,7 @@ class MATD3(TD3):
                     self._check_finite("the critic loss", critic_losses[-1])
                 self.critic.optimizer.zero_grad()
                 critic_loss.backward()
-                self.critic.optimizer.step()
+                adam_step(self.critic.optimizer)  # optimizer.step(), without its Python overhead
                 q_values.append(current_q[0].detach().mean(dim=0))
 
                 if self._n_updates % self.policy_delay == 0:  # delayed actor and target updates (TD3)
@@ -609,7 +610,7 @@ class MATD3(TD3):
                         self.actor.optimizer.zero_grad()
                         # Gradients for the actor only: the critic's weight gradients are never computed.
                         actor_loss.backward(inputs=actor_params)
-                        self.actor.optimizer.step()
+                        adam_step(self.actor.optimizer)
                     # Polyak averaging, SB3's polyak_update (mul_ then add) over all tensors at once.
                     with th.no_grad():
                         th._foreach_mul_(target_params, 1 - self.tau)

@@ -1,0 +1,55 @@
+"""A leaner ``optimizer.step()`` for fused Adam/AdamW, the learner's hot path (issue 12).
+
+At the learner's sizes (a few hundred thousand parameters in a dozen tensors) the fused Adam
+kernel itself takes ~150 µs on one CPU core, and ``torch.optim.Adam.step`` spends about as long
+again in Python around it (hooks, per-tensor state and device checks, grouping by device and
+dtype). :func:`adam_step` calls the same two kernels ``Adam.step`` calls for a fused optimizer
+(``_foreach_add_`` on the step counts, then ``_fused_adam_`` or ``_fused_adamw_``) on the
+optimizer's own state, so the update is bit for bit the same and the optimizer's
+``state_dict`` stays what SB3 saves; any setting outside that narrow case goes through
+``optimizer.step()`` unchanged.
+"""
+
+from __future__ import annotations
+
+import torch as th
+from torch.optim.optimizer import _global_optimizer_post_hooks, _global_optimizer_pre_hooks
+
+
+
+def adam_step(optimizer: th.optim.Optimizer) -> None:
+    """``optimizer.step()``, through the fused kernels directly when that is exactly the same.
+
+    The direct path needs: a plain ``Adam`` or ``AdamW`` with one parameter group, ``fused=True``,
+    no ``amsgrad`` / ``maximize`` / ``capturable`` / ``differentiable``, a float learning rate,
+    no step hooks or AMP grad scaler, and every parameter with a gradient already stepped once (its state exists).
+    Otherwise it calls ``optimizer.step()``.
+    """
+    groups = optimizer.param_groups
+    if type(optimizer) not in (th.optim.Adam, th.optim.AdamW) or len(groups) != 1 \
+            or getattr(optimizer, "grad_scale", None) is not None or getattr(optimizer, "found_inf", None) is not None \
+            or optimizer._optimizer_step_pre_hooks or optimizer._optimizer_step_post_hooks \
+            or _global_optimizer_pre_hooks or _global_optimizer_post_hooks:
+        optimizer.step()
+        return
+    group = groups[0]
+    if not group.get("fused") or group.get("amsgrad") or group.get("maximize") or group.get("capturable") \
+            or group.get("differentiable") or isinstance(group["lr"], th.Tensor):
+        optimizer.step()
+        return
+    kernel = th._fused_adamw_ if group.get("decoupled_weight_decay") else th._fused_adam_
+    params = [p for p in group["params"] if p.grad is not None]
+    states = [optimizer.state.get(p) for p in params]
+    if not params or any(not s for s in states):  # the first step creates the state
+        optimizer.step()
+        return
+    steps = [s["step"] for s in states]  # type: ignore[index]
+    beta1, beta2 = group["betas"]
+    with th.no_grad():
+        th._foreach_add_(steps, 1)
+        kernel(params, [p.grad for p in params], [s["exp_avg"] for s in states],  # type: ignore[index]
+               [s["exp_avg_sq"] for s in states], [], steps, lr=group["lr"], beta1=beta1, beta2=beta2,  # type: ignore[index]
+               weight_decay=group["weight_decay"], eps=group["eps"], amsgrad=False, maximize=False)
+
+
+__all__ = ["adam_step"]
