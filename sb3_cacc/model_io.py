@@ -207,5 +207,25 @@ def load_saved(path: str | Path, meta: dict[str, Any] | None = None, trust_pickl
         raise ValueError(f"cannot load {path}: {type(exc).__name__}: {message}") from None
 
 
+def init_from_model(model: Any, path: str | Path) -> None:
+    """Start ``model`` from the weights and optimizer state saved in ``path`` (``init_model``,
+    fine-tuning): SB3's ``set_parameters`` with an exact match, which reads the zip's tensors only
+    (no pickled objects). The zip must hold a model of the same class, policy and spaces; the
+    replay buffer and the counters of ``model`` stay as they are (empty, 0).
+
+    :raises ValueError: one line, when the file is not such a model.
+    """
+    path = Path(path)
+    meta = read_metadata(path)  # FileNotFoundError / ValueError with a one-line message
+    if meta["algo"] != type(model).__name__:
+        raise ValueError(f"init_model={path} is a {meta['algo']} model; this run trains {type(model).__name__}")
+    try:
+        model.set_parameters(str(path), exact_match=True, device=model.device)
+    except (RuntimeError, ValueError, KeyError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ValueError(f"init_model={path} does not fit this run's model ({first[:200]}); it needs the same "
+                         "policy and the same observation and action spaces (env.n_vehicles, max_delay, ...)") from None
+
+
 __all__ = ["LEARNER_CLASSES", "MODEL_CLASSES", "algo_name", "algo_class", "resolve_n_steps", "build_model",
-           "model_metadata", "save_model", "read_metadata", "load_saved", "METADATA_NAME"]
+           "model_metadata", "save_model", "read_metadata", "load_saved", "init_from_model", "METADATA_NAME"]

@@ -46,7 +46,8 @@ import yaml
 
 from .common.noise import DEFAULT_NOISE_STD, DEFAULT_NOISE_TYPE, NOISE_TYPES
 from .controllers import CONTROLLERS, make_controller
-from .envs.config import PRESETS, RANDOMIZE_KEYS, REWARD_FIELDS, SCENARIOS, Preset, resolve_config
+from .envs.config import (PRESETS, RANDOMIZE_KEYS, REWARD_FIELDS, SCENARIOS, Preset, heterogeneous_setting,
+                          resolve_config)
 from .matd3.algo import CRITIC_ACTIONS
 from .nc.config import NC_ALGOS, A2CConfig
 from .sb3_algos import ON_POLICY, SB3_ALGOS, check_algo_kwargs, is_sb3, resolve_policy_kwargs
@@ -185,7 +186,7 @@ def _randomize_seconds(randomize: dict[str, Any] | None, dt: float) -> dict[str,
     """``PlatoonConfig.randomize`` (steps) as the ``randomize`` keyword (seconds)."""
     if not randomize:
         return None
-    out: dict[str, Any] = {"heterogeneous": bool(randomize.get("heterogeneous", True))}
+    out: dict[str, Any] = {"heterogeneous": heterogeneous_setting(randomize.get("heterogeneous", True))}
     if randomize.get("n_vehicles") is not None:
         out["n_vehicles"] = [int(x) for x in randomize["n_vehicles"]]
     if randomize.get("scenarios") is not None:
@@ -324,6 +325,11 @@ class TrainConfig:
     latest only."""
     final_eval_episodes: int = 50
     """Episodes of the final evaluation written to ``final_eval.json`` (0 = skip)."""
+    init_model: str | None = None
+    """Fine-tuning: start from this saved model's weights and optimizer state (a ``.zip`` of the same
+    algo and the same observation and action spaces, e.g. a checkpoint of another run) instead of a
+    fresh network; the replay buffer starts empty and the step counters at 0. Like rl-zoo3's
+    ``--trained-agent``."""
 
     def to_dict(self) -> dict[str, Any]:
         """Plain YAML/JSON-able dict (tuples become lists)."""
@@ -380,6 +386,9 @@ class TrainConfig:
         if self.algo in NC_ALGOS:
             self.a2c.validate(self)
         ws = self.warm_start
+        if self.init_model is not None and ws.enabled:
+            raise ValueError("init_model and warm_start both set the starting policy: set one of them "
+                             "(warm_start.controller=null or init_model=null)")
         if ws.enabled:
             if ws.controller not in CONTROLLERS:
                 raise ValueError(f"warm_start.controller={ws.controller!r} is not known; allowed values: "

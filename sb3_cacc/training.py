@@ -25,7 +25,7 @@ from .common.guards import TrainingDivergedError
 from .envs import make_vec_env
 from .envs.config import scoring_env_kwargs
 from .evaluation import evaluate
-from .model_io import algo_class, build_model, save_model
+from .model_io import algo_class, build_model, init_from_model, read_metadata, save_model
 from .run_config import TrainConfig, config_to_yaml
 from .run_folder import (RunFolder, RunFolderError, finished_steps, first_difference, load_checkpoint,
                          prepare_run_dir, read_run_config)
@@ -161,6 +161,8 @@ def train(cfg: TrainConfig, out_dir: str | Path | None = None, callbacks: list |
 def _train(cfg: TrainConfig, out_dir: str | Path | None, callbacks: list | None, progress_bar: bool, verbose: int,
            resume: bool, force: bool, command: str | None) -> Any:
     run: RunFolder | None = None
+    if cfg.init_model is not None and not resume:
+        read_metadata(cfg.init_model)  # a missing or broken file fails before the run folder is made
     if out_dir is not None:
         folder = Path(out_dir)
         if resume:
@@ -187,6 +189,8 @@ def _train(cfg: TrainConfig, out_dir: str | Path | None, callbacks: list | None,
     env = make_train_env(cfg, seed=cfg.seed + start_steps)
     model = load_checkpoint(cfg, run.path, env, verbose) if resume and run is not None else \
         build_model(cfg, env, verbose)
+    if cfg.init_model is not None and not resume:  # fine-tuning (a resumed run has its own checkpoint)
+        init_from_model(model, cfg.init_model)
     start_steps = platoon_steps(model)
     warm = None
     if cfg.warm_start.enabled and not resume:

@@ -106,6 +106,8 @@ def test_default_layout_is_unchanged():
     (dict(randomize={"sizes": [3, 5]}), "unknown randomize key"),
     (dict(randomize={"scenarios": ["cruise"]}), "is not known"),
     (dict(delay_aware_filter=True), "use it with ovm_filter=True"),
+    (dict(randomize={"delay": [0, 0.5], "heterogeneous": 1.5}), "true, false or a fraction in"),
+    (dict(randomize={"delay": [0, 0.5], "heterogeneous": "some"}), "true, false or a fraction in"),
 ])
 def test_bad_settings_give_one_line_errors(kwargs, match):
     with pytest.raises(ValueError, match=match) as info:
@@ -183,6 +185,32 @@ def test_randomised_draws_are_reproducible_from_the_seed():
     assert {0, 1} <= set(np.concatenate([x[1] for x in a]).tolist())  # both scenarios
     delays = np.concatenate([x[2]["action"] for x in a])
     assert delays.min() >= 0 and delays.max() <= 6 and len(set(delays.ravel().tolist())) > 2  # heterogeneous
+
+
+def _action_delay_draws(heterogeneous, seed: int = 0, episodes: int = 40) -> np.ndarray:
+    """The drawn actuator delays (steps) of ``episodes`` episodes of 4 platoons of 6 vehicles."""
+    env = make_vec_env(4, seed=seed, n_vehicles=6, horizon=12,
+                       randomize=dict(delay=[0.0, 1.0], heterogeneous=heterogeneous))
+    base, rows = env.pipeline.base, []
+    env.reset()
+    for _ in range(episodes // 4):
+        rows.append(base.drawn_delays["action"].copy())
+        for _ in range(12):
+            env.step(np.zeros((env.num_envs, 1)))
+    return np.concatenate(rows)
+
+
+def test_heterogeneous_fraction_mixes_shared_and_per_vehicle_delays():
+    uniform = (lambda d: (d == d[:, :1]).all(axis=1))
+    assert not uniform(_action_delay_draws(True)).any()  # 6 draws in 0..10 steps: never all equal here
+    assert uniform(_action_delay_draws(False)).all()
+    mixed = _action_delay_draws(0.5)
+    assert 0.2 < uniform(mixed).mean() < 0.8  # about half the episodes share one delay
+    np.testing.assert_array_equal(mixed, _action_delay_draws(0.5))  # reproducible from the seed
+    assert not np.array_equal(mixed, _action_delay_draws(0.5, seed=1))
+    # 0 and 1 are False and True (the same draws, no extra one)
+    np.testing.assert_array_equal(_action_delay_draws(1.0), _action_delay_draws(True))
+    np.testing.assert_array_equal(_action_delay_draws(0), _action_delay_draws(False))
 
 
 def test_absent_vehicles_are_masked():

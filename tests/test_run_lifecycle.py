@@ -153,3 +153,51 @@ def test_train_uses_one_torch_thread_unless_told(capsys) -> None:
     assert main(["train", "--threads", "0", "--show-config"]) == 2
     assert "--threads must be >= 1" in capsys.readouterr().err
     torch.set_num_threads(1)
+
+
+def _tiny_damarl(**overrides):
+    base = {"env.n_vehicles": 3, "env.horizon": 50, "n_platoons": 2, "timesteps": 200, "learner.net_arch": [16],
+            "learner.learning_starts": 100, "learner.batch_size": 16, "eval_freq": 0, "final_eval_episodes": 0,
+            "learner.buffer_size": 1000}
+    return load_train_config("damarl", overrides={**base, **overrides})
+
+
+def test_init_model_starts_from_the_saved_weights_and_checks_the_fit(tmp_path: Path, capsys) -> None:
+    """``init_model`` (fine-tuning): the new run starts from the zip's weights and optimizer state
+    with an empty buffer and counters at 0; a zip that does not fit gives a one-line error."""
+    from sb3_cacc.model_io import build_model, init_from_model, save_model
+    from sb3_cacc.training import make_train_env
+
+    cfg = _tiny_damarl()
+    trained = train(cfg)
+    path = tmp_path / "trained.zip"
+    save_model(trained, path, cfg, make_train_env(cfg))
+    fresh = build_model(cfg, make_train_env(cfg))
+    assert any(not torch.equal(a, b) for a, b in zip(fresh.policy.parameters(), trained.policy.parameters()))
+    init_from_model(fresh, path)
+    for a, b in zip(fresh.policy.parameters(), trained.policy.parameters()):
+        assert torch.equal(a, b)
+    state = fresh.critic.optimizer.state_dict()["state"]
+    assert state and float(state[0]["step"]) == float(trained.critic.optimizer.state_dict()["state"][0]["step"])
+    assert fresh.num_timesteps == 0 and fresh.replay_buffer.pos == 0
+
+    # through the CLI: --set init_model=...; the run trains on from there
+    out = tmp_path / "finetune"
+    assert main(["train", "--timesteps", "100", "--n-vehicles", "3", "--n-platoons", "2", "--set",
+                 f"init_model={path}", "learner.net_arch=[16]", "learner.learning_starts=50", "learner.batch_size=16",
+                 "env.horizon=50", "eval_freq=0", "final_eval_episodes=0", "learner.buffer_size=1000",
+                 "--out", str(out), "--no-plot"]) == 0
+    assert "init_model" in (out / "config.yml").read_text()
+
+    wrong = build_model(_tiny_damarl(**{"env.n_vehicles": 4}), make_train_env(_tiny_damarl(**{"env.n_vehicles": 4})))
+    with pytest.raises(ValueError, match="does not fit this run's model") as info:
+        init_from_model(wrong, path)
+    assert "\n" not in str(info.value)
+    capsys.readouterr()
+    assert main(["train", "--timesteps", "100", "--n-vehicles", "3", "--set", f"init_model={tmp_path / 'none.zip'}",
+                 "--out", str(tmp_path / "x"), "--no-plot"]) != 0
+    err = capsys.readouterr().err
+    assert "model not found" in err and "Traceback" not in err
+    assert not (tmp_path / "x").exists()  # checked before the run folder is made
+    with pytest.raises(ValueError, match="init_model and warm_start"):
+        _tiny_damarl(init_model=str(path), **{"warm_start.controller": "predictive"})

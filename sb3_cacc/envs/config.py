@@ -161,8 +161,11 @@ class Randomization:
     """Range of the sensor delay ``d_i`` (steps)."""
     comm: tuple[int, int] | None = None
     """Range of the communication delay ``c_i`` (steps)."""
-    heterogeneous: bool = True
-    """One draw per vehicle (True) or one per platoon, shared by its vehicles (False)."""
+    heterogeneous: bool | float = True
+    """One draw per vehicle (True) or one per platoon, shared by its vehicles (False); a fraction
+    ``q`` in (0, 1) mixes the two: each episode is heterogeneous with probability ``q`` (one more
+    draw of the platoon's generator per episode), so that platoons whose vehicles all have a long
+    delay are drawn too (16 independent draws in [0, 1] s average 0.5 ± 0.07 s)."""
 
     @property
     def max_steps(self) -> int:
@@ -362,6 +365,17 @@ def _resolve_max_delay(max_delay: float | None, delays: DelayConfig, random: Ran
     return steps
 
 
+def heterogeneous_setting(value: Any) -> bool | float:
+    """``randomize.heterogeneous``: ``True``, ``False`` or a fraction in (0, 1) (0 and 1 are ``False``, ``True``)."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, float, np.integer, np.floating)) and 0.0 <= float(value) <= 1.0:
+        q = float(value)
+        return q if 0.0 < q < 1.0 else q == 1.0
+    raise ValueError(f"randomize.heterogeneous must be true, false or a fraction in [0, 1] (the share of episodes "
+                     f"whose vehicles draw their own delays), got {value!r}")
+
+
 RANDOMIZE_KEYS: tuple[str, ...] = ("n_vehicles", "scenarios", "delay", "sensor_delay", "comm_delay", "heterogeneous")
 """The keys of the ``randomize`` keyword (:class:`Randomization`, delays in seconds)."""
 
@@ -401,4 +415,5 @@ def _resolve_randomization(randomize: dict[str, Any] | Randomization | None, p: 
         steps = delay_steps(f"randomize.{key}", [low, high], 2, p)
         ranges[key] = (steps[0], steps[1])
     return Randomization(n_vehicles=sizes, scenarios=scenarios, action=ranges["delay"], sensor=ranges["sensor_delay"],
-                         comm=ranges["comm_delay"], heterogeneous=bool(randomize.get("heterogeneous", True)))
+                         comm=ranges["comm_delay"],
+                         heterogeneous=heterogeneous_setting(randomize.get("heterogeneous", True)))

@@ -241,9 +241,12 @@ class PlatoonBatch(Stage):
                 out["n"][k] = n
             if r.scenarios is not None:
                 out["scenario"][k] = SCENARIOS.index(r.scenarios[rng.integers(len(r.scenarios))])
+            per_vehicle = r.heterogeneous
+            if not isinstance(per_vehicle, bool) and self.drawn_delays:  # a mix: this episode's kind
+                per_vehicle = bool(rng.random() < per_vehicle)
             for kind in self.drawn_delays:
                 low, high = getattr(r, kind)
-                out[kind][k] = rng.integers(low, high + 1, size=n if r.heterogeneous else 1)
+                out[kind][k] = rng.integers(low, high + 1, size=n if per_vehicle else 1)
 
     def _apply_episode(self, index: np.ndarray, episode: dict[str, np.ndarray]) -> None:
         """Make the drawn settings of the platoons in ``index`` current (new arrays: infos may hold the old)."""
