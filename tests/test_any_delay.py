@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch as th
+import yaml
 
 from sb3_cacc import MATD3
 from sb3_cacc.cli import main
@@ -449,3 +450,23 @@ def test_randomize_keys_on_the_command_line():
     assert cfg.env.randomize == {"delay": [0, 0.8], "n_vehicles": [3, 6]}
     with pytest.raises(ValueError, match="unknown config key 'env.randomize.sizes'"):
         load_train_config("damarl", None, {"env.randomize.sizes": "[3, 6]"})
+
+
+def test_train_universal_finetune_stage_config(capsys):
+    """scripts/train_universal.py --finetune MODEL: the recipe, init_model and the second stage's settings."""
+    import importlib.util
+
+    from conftest import REPO
+
+    from sb3_cacc.cli import main
+
+    spec = importlib.util.spec_from_file_location("train_universal", REPO / "scripts" / "train_universal.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    args = module.command(["--finetune", "stage1.zip", "--seed", "1", "--show-config"])
+    assert args[:3] == ["train", "--config", str(module.RECIPE)] and "init_model=stage1.zip" in args
+    assert main(args) == 0
+    shown = yaml.safe_load(capsys.readouterr().out)
+    assert shown["init_model"] == "stage1.zip" and shown["seed"] == 1 and shown["timesteps"] == 200_000
+    assert shown["env"]["randomize"]["heterogeneous"] == 0.5 and shown["env"]["randomize"]["n_vehicles"] == [3, 16]
+    assert module.command(["--resume", "runs/x"]) == ["train", "--resume", "runs/x"]
