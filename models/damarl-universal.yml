@@ -22,7 +22,7 @@ env:
     delay: [0.0, 1.0]
     sensor_delay: [0.0, 0.2]
     comm_delay: [0.0, 0.2]
-    heterogeneous: true
+    heterogeneous: 0.5
   overrides: {}
 learner:
   policy: AttentionPolicy
@@ -30,7 +30,7 @@ learner:
   critic_learning_rate: 0.0005
   lr_schedule: constant
   buffer_size: 200000
-  learning_starts: 5000
+  learning_starts: 10000
   batch_size: 128
   gamma: 0.99
   tau: 0.005
@@ -83,13 +83,14 @@ a2c:
   log_interval: 10
   normalize_advantage: false
   device: cpu
-timesteps: 3000000
-seed: 0
+timesteps: 400000  # the run was set to 400k; the shipped model is its 200k checkpoint (= scripts/train_universal.py --finetune, 200k)
+seed: 1
 n_platoons: 16
-eval_freq: 100000
+eval_freq: 50000
 eval_episodes: 10
 eval_seed: 1000000
 checkpoint_freq: 50000
 log_freq: 1000
 checkpoint_keep: 3
 final_eval_episodes: 0
+init_model: runs/universal-s0/checkpoints/model_800000_steps.zip  # stage 1: scripts/train_universal.py (the run read a copy of it)
