@@ -207,7 +207,7 @@ def load_saved(path: str | Path, meta: dict[str, Any] | None = None, trust_pickl
         raise ValueError(f"cannot load {path}: {type(exc).__name__}: {message}") from None
 
 
-def init_from_model(model: Any, path: str | Path) -> None:
+def init_from_model(model: Any, path: str | Path, meta: dict[str, Any] | None = None) -> None:
     """Start ``model`` from the weights and optimizer state saved in ``path`` (``init_model``,
     fine-tuning): SB3's ``set_parameters`` with an exact match, which reads the zip's tensors only
     (no pickled objects). The zip must hold a model of the same class, policy and spaces; the
@@ -216,7 +216,7 @@ def init_from_model(model: Any, path: str | Path) -> None:
     :raises ValueError: one line, when the file is not such a model.
     """
     path = Path(path)
-    meta = read_metadata(path)  # FileNotFoundError / ValueError with a one-line message
+    meta = read_metadata(path) if meta is None else meta  # FileNotFoundError / ValueError, one line
     if meta["algo"] != type(model).__name__:
         raise ValueError(f"init_model={path} is a {meta['algo']} model; this run trains {type(model).__name__}")
     try:

@@ -161,8 +161,8 @@ def train(cfg: TrainConfig, out_dir: str | Path | None = None, callbacks: list |
 def _train(cfg: TrainConfig, out_dir: str | Path | None, callbacks: list | None, progress_bar: bool, verbose: int,
            resume: bool, force: bool, command: str | None) -> Any:
     run: RunFolder | None = None
-    if cfg.init_model is not None and not resume:
-        read_metadata(cfg.init_model)  # a missing or broken file fails before the run folder is made
+    # A missing or broken init_model fails before the run folder is made.
+    init_from = (cfg.init_model, read_metadata(cfg.init_model)) if cfg.init_model is not None and not resume else None
     if out_dir is not None:
         folder = Path(out_dir)
         if resume:
@@ -189,8 +189,8 @@ def _train(cfg: TrainConfig, out_dir: str | Path | None, callbacks: list | None,
     env = make_train_env(cfg, seed=cfg.seed + start_steps)
     model = load_checkpoint(cfg, run.path, env, verbose) if resume and run is not None else \
         build_model(cfg, env, verbose)
-    if cfg.init_model is not None and not resume:  # fine-tuning (a resumed run has its own checkpoint)
-        init_from_model(model, cfg.init_model)
+    if init_from is not None:  # fine-tuning (a resumed run has its own checkpoint)
+        init_from_model(model, *init_from)
     start_steps = platoon_steps(model)
     warm = None
     if cfg.warm_start.enabled and not resume:

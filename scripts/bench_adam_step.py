@@ -17,34 +17,21 @@ import time
 import torch as th
 
 import sb3_cacc.matd3.algo as algo
-from sb3_cacc import MATD3
+from bench_train import make_matd3, make_recipe  # the models bench_train.py times (scripts/ is on sys.path)
 from sb3_cacc.common.optim import adam_step
-from sb3_cacc.envs import make_vec_env
 
 
 def build(config: str | None, warmup: int = 512):
     """A model with a filled buffer, and the platoon steps of one timed round."""
     if config is None:
-        env = make_vec_env(n_platoons=16, seed=0, n_vehicles=8, delay=0.5, ovm_filter=True)
-        model = MATD3("AttentionPolicy", env, batch_size=32, learning_starts=warmup, train_freq=1,
-                      gradient_steps=-1, seed=0, device="cpu")
-        steps = 640
-    else:
-        from sb3_cacc.model_io import build_model
-        from sb3_cacc.run_config import load_train_config
-        from sb3_cacc.training import make_train_env
-
-        cfg = load_train_config(config, overrides={"env.n_vehicles": 8, "learner.learning_starts": warmup,
-                                                   "learner.buffer_size": 50_000, "learner.device": "cpu"})
-        model, steps = build_model(cfg, make_train_env(cfg)), 1600
-    model.learn(warmup + 160)
-    return model, steps
+        return make_matd3(warmup, n_platoons=16, n_vehicles=8, batch_size=32), 640
+    return make_recipe(warmup, n_vehicles=8, steps=1600)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--config", default=None,
-                        help="a learner config (default: batch 32, one step per platoon step)")
+    parser.add_argument("--config", default=None, choices=["damarl"],
+                        help="time the default damarl config (default: batch 32, one step per platoon step)")
     parser.add_argument("--rounds", type=int, default=12)
     args = parser.parse_args()
     th.set_num_threads(1)

@@ -16,13 +16,13 @@ import torch as th
 from torch.optim.optimizer import _global_optimizer_post_hooks, _global_optimizer_pre_hooks
 
 
-
 def adam_step(optimizer: th.optim.Optimizer) -> None:
     """``optimizer.step()``, through the fused kernels directly when that is exactly the same.
 
     The direct path needs: a plain ``Adam`` or ``AdamW`` with one parameter group, ``fused=True``,
     no ``amsgrad`` / ``maximize`` / ``capturable`` / ``differentiable``, a float learning rate,
-    no step hooks or AMP grad scaler, and every parameter with a gradient already stepped once (its state exists).
+    no step hooks or AMP grad scaler, and every parameter with a gradient already stepped once
+    (its state exists).
     Otherwise it calls ``optimizer.step()``.
     """
     groups = optimizer.param_groups
