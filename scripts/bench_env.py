@@ -8,11 +8,12 @@ env >= 1x, VecEnv at 256 platoons >= 150x; (issue 2) VecEnv at 256 platoons with
 the OVM filter >= 30x. The PettingZoo env
 in the DAMARL setting (liu2024, delay 0.5 s, OVM filter) is printed for information.
 
-    python scripts/bench_env.py [--steps 2000] [--repeats 3]
+    python scripts/bench_env.py [--steps 2000] [--repeats 5]
 
-Fixed seeds; the best of ``--repeats`` timings is reported for every row. The yardstick is
-timed at the start and again at the end and its best is used, so a busy machine during one
-yardstick timing cannot inflate the ratios.
+Fixed seeds. Every row is timed ``--repeats`` times, each timing right after a timing of the
+yardstick, and the median of those paired ratios is reported: the machine's speed drifts over
+seconds, and two timings side by side see the same machine (a best-of-each ratio, this script's
+method until 2026-12-17, read 121x-209x for the same code within ten minutes).
 
 ``--clock cpu`` (the default) times with this process's CPU time (``time.process_time``), the
 yardstick included: on a machine shared with other jobs (this project's 2 cores run training
@@ -26,6 +27,7 @@ import argparse
 import sys
 import time
 import types
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -49,17 +51,18 @@ def use_clock(name: str) -> None:
     loop_env.time = types.SimpleNamespace(perf_counter=clock)
 
 
-def yardstick(repeats: int) -> float:
-    return max(loop_env.platoon_steps_per_second(n=N_VEHICLES) for _ in range(repeats))
+def yardstick_once() -> float:
+    """One timing of the yardstick (5 episodes, ~3,000 platoon steps)."""
+    return loop_env.platoon_steps_per_second(n=N_VEHICLES)
 
 
-def pz_steps_per_second(steps: int, repeats: int, **kwargs) -> float:
+def pz_timer(steps: int, **kwargs) -> Callable[[int], float]:
     """One platoon, dict actions, a constant action (the yardstick's work: one env step per call)."""
     env = parallel_env(scenario="catchup", n_vehicles=N_VEHICLES, **(kwargs or dict(preset="chu2020", delay=0.0)))
     high = np.asarray(env.action_space("cav_0").high)
     actions = {a: np.asarray(0.2 * high, dtype=np.float32) for a in env.possible_agents}
-    best = 0.0
-    for r in range(repeats):
+
+    def once(r: int) -> float:
         env.reset(seed=r)
         elapsed = 0.0
         for _ in range(steps):
@@ -68,11 +71,12 @@ def pz_steps_per_second(steps: int, repeats: int, **kwargs) -> float:
             elapsed += clock() - t0
             if term["cav_0"] or trunc["cav_0"]:
                 env.reset()
-        best = max(best, steps / elapsed)
-    return best
+        return steps / elapsed
+
+    return once
 
 
-def vec_steps_per_second(n_platoons: int, steps: int, repeats: int, action_scale: float = 0.2, **kwargs) -> float:
+def vec_timer(n_platoons: int, steps: int, action_scale: float = 0.2, **kwargs) -> Callable[[int], float]:
     """``n_platoons`` platoons in one VecEnv; each call advances every platoon by one step.
 
     The action is ``action_scale * high`` for every agent: 0.2 (0.5 m/s² for ``chu2020``) makes
@@ -85,52 +89,69 @@ def vec_steps_per_second(n_platoons: int, steps: int, repeats: int, action_scale
     env.reset()
     for _ in range(10):  # warm-up
         env.step(action)
-    best = 0.0
-    for _ in range(repeats):
+
+    def once(r: int) -> float:
         t0 = clock()
         for _ in range(steps):
             env.step(action)
-        best = max(best, steps * n_platoons / (clock() - t0))
-    return best
+        return steps * n_platoons / (clock() - t0)
+
+    return once
+
+
+def paired(once: Callable[[int], float], repeats: int, yard: list[float]) -> tuple[float, float]:
+    """``repeats`` timings of a row, each right after a yardstick timing (appended to ``yard``).
+
+    Returns the median of the per-pair ratios and the row's rate in that pair. The machine's speed
+    drifts over seconds (the yardstick alone read 3,900-6,500 steps/s within minutes on
+    2026-12-17): a ratio of two timings made side by side sees the same machine, a best-of-each
+    ratio does not.
+    """
+    pairs = []
+    for r in range(repeats):
+        y = yardstick_once()
+        yard.append(y)
+        rate = once(r)
+        pairs.append((rate / y, rate))
+    pairs.sort()
+    return pairs[len(pairs) // 2]
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=2000, help="env steps per timing")
-    parser.add_argument("--repeats", type=int, default=3, help="timings per row (best is kept)")
+    parser.add_argument("--repeats", type=int, default=5, help="paired timings per row (the median ratio is kept)")
     parser.add_argument("--clock", choices=("cpu", "wall"), default="cpu",
                         help="cpu: this process's CPU time (robust on a shared machine, default); wall: perf_counter")
     args = parser.parse_args(argv)
     use_clock(args.clock)
-    first = yardstick(args.repeats)
     plain = dict(preset="chu2020", scenario="catchup", delay=0.0)
-    rows: list[tuple[str, float, float | None]] = [
-        ("loop_env yardstick (1 platoon, N=8)", first, None),
-        ("parallel_env (1 platoon, dict actions)", pz_steps_per_second(args.steps, args.repeats), 1.0),
-        ("parallel_env, delay=0.5, ovm_filter (DAMARL setting)",
-         pz_steps_per_second(args.steps, args.repeats, preset="liu2024", delay=0.5, ovm_filter=True), None),
-    ]
     # Every VecEnv timing spans at least one horizon (600 steps), so episode ends and auto-resets
     # are in it at their real rate.
+    big = max(args.steps // 16, 600)
+    specs: list[tuple[str, Callable[[], Callable[[int], float]], float | None]] = [
+        ("parallel_env (1 platoon, dict actions)", lambda: pz_timer(args.steps), 1.0),
+        ("parallel_env, delay=0.5, ovm_filter (DAMARL setting)",
+         lambda: pz_timer(args.steps, preset="liu2024", delay=0.5, ovm_filter=True), None),
+    ]
     for p in (1, 16, 64, 256):
         steps = max(args.steps // max(p // 16, 1), 600)
-        rows.append((f"make_vec_env n_platoons={p}", vec_steps_per_second(p, steps, args.repeats, **plain),
-                     150.0 if p == 256 else None))
-    steps = max(args.steps // 16, 600)
-    rows.append(("make_vec_env n_platoons=256, command 0 (no collisions: resets at the horizon only)",
-                 vec_steps_per_second(256, steps, args.repeats, action_scale=0.0, **plain), None))
-    rows.append(("make_vec_env n_platoons=256, delay=0.5, ovm_filter",
-                 vec_steps_per_second(256, steps, args.repeats, preset="liu2024", scenario="catchup", delay=0.5,
-                                      ovm_filter=True), 30.0))
-    base = max(first, yardstick(args.repeats))
-    rows[0] = (rows[0][0], base, None)
-    print(f"N = {N_VEHICLES} vehicles per platoon; numpy {np.__version__}; best of {args.repeats}; "
-          f"{args.clock} clock\n")
+        specs.append((f"make_vec_env n_platoons={p}", lambda p=p, steps=steps: vec_timer(p, steps, **plain),
+                      150.0 if p == 256 else None))
+    specs.append(("make_vec_env n_platoons=256, command 0 (no collisions: resets at the horizon only)",
+                  lambda: vec_timer(256, big, action_scale=0.0, **plain), None))
+    specs.append(("make_vec_env n_platoons=256, delay=0.5, ovm_filter",
+                  lambda: vec_timer(256, big, preset="liu2024", scenario="catchup", delay=0.5, ovm_filter=True), 30.0))
+    yard: list[float] = []
+    measured = [(name, *paired(make(), args.repeats, yard), need) for name, make, need in specs]
+    yard.sort()
+    print(f"N = {N_VEHICLES} vehicles per platoon; numpy {np.__version__}; {args.clock} clock; each row timed "
+          f"{args.repeats} times, each timing right after one of the yardstick; median of the paired ratios\n")
     print("| setting | platoon-steps/s | × yardstick | required |")
     print("|---|---:|---:|---:|")
+    print(f"| loop_env yardstick (1 platoon, N=8), median of {len(yard)} | {yard[len(yard) // 2]:,.0f} | 1.0× |  |")
     failed = []
-    for name, rate, need in rows:
-        ratio = rate / base
+    for name, ratio, rate, need in measured:
         mark = "" if need is None else (f"≥ {need:g}× ✓" if ratio >= need else f"≥ {need:g}× ✗")
         if need is not None and ratio < need:
             failed.append(name)

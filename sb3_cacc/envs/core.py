@@ -51,8 +51,13 @@ PRESENCE_INDEX = N_FEATURES
 """Column of the presence flag in every token, right after the five features."""
 
 
-def ovm_velocity(h: np.ndarray, p: Preset) -> np.ndarray:
-    """Optimal velocity ``v°(h)`` (SPEC §3): 0 below h_s, cosine ramp, v_max above h_g."""
+def ovm_velocity(h: np.ndarray, p: Preset, cos_dtype=None) -> np.ndarray:
+    """Optimal velocity ``v°(h)`` (SPEC §3): 0 below h_s, cosine ramp, v_max above h_g.
+
+    ``cos_dtype=np.float32`` (the observation features) takes the cosine in single precision:
+    numpy's float32 ``cos`` is vectorized, its float64 one is libm's scalar loop (~4x the time on
+    this project's machines). The result stays float64, within ~5e-6 m/s of the float64 one.
+    """
     c = _numbers(p)
     # Clamping h to [h_s, h_g] gives exactly 0 and v_max outside (cos 0 = 1, cos π = -1), fewer ops than np.where.
     x = _clip(h, c.h_s, c.h_g)
@@ -60,7 +65,7 @@ def ovm_velocity(h: np.ndarray, p: Preset) -> np.ndarray:
     x -= c.h_s
     x *= c.pi
     x /= c.ovm_span
-    x = c.one - np.cos(x)
+    x = c.one - (np.cos(x) if cos_dtype is None else np.cos(x, dtype=cos_dtype))
     x *= c.half_v_max
     return x
 
@@ -197,7 +202,7 @@ def vehicle_features(h, v, u, v_pred, p: Preset) -> np.ndarray:
     dv = np.subtract(v_pred, v, out=out[1])  # vdiff unscaled for now: h_state needs it
     np.divide(v - c.v_star, c.v_star, out=out[0])
     np.divide(h + dv * c.dt - c.h_star, c.h_star, out=out[3])
-    np.subtract(ovm_velocity(h, p), v, out=out[2])
+    np.subtract(ovm_velocity(h, p, np.float32), v, out=out[2])
     vdiffs = out[1:3]  # vdiff and vhdiff are scaled and clipped alike: one call each for both
     _clip(np.divide(vdiffs, 5.0, out=vdiffs), -2.0, 2.0, out=vdiffs)
     np.divide(u, c.u_max, out=out[4])
