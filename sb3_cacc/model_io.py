@@ -115,7 +115,8 @@ def build_model(cfg: TrainConfig, env: Any, verbose: int = 0) -> Any:
                target_policy_noise=lr.target_policy_noise, target_noise_clip=lr.target_noise_clip,
                policy_kwargs=policy_kwargs, seed=cfg.seed, device=lr.device, verbose=verbose,
                n_steps=resolve_n_steps(lr.n_steps, env), share_parameters=lr.share_parameters,
-               critic_action=lr.critic_action, reward_scale=lr.reward_scale, actor_reg=lr.actor_reg)
+               critic_action=lr.critic_action, reward_scale=lr.reward_scale, actor_reg=lr.actor_reg,
+               compile_updates=lr.compile_updates)
 
 
 # -- saving -----------------------------------------------------------------------------------

@@ -248,6 +248,9 @@ class LearnerConfig:
     """Factor on the rewards the learner trains on (damarl/maddpg; no metric changes)."""
     actor_reg: float = 0.0
     """Weight of the L2 penalty on the actor's pre-tanh output (anti-saturation; damarl/maddpg)."""
+    compile_updates: bool = False
+    """damarl/maddpg: the update's TD targets and losses through ``torch.compile`` (~1.2x the gradient
+    steps/s on CPU after ~30-60 s of compilation; needs a C++ compiler). The same update up to rounding."""
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
     """Extra keywords for the policy class (plain YAML values only; for SB3 learners
     ``features_extractor_class``, ``activation_fn`` and ``optimizer_class`` by name, e.g.
@@ -405,9 +408,9 @@ class TrainConfig:
 
     def _validate_sb3(self) -> None:
         lr, algo = self.learner, self.algo
-        if (lr.critic_action, lr.reward_scale, lr.actor_reg) != ("proposal", 1.0, 0.0):
-            raise ValueError(f"{algo} (SB3's) has no critic_action, reward_scale or actor_reg: set "
-                             "learner.critic_action=proposal, reward_scale=1, actor_reg=0")
+        if (lr.critic_action, lr.reward_scale, lr.actor_reg, lr.compile_updates) != ("proposal", 1.0, 0.0, False):
+            raise ValueError(f"{algo} (SB3's) has no critic_action, reward_scale, actor_reg or compile_updates: set "
+                             "learner.critic_action=proposal, reward_scale=1, actor_reg=0, compile_updates=false")
         if lr.critic_learning_rate not in (None, lr.learning_rate):
             raise ValueError(f"{algo} has one learning rate for actor and critic: "
                              "set learner.critic_learning_rate=null")

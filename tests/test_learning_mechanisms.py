@@ -223,6 +223,12 @@ def test_default_damarl_config_is_the_from_scratch_recipe():
     assert not cfg.warm_start.enabled
     model = build_model(cfg, make_train_env(cfg))
     assert (model.critic_action, model.n_steps, model.reward_scale, model.actor_reg) == ("executed", 6, 0.1, 0.01)
+    assert not model.compile_updates  # opt-in: learner.compile_updates=true
+    cfg = load_train_config("damarl", overrides={"env.n_vehicles": "3", "n_platoons": "2",
+                                                 "learner.compile_updates": "true"})
+    assert build_model(cfg, make_train_env(cfg)).compile_updates
+    with pytest.raises(ValueError, match="compile_updates"):
+        load_train_config("td3", overrides={"learner.compile_updates": "true"})
 
 
 def test_train_scores_with_the_presets_reward(tmp_path):

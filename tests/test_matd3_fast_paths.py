@@ -255,3 +255,34 @@ def test_adam_step_takes_the_direct_path_after_the_first_step(monkeypatch):
         adam_step(opt)
     assert calls == [1]  # the first step creates the state; the next two are the fused kernel directly
     assert opt.state[param]["step"].item() == 3
+
+
+def test_compiled_updates_match_the_eager_update(tmp_path):
+    """compile_updates=True: the same update (TD targets, critic and actor losses, through
+    torch.compile) up to float rounding, with the recipe's executed-command critic; saved and
+    loaded without its compiled functions."""
+    kwargs = dict(learning_starts=30, batch_size=8, seed=0, device="cpu", target_policy_noise=0.0,
+                  critic_action="executed", n_steps=3, reward_scale=0.5, actor_reg=0.1,
+                  policy_kwargs=dict(net_arch=dict(pi=[16], qf=[16, 16])))
+    models = []
+    for c in (False, True):  # one after the other: the constructor seeds numpy's and torch's global generators
+        model = MATD3("AttentionPolicy", make_vec_env(seed=0, **ENV), compile_updates=c, **kwargs)
+        model.learn(30)  # fills the buffer (no update before learning_starts)
+        np.random.seed(0)  # the buffer's platoon draws
+        model.train(gradient_steps=5, batch_size=8)
+        models.append(model)
+    eager, compiled = models
+    assert "_compiled_updates" not in eager.__dict__ and set(compiled._compiled_updates) == {
+        "td_targets", "critic_loss", "actor_loss"}
+    for a, b in zip(eager.policy.parameters(), compiled.policy.parameters()):
+        assert th.allclose(a, b, atol=1e-5), "the compiled update moved the parameters differently"
+    assert not any(p.requires_grad is False for p in compiled.critic.parameters())  # unfrozen after the actor loss
+    compiled.save(tmp_path / "compiled.zip")
+    loaded = MATD3.load(tmp_path / "compiled.zip", env=make_vec_env(seed=0, **ENV), device="cpu")
+    assert loaded.compile_updates and "_compiled_updates" not in loaded.__dict__
+
+
+def test_compile_updates_without_a_compiler_is_a_clear_error(monkeypatch):
+    monkeypatch.setattr("shutil.which", lambda name: None)
+    with pytest.raises(ValueError, match="needs a C\\+\\+ compiler"):
+        MATD3("AttentionPolicy", make_vec_env(seed=0, **ENV), compile_updates=True, device="cpu")

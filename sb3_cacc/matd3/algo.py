@@ -36,6 +36,7 @@ import contextlib
 import io
 import os
 import pathlib
+import shutil
 import warnings
 from collections import deque
 from typing import Any, ClassVar, Iterator, TypeVar
@@ -69,6 +70,26 @@ CRITIC_ACTIONS = ("proposal", "executed")
 Algorithm 1 read literally) or the command the env executes (the OVM filter's ``u*``)."""
 SATURATION = 0.99
 """An action component counts as saturated when ``|tanh(x)| > SATURATION`` (``train/actor_saturation_*``)."""
+
+def _require_cxx_compiler() -> None:
+    """A C++ compiler for torch.compile's CPU backend (``$CXX``, else g++ / c++ / clang++), or a clear error."""
+    if not any(shutil.which(name) for name in (os.environ.get("CXX"), "g++", "c++", "clang++") if name):
+        raise ValueError("compile_updates=True needs a C++ compiler for torch.compile's inductor backend and none "
+                         "was found (set CXX or install g++); or train with compile_updates=False")
+
+
+@contextlib.contextmanager
+def _frozen(module: th.nn.Module) -> Iterator[None]:
+    """``module``'s parameters as constants (``requires_grad=False``) inside the block, restored after."""
+    params = [p for p in module.parameters() if p.requires_grad]
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p in params:
+            p.requires_grad_(True)
+
 
 class SlotGaussianNoise(VectorizedActionNoise):
     """SB3's :class:`VectorizedActionNoise` of one :class:`NormalActionNoise`, drawn for all
@@ -140,6 +161,10 @@ class MATD3(TD3):
     :param n_steps: n-step returns (1 = TD(0)); with an action delay of ``k`` steps use ``n > k``
     :param reward_scale: factor on the rewards the learner sees (not on any metric)
     :param actor_reg: weight of the penalty ``mean(x²)`` on the actor's pre-``tanh`` output
+    :param compile_updates: run the update's TD targets, critic loss and actor loss through
+        ``torch.compile`` (inductor; needs a C++ compiler). The same update up to float rounding,
+        ~1.2x the gradient steps per second on one CPU core after ~30-60 s of compilation at the
+        first ``train`` (docs/learner.md); off by default
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy,
@@ -186,6 +211,7 @@ class MATD3(TD3):
         n_steps: int = 1,
         reward_scale: float = 1.0,
         actor_reg: float = 0.0,
+        compile_updates: bool = False,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -209,6 +235,9 @@ class MATD3(TD3):
                              f"{reward_scale}, {actor_reg}")
         self.critic_action = critic_action
         self.reward_scale, self.actor_reg = float(reward_scale), float(actor_reg)
+        self.compile_updates = bool(compile_updates)
+        if self.compile_updates:
+            _require_cxx_compiler()
         self.teacher, self.teacher_q_weight, self.freeze_actor = None, None, False
         self.critic_learning_rate = critic_learning_rate
         self.exploration_noise = exploration_noise
@@ -324,7 +353,7 @@ class MATD3(TD3):
 
     def _excluded_save_params(self) -> list[str]:
         return super()._excluded_save_params() + ["_platoon_episodes", "_filter_counts", "_env_platoon", "teacher",
-                                                  "_executed", "_saturation", "_presence_column"]
+                                                  "_executed", "_saturation", "_presence_column", "_compiled_updates"]
 
     def set_teacher(self, teacher: Any, q_weight: float | None) -> None:
         """Regularise the actor towards ``teacher`` (a bound :mod:`sb3_cacc.controllers` controller):
@@ -532,17 +561,73 @@ class MATD3(TD3):
         ``y_i = s·r_i + γ^L (1 - d) min_k Q'_k,i(x', ã')`` with ``s = reward_scale``, ``γ^L`` the
         buffer's ``discounts`` (n-step windows; ``γ`` without them) and ``ã'`` the smoothed target
         actions (TD3, Fujimoto et al. eq. 14), as executed commands when the critics value those."""
-        next_actions = self.actor_target(samples.next_observations)
+        next_present = self.agent_mask(samples.next_observations)  # a data-dependent branch: outside the compiled part
+        return self._update_function("td_targets")(samples.next_observations, samples.rewards, samples.dones,
+                                                   samples.discounts, getattr(samples, "next_states", None),
+                                                   next_present)
+
+    def _td_targets(self, next_obs: th.Tensor, rewards: th.Tensor, dones: th.Tensor, discounts: th.Tensor | None,
+                    next_states: th.Tensor | None, next_present: th.Tensor | None) -> th.Tensor:
+        next_actions = self.actor_target(next_obs)
         if self.target_policy_noise > 0:
             noise = th.randn_like(next_actions) * self.target_policy_noise
             next_actions = (next_actions + noise.clamp(-self.target_noise_clip, self.target_noise_clip)).clamp(-1, 1)
-        next_actions = self._critic_actions(next_actions, getattr(samples, "next_states", None))
-        next_present = self.agent_mask(samples.next_observations)
+        next_actions = self._critic_actions(next_actions, next_states)
         if next_present is not None:  # absent agents' actions are no input of the critics
             next_actions = next_actions * next_present[..., None]
-        next_q = th.stack(self.critic_target(samples.next_observations, next_actions)).min(dim=0).values
-        discount = self.gamma if samples.discounts is None else samples.discounts
-        return self.reward_scale * samples.rewards + (1 - samples.dones) * discount * next_q
+        next_q = th.stack(self.critic_target(next_obs, next_actions)).min(dim=0).values
+        discount = self.gamma if discounts is None else discounts
+        return self.reward_scale * rewards + (1 - dones) * discount * next_q
+
+    def _critic_loss(self, obs: th.Tensor, actions: th.Tensor, target_q: th.Tensor,
+                     present: th.Tensor | None) -> tuple[th.Tensor, th.Tensor]:
+        """The critics' TD loss (summed over the ``n_critics``) and the first critic's mean Q per agent."""
+        if present is not None:
+            actions = actions * present[..., None]
+        current_q = self.critic(obs, actions)
+        critic_loss = self._masked_mse(current_q[0], target_q, present)
+        for q in current_q[1:]:
+            critic_loss = critic_loss + self._masked_mse(q, target_q, present)
+        return critic_loss, current_q[0].detach().mean(dim=0)
+
+    def _actor_loss(self, obs: th.Tensor, actions: th.Tensor, states: th.Tensor | None,
+                    present: th.Tensor | None) -> tuple[th.Tensor, th.Tensor]:
+        """MADDPG's actor loss ``-mean_i Q_1,i(x, a_1..μ_i(o_i)..a_N)``, the others' actions from the
+        buffer (plus the teacher and ``actor_reg`` terms), and the saturated fraction per action component."""
+        if present is not None:
+            actions = actions * present[..., None]
+        pre = self.actor.pre_tanh(obs)
+        pi = th.tanh(pre)
+        own = self._critic_actions(pi, states)
+        if present is not None:
+            own = own * present[..., None]
+        q_own = self.critic.q1_own(obs, actions, own)
+        if present is not None:  # the mean over present agents
+            q_own = q_own * present * (present.numel() / present.sum().clamp_min(1.0))
+        if self.teacher is None:
+            actor_loss = -q_own.mean()
+        else:  # TD3+BC form (Fujimoto & Gu 2021): -λ Q / mean|Q| + ‖μ(o) − teacher(o)‖²
+            lam = float(self.teacher_q_weight or 0.0) / q_own.abs().mean().detach().clamp_min(1e-6)
+            actor_loss = -lam * q_own.mean() + F.mse_loss(pi, self.teacher_actions(obs))
+        if self.actor_reg > 0:  # keeps the actor off tanh's flat tails
+            actor_loss = actor_loss + self.actor_reg * pre.pow(2).mean()
+        return actor_loss, (pi.detach().abs() > SATURATION).float().mean(dim=(0, 1))
+
+    def _update_function(self, name: str) -> Any:
+        """``_td_targets``, ``_critic_loss`` or ``_actor_loss``, through ``torch.compile`` when
+        :meth:`_compiles` says so (compiled on first use; not saved)."""
+        if not self._compiles(name):
+            return getattr(self, "_" + name)
+        compiled = self.__dict__.setdefault("_compiled_updates", {})
+        if name not in compiled:
+            _require_cxx_compiler()  # also for a loaded model (load() does not run the constructor's check)
+            compiled[name] = th.compile(getattr(self, "_" + name), dynamic=False)
+        return compiled[name]
+
+    def _compiles(self, name: str) -> bool:
+        """Whether ``_<name>`` runs compiled: with ``compile_updates``, except the actor loss with a
+        teacher (which calls numpy)."""
+        return self.compile_updates and not (name == "actor_loss" and self.teacher is not None)
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         self.policy.set_training_mode(True)
@@ -569,42 +654,26 @@ class MATD3(TD3):
                     else executed[rows]
                 target_q = group_targets[rows]
                 present = self.agent_mask(obs)
-                if present is not None:
-                    actions = actions * present[..., None]
-                current_q = self.critic(obs, actions)
-                critic_loss = self._masked_mse(current_q[0], target_q, present)
-                for q in current_q[1:]:
-                    critic_loss = critic_loss + self._masked_mse(q, target_q, present)
+                critic_loss, q_mean = self._update_function("critic_loss")(obs, actions, target_q, present)
                 critic_losses.append(critic_loss.item())
                 if self.check_finite:
                     self._check_finite("the critic loss", critic_losses[-1])
                 self.critic.optimizer.zero_grad()
                 critic_loss.backward()
                 adam_step(self.critic.optimizer)  # optimizer.step(), without its Python overhead
-                q_values.append(current_q[0].detach().mean(dim=0))
+                q_values.append(q_mean)
 
                 if self._n_updates % self.policy_delay == 0:  # delayed actor and target updates (TD3)
                     if not self.freeze_actor:  # frozen: a critic warm-up (sb3_cacc.warm_start)
                         # MADDPG gradient: ∇θ Q_1,i(x, a_1..μ_i(o_i)..a_N), the others' actions from the buffer
-                        pre = self.actor.pre_tanh(obs)
-                        pi = th.tanh(pre)
                         states = getattr(group, "states", None)
                         states = None if states is None else states[rows]
-                        own = self._critic_actions(pi, states)
-                        if present is not None:
-                            own = own * present[..., None]
-                        q_own = self.critic.q1_own(obs, actions, own)
-                        if present is not None:  # the mean over present agents
-                            q_own = q_own * present * (present.numel() / present.sum().clamp_min(1.0))
-                        if self.teacher is None:
-                            actor_loss = -q_own.mean()
-                        else:  # TD3+BC form (Fujimoto & Gu 2021): -λ Q / mean|Q| + ‖μ(o) − teacher(o)‖²
-                            lam = float(self.teacher_q_weight or 0.0) / q_own.abs().mean().detach().clamp_min(1e-6)
-                            actor_loss = -lam * q_own.mean() + F.mse_loss(pi, self.teacher_actions(obs))
-                        if self.actor_reg > 0:  # keeps the actor off tanh's flat tails
-                            actor_loss = actor_loss + self.actor_reg * pre.pow(2).mean()
+                        # Compiled, the critic's weights enter as constants: else the compiled backward
+                        # would compute their gradients (eager, backward(inputs=...) below skips them).
+                        with _frozen(self.critic) if self._compiles("actor_loss") else contextlib.nullcontext():
+                            actor_loss, saturated = self._update_function("actor_loss")(obs, actions, states, present)
                         actor_losses.append(actor_loss.item())
-                        saturation.append((pi.detach().abs() > SATURATION).float().mean(dim=(0, 1)))
+                        saturation.append(saturated)
                         if self.check_finite:
                             self._check_finite("the actor loss", actor_losses[-1])
                         self.actor.optimizer.zero_grad()
