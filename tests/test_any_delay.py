@@ -262,6 +262,12 @@ def test_matd3_learns_on_randomised_platoons_with_masked_agents():
     assert th.equal(model._masked_mse(q, target, mask), model._masked_mse(moved, target, mask))
     full = th.as_tensor(make_vec_env(1, n_vehicles=4, max_delay=0.6).reset()).reshape(1, 4, -1)
     assert model.agent_mask(full) is None  # fixed sizes: the unmasked update
+    # train()'s masks of a group of batches, one check for all: each is agent_mask of its batch
+    group = th.cat([obs[:10], full.expand(10, -1, -1), obs[10:20]])
+    for m, k in zip(model._step_masks(group, 3, 10), range(3)):
+        expected = model.agent_mask(group[k * 10 : (k + 1) * 10])
+        assert (m is None and expected is None) or th.equal(m, expected)
+    assert model._step_masks(group, 3, 10)[1] is None
 
 
 # -- the delay-aware OVM filter ---------------------------------------------------------------

@@ -286,3 +286,22 @@ def test_compile_updates_without_a_compiler_is_a_clear_error(monkeypatch):
     monkeypatch.setattr("shutil.which", lambda name: None)
     with pytest.raises(ValueError, match="needs a C\\+\\+ compiler"):
         MATD3("AttentionPolicy", make_vec_env(seed=0, **ENV), compile_updates=True, device="cpu")
+
+
+def test_zero_grad_sets_the_gradients_to_none_and_respects_an_override():
+    from sb3_cacc.common.optim import zero_grad
+
+    params = [th.nn.Parameter(th.randn(3)) for _ in range(2)]
+    optimizer = th.optim.Adam(params)
+    sum(p.sum() for p in params).backward()
+    zero_grad(optimizer)
+    assert all(p.grad is None for p in params)
+
+    class Zeroing(th.optim.Adam):
+        def zero_grad(self, set_to_none: bool = True) -> None:
+            super().zero_grad(set_to_none=False)
+
+    custom = Zeroing(params)
+    sum(p.sum() for p in params).backward()
+    zero_grad(custom)
+    assert all(p.grad is not None and not p.grad.any() for p in params)

@@ -1,4 +1,4 @@
-"""A leaner ``optimizer.step()`` for fused Adam/AdamW, the learner's hot path (issue 12).
+"""A leaner ``optimizer.step()`` for fused Adam/AdamW and ``zero_grad``, the learner's hot path (issue 12).
 
 At the learner's sizes (a few hundred thousand parameters in a dozen tensors) the fused Adam
 kernel itself takes ~150 µs on one CPU core, and ``torch.optim.Adam.step`` spends about as long
@@ -52,4 +52,16 @@ def adam_step(optimizer: th.optim.Optimizer) -> None:
                weight_decay=group["weight_decay"], eps=group["eps"], amsgrad=False, maximize=False)
 
 
-__all__ = ["adam_step"]
+def zero_grad(optimizer: th.optim.Optimizer) -> None:
+    """``optimizer.zero_grad()`` (``set_to_none=True``, torch's default) without its profiler
+    context and lookups: ~5 µs instead of ~45 µs for a dozen tensors. An optimizer class that
+    overrides ``zero_grad`` gets its own."""
+    if type(optimizer).zero_grad is not th.optim.Optimizer.zero_grad:
+        optimizer.zero_grad()
+        return
+    for group in optimizer.param_groups:
+        for p in group["params"]:
+            p.grad = None
+
+
+__all__ = ["adam_step", "zero_grad"]

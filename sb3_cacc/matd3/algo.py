@@ -60,7 +60,7 @@ from torch.nn import functional as F
 
 from ..common.guards import require_finite
 from ..common.noise import DEFAULT_NOISE_STD, DEFAULT_NOISE_TYPE, exploration_noise
-from ..common.optim import adam_step
+from ..common.optim import adam_step, zero_grad
 from .buffers import PlatoonReplayBuffer
 from .executed import ExecutedCommand
 from .policies import AttentionPolicy, CentralizedCritic, MATD3Policy, MlpPolicy, MultiAgentActor
@@ -329,6 +329,17 @@ class MATD3(TD3):
         if bool(present.all()):
             return None
         return present.to(obs.dtype if obs.is_floating_point() else th.float32)
+
+    def _step_masks(self, obs: th.Tensor, size: int, batch_size: int) -> list[th.Tensor | None]:
+        """:meth:`agent_mask` of each of the ``size`` batches of ``obs`` ``(size * batch_size, N, D)``,
+        with one check (and one device sync) for all of them instead of one per gradient step."""
+        col = getattr(self, "_presence_column", None)
+        if col is None:
+            return [None] * size
+        present = obs[..., col] > 0.5  # (size * B, N)
+        full = present.reshape(size, -1).all(dim=1).tolist()
+        dtype = obs.dtype if obs.is_floating_point() else th.float32
+        return [None if f else present[k * batch_size : (k + 1) * batch_size].to(dtype) for k, f in enumerate(full)]
 
     @staticmethod
     def _masked_mse(q: th.Tensor, target: th.Tensor, mask: th.Tensor | None) -> th.Tensor:
@@ -645,6 +656,7 @@ class MATD3(TD3):
         for size, group in zip(groups, self._group_batches(groups, batch_size)):
             executed = getattr(group, "executed", None)
             group_targets = self.td_targets(group)  # (size * B, N): fixed target networks, one call
+            masks = self._step_masks(group.observations, size, batch_size)
             for k in range(size):
                 self._n_updates += 1
                 rows = slice(k * batch_size, (k + 1) * batch_size)
@@ -653,12 +665,12 @@ class MATD3(TD3):
                 actions = group.actions[rows] if executed is None or self.critic_action == "proposal" \
                     else executed[rows]
                 target_q = group_targets[rows]
-                present = self.agent_mask(obs)
+                present = masks[k]
                 critic_loss, q_mean = self._update_function("critic_loss")(obs, actions, target_q, present)
                 critic_losses.append(critic_loss.item())
                 if self.check_finite:
                     self._check_finite("the critic loss", critic_losses[-1])
-                self.critic.optimizer.zero_grad()
+                zero_grad(self.critic.optimizer)
                 critic_loss.backward()
                 adam_step(self.critic.optimizer)  # optimizer.step(), without its Python overhead
                 q_values.append(q_mean)
@@ -676,7 +688,7 @@ class MATD3(TD3):
                         saturation.append(saturated)
                         if self.check_finite:
                             self._check_finite("the actor loss", actor_losses[-1])
-                        self.actor.optimizer.zero_grad()
+                        zero_grad(self.actor.optimizer)
                         # Gradients for the actor only: the critic's weight gradients are never computed.
                         actor_loss.backward(inputs=actor_params)
                         adam_step(self.actor.optimizer)
