@@ -2,6 +2,7 @@
 
     python scripts/bench_learning.py                       # catchup N = 5, seeds 0 1 2, 200k platoon steps each
     python scripts/bench_learning.py --seeds 0 --timesteps 50000 --runs runs/bench_small
+    python scripts/bench_learning.py --set learner.compile_updates=true --runs runs/bench_compiled
 
 Trains ``sb3_cacc train --algo damarl`` with the shipped default config (only the setting, the
 seed, the length and the evaluation schedule are set here) into one run folder per seed under
@@ -41,6 +42,8 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--runs", type=Path, default=Path("runs/bench_learning"),
                    help="run folders (default runs/bench_learning)")
     p.add_argument("--threads", type=int, default=1, help="torch threads per run (default 1)")
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="more config overrides, as sb3_cacc train --set (e.g. learner.compile_updates=true)")
     return p.parse_args()
 
 
@@ -48,7 +51,8 @@ def run_seed(args: argparse.Namespace, seed: int) -> Path:
     run = args.runs / f"{args.scenario}-n{args.n_vehicles}-s{seed}"
     cfg = load_train_config("damarl", overrides={
         "env.scenario": args.scenario, "env.n_vehicles": args.n_vehicles, "seed": seed, "timesteps": args.timesteps,
-        "eval_freq": args.eval_freq, "eval_episodes": 10, "checkpoint_freq": 20_000, "final_eval_episodes": 0})
+        "eval_freq": args.eval_freq, "eval_episodes": 10, "checkpoint_freq": 20_000, "final_eval_episodes": 0,
+        **dict(item.split("=", 1) for item in args.set)})
     meta = run / "metadata.json"
     status = json.loads(meta.read_text()).get("status") if meta.exists() else None
     if status != "finished":
