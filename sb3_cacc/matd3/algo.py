@@ -75,7 +75,8 @@ def _require_cxx_compiler() -> None:
     """A C++ compiler for torch.compile's CPU backend (``$CXX``, else g++ / c++ / clang++), or a clear error."""
     if not any(shutil.which(name) for name in (os.environ.get("CXX"), "g++", "c++", "clang++") if name):
         raise ValueError("compile_updates=True needs a C++ compiler for torch.compile's inductor backend and none "
-                         "was found (set CXX or install g++); or train with compile_updates=False")
+                         "was found (set CXX or install g++); or train without it (compile_updates=False; in a config: "
+                         "learner.compile_updates=false)")
 
 
 @contextlib.contextmanager
