@@ -33,6 +33,7 @@ import argparse
 import platform
 import statistics
 import time
+from collections.abc import Callable
 
 import torch as th
 from stable_baselines3 import TD3
@@ -46,6 +47,43 @@ def timed_learn(model, steps: int) -> float:
     start = time.perf_counter()
     model.learn(steps, reset_num_timesteps=False)
     return steps / (time.perf_counter() - start)
+
+
+def ab_parser(doc: str) -> argparse.ArgumentParser:
+    """The command line of the same-process A/B scripts (bench_adam_step.py, bench_compile.py)."""
+    parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--config", default=None, choices=["damarl"],
+                        help="time the default damarl config (default: batch 32, one step per platoon step)")
+    parser.add_argument("--rounds", type=int, default=12)
+    return parser
+
+
+def alternate(learners: dict[str, Callable[[], None]], rounds: int, steps: int) -> dict[str, list[float]]:
+    """Platoon steps/s of each ``learners`` entry (one ``learn`` of ``steps`` platoon steps a call),
+    called in turn for ``rounds`` rounds, so that a busy moment of the machine slows all alike."""
+    rates: dict[str, list[float]] = {name: [] for name in learners}
+    for _ in range(rounds):
+        for name, learn in learners.items():
+            start = time.perf_counter()
+            learn()
+            rates[name].append(steps / (time.perf_counter() - start))
+    return rates
+
+
+def ab_model(config: str | None, warmup: int = 512, compile_updates: bool = False):
+    """A model of the A/B scripts, its buffer filled, and the platoon steps of one timed round:
+    batch 32 platoon rows and one gradient step per platoon step, or the default damarl config."""
+    if config is None:
+        return make_matd3(warmup, n_platoons=16, n_vehicles=8, batch_size=32, compile_updates=compile_updates), 640
+    return make_recipe(warmup, n_vehicles=8, steps=1600, overrides={"learner.compile_updates": compile_updates})
+
+
+def ab_summary(rates: dict[str, list[float]]) -> str:
+    """Each one's median rate and the median per-round ratio of the second to the first."""
+    (a, ra), (b, rb) = rates.items()
+    ratio = statistics.median(y / x for x, y in zip(ra, rb))
+    return (", ".join(f"{k} {statistics.median(v):.1f} platoon steps/s" for k, v in rates.items())
+            + f"; median per-round ratio {ratio:.3f}")
 
 
 def make_td3(warmup: int):
