@@ -13,7 +13,7 @@ from __future__ import annotations
 import torch as th
 
 import sb3_cacc.matd3.algo as algo
-from bench_train import ab_model, ab_parser, ab_summary, alternate  # scripts/ is on sys.path
+from bench_train import ab_model, ab_parser, ab_summary, alternate, timed_learn  # scripts/ is on sys.path
 from sb3_cacc.common.optim import adam_step
 
 
@@ -23,14 +23,14 @@ def main() -> None:
     (plain, steps), (fast, _) = ab_model(args.config), ab_model(args.config)
 
     def learn_with(model, step):
-        def learn() -> None:
+        def learn() -> float:
             algo.adam_step = step  # the learner's module-level name
-            model.learn(steps, reset_num_timesteps=False)
+            return timed_learn(model, steps)
         return learn
 
     try:
         rates = alternate({"optimizer.step()": learn_with(plain, lambda opt: opt.step()),
-                           "adam_step": learn_with(fast, adam_step)}, args.rounds, steps)
+                           "adam_step": learn_with(fast, adam_step)}, args.rounds)
     finally:
         algo.adam_step = adam_step
     print(ab_summary(rates))

@@ -16,7 +16,7 @@ import time
 
 import torch as th
 
-from bench_train import ab_model, ab_parser, ab_summary, alternate  # scripts/ is on sys.path
+from bench_train import ab_model, ab_parser, ab_summary, alternate, timed_learn  # scripts/ is on sys.path
 
 
 def main() -> None:
@@ -25,9 +25,8 @@ def main() -> None:
     start = time.perf_counter()
     (eager, steps), (compiled, _) = ab_model(args.config), ab_model(args.config, compile_updates=True)
     print(f"built (the compiled model's first update compiled) in {time.perf_counter() - start:.0f} s", flush=True)
-    rates = alternate({"eager": lambda: eager.learn(steps, reset_num_timesteps=False),
-                       "compile_updates": lambda: compiled.learn(steps, reset_num_timesteps=False)},
-                      args.rounds, steps)
+    rates = alternate({"eager": lambda: timed_learn(eager, steps),
+                       "compile_updates": lambda: timed_learn(compiled, steps)}, args.rounds)
     print(ab_summary(rates))
 
 

@@ -58,15 +58,13 @@ def ab_parser(doc: str) -> argparse.ArgumentParser:
     return parser
 
 
-def alternate(learners: dict[str, Callable[[], None]], rounds: int, steps: int) -> dict[str, list[float]]:
-    """Platoon steps/s of each ``learners`` entry (one ``learn`` of ``steps`` platoon steps a call),
-    called in turn for ``rounds`` rounds, so that a busy moment of the machine slows all alike."""
-    rates: dict[str, list[float]] = {name: [] for name in learners}
+def alternate(timed: dict[str, Callable[[], float]], rounds: int) -> dict[str, list[float]]:
+    """The steps/s each ``timed`` entry returns (e.g. a :func:`timed_learn`), the entries called in
+    turn for ``rounds`` rounds, so that a busy moment of the machine slows all alike."""
+    rates: dict[str, list[float]] = {name: [] for name in timed}
     for _ in range(rounds):
-        for name, learn in learners.items():
-            start = time.perf_counter()
-            learn()
-            rates[name].append(steps / (time.perf_counter() - start))
+        for name, rate in timed.items():
+            rates[name].append(rate())
     return rates
 
 
@@ -80,8 +78,8 @@ def ab_model(config: str | None, warmup: int = 512, compile_updates: bool = Fals
 
 def ab_summary(rates: dict[str, list[float]]) -> str:
     """Each one's median rate and the median per-round ratio of the second to the first."""
-    (a, ra), (b, rb) = rates.items()
-    ratio = statistics.median(y / x for x, y in zip(ra, rb))
+    first, second = rates.values()
+    ratio = statistics.median(y / x for x, y in zip(first, second))
     return (", ".join(f"{k} {statistics.median(v):.1f} platoon steps/s" for k, v in rates.items())
             + f"; median per-round ratio {ratio:.3f}")
 
@@ -146,16 +144,17 @@ def main() -> None:
     compiled_recipe = make_recipe(args.warmup, args.n_vehicles, args.recipe_steps,
                                   overrides={"learner.compile_updates": True}) \
         if args.compiled and args.recipe_steps else None
-    td3_rates, matd3_rates, recipe_rates, compiled_rates, compiled_recipe_rates = [], [], [], [], []
-    for _ in range(args.rounds):  # in alternation, so that a busy moment of the machine slows all alike
-        td3_rates.append(timed_learn(td3, args.steps))
-        matd3_rates.append(timed_learn(matd3, steps))
-        if compiled is not None:
-            compiled_rates.append(timed_learn(compiled, steps))
-        if recipe_model is not None:
-            recipe_rates.append(timed_learn(*recipe_model))
-        if compiled_recipe is not None:
-            compiled_recipe_rates.append(timed_learn(*compiled_recipe))
+    timed = {"td3": lambda: timed_learn(td3, args.steps), "matd3": lambda: timed_learn(matd3, steps)}
+    if compiled is not None:
+        timed["compiled"] = lambda: timed_learn(compiled, steps)
+    if recipe_model is not None:
+        timed["recipe"] = lambda: timed_learn(*recipe_model)
+    if compiled_recipe is not None:
+        timed["compiled_recipe"] = lambda: timed_learn(*compiled_recipe)
+    rates = alternate(timed, args.rounds)
+    td3_rates, matd3_rates = rates["td3"], rates["matd3"]
+    compiled_rates, recipe_rates = rates.get("compiled", []), rates.get("recipe", [])
+    compiled_recipe_rates = rates.get("compiled_recipe", [])
     info = None
     if args.info_batch:
         info_model = make_matd3(args.warmup, args.n_platoons, args.n_vehicles, args.info_batch)

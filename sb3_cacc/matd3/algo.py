@@ -323,17 +323,12 @@ class MATD3(TD3):
         Platoons drawn smaller than the model's ``N`` slots (``randomize.n_vehicles``, issue 14)
         have absent agents: their actions are zeroed in the critics' input and their values are
         left out of the critic and actor losses (the "masked agents up to N_max" critic)."""
-        col = getattr(self, "_presence_column", None)
-        if col is None:
-            return None
-        present = obs[..., col] > 0.5
-        if bool(present.all()):
-            return None
-        return present.to(obs.dtype if obs.is_floating_point() else th.float32)
+        return self._step_masks(obs, 1, len(obs))[0]
 
     def _step_masks(self, obs: th.Tensor, size: int, batch_size: int) -> list[th.Tensor | None]:
         """:meth:`agent_mask` of each of the ``size`` batches of ``obs`` ``(size * batch_size, N, D)``,
-        with one check (and one device sync) for all of them instead of one per gradient step."""
+        with one check (and one device sync) for all of them: train() calls it once per group of
+        gradient steps instead of once per step."""
         col = getattr(self, "_presence_column", None)
         if col is None:
             return [None] * size
