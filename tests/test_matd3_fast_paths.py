@@ -115,10 +115,10 @@ def test_foreach_polyak_is_sb3_polyak_update():
         p.data.add_(1.0)
     sb3 = copy.deepcopy(model.critic_target)
     polyak_update(model.critic.parameters(), sb3.parameters(), 0.005)
+    from sb3_cacc.common.optim import polyak_update_
+
     targets, online = list(model.critic_target.parameters()), list(model.critic.parameters())
-    with th.no_grad():
-        th._foreach_mul_(targets, 1 - 0.005)
-        th._foreach_add_(targets, online, alpha=0.005)
+    polyak_update_(targets, online, 0.005)
     assert all(th.equal(a, b) for a, b in zip(targets, sb3.parameters()))
 
 
@@ -192,7 +192,7 @@ def test_rollout_actions_are_the_policy_predictions_and_noise_is_drawn_per_slot(
     assert np.allclose(buffer_action, model.policy.scale_action(predicted), atol=1e-5)
 
 
-def _stepped_pairs(make_optimizer, steps: int = 3):
+def _stepped_pairs(make_optimizer, steps: int = 5):
     """Two copies of the same parameters and optimizer, stepped with ``optimizer.step()`` and
     with :func:`adam_step` on the same gradients; returns both parameter lists and optimizers."""
     from sb3_cacc.common.optim import adam_step
@@ -227,6 +227,32 @@ def test_adam_step_is_optimizer_step_bit_for_bit(make_optimizer):
     for a, b in zip(ref, new):
         for key, value in ref_opt.state[a].items():
             assert th.equal(th.as_tensor(value), th.as_tensor(new_opt.state[b][key])), key
+
+
+def test_adam_step_shared_step_counts_survive_state_dict_round_trips():
+    """adam_step counts steps in one shared tensor; state_dict() still has one count per
+    parameter, and an optimizer loaded from it (new count tensors) continues bit for bit."""
+    from sb3_cacc.common.optim import adam_step
+
+    th.manual_seed(0)
+    base = [th.randn(4, 3), th.randn(3)]
+    ref = [p.clone().requires_grad_(True) for p in base]
+    new = [p.clone().requires_grad_(True) for p in base]
+    ref_opt, new_opt = (th.optim.Adam(ps, lr=1e-2, fused=True) for ps in (ref, new))
+    grads = [[th.randn_like(p) for p in base] for _ in range(6)]
+    for k, g in enumerate(grads):
+        if k == 3:  # a save and load in the middle: the state gets new step tensors
+            state = copy.deepcopy(new_opt.state_dict())
+            new_opt = th.optim.Adam(new, lr=1e-2, fused=True)
+            new_opt.load_state_dict(state)
+            assert [s["step"].item() for s in state["state"].values()] == [3.0, 3.0]
+        for params in (ref, new):
+            for p, gi in zip(params, g):
+                p.grad = gi.clone()
+        ref_opt.step()
+        adam_step(new_opt)
+    assert all(th.equal(a, b) for a, b in zip(ref, new))
+    assert [new_opt.state[p]["step"].item() for p in new] == [6.0, 6.0]
 
 
 def test_adam_step_respects_step_hooks():
@@ -286,6 +312,71 @@ def test_compile_updates_without_a_compiler_is_a_clear_error(monkeypatch):
     monkeypatch.setattr("shutil.which", lambda name: None)
     with pytest.raises(ValueError, match="needs a C\\+\\+ compiler"):
         MATD3("AttentionPolicy", make_vec_env(seed=0, **ENV), compile_updates=True, device="cpu")
+
+
+def test_relu_backward_pass_reads_the_output_instead_of_a_mask():
+    """ReLUBackwardFromOutput turns where(relu(x) <= 0, 0, g) into g * sign(relu(x)): no
+    comparison (no bool mask for inductor to save), the same values, zeros of x included."""
+    from torch._subclasses.fake_tensor import FakeTensorMode
+
+    from sb3_cacc.common.compiling import ReLUBackwardFromOutput
+
+    aten = th.ops.aten
+    graph = th.fx.Graph()
+    x, g = graph.placeholder("x"), graph.placeholder("g")
+    y = graph.call_function(aten.relu.default, (x,))
+    alias = graph.call_function(aten.alias.default, (y,))
+    mask = graph.call_function(aten.le.Scalar, (alias, 0))
+    zero = graph.call_function(aten.scalar_tensor.default, (0,))
+    not_relu = graph.call_function(aten.le.Scalar, (x, 0))  # x is not a ReLU output: left as it is
+    other = graph.call_function(aten.where.self, (not_relu, zero, g))
+    graph.output((graph.call_function(aten.where.self, (mask, zero, g)), other))
+    with FakeTensorMode() as mode:
+        fake = {"x": mode.from_tensor(th.zeros(4)), "g": mode.from_tensor(th.zeros(4))}
+        for node in graph.nodes:
+            if node.op == "placeholder":
+                node.meta["val"] = fake[node.name]
+            elif node.op == "call_function":
+                node.meta["val"] = node.target(*(a.meta["val"] if isinstance(a, th.fx.Node) else a for a in node.args))
+    ReLUBackwardFromOutput()(graph)
+    targets = [n.target for n in graph.nodes if n.op == "call_function"]
+    assert targets.count(aten.where.self) == 1 and targets.count(aten.le.Scalar) == 1  # only the non-ReLU one is left
+    assert aten.sign.default in targets
+    xs, gs = th.tensor([-1.0, 0.0, 2.0, -0.0]), th.tensor([3.0, -4.0, 5.0, 6.0])
+    rewritten, untouched = th.fx.GraphModule(th.nn.Module(), graph)(xs, gs)
+    assert th.equal(rewritten, th.where(th.relu(xs) <= 0, 0.0, gs)) and th.equal(untouched, th.where(xs <= 0, 0.0, gs))
+
+
+def test_compile_update_applies_the_relu_pass_and_keeps_the_gradients(monkeypatch):
+    """compile_update compiles through the pass (it finds both ReLUs of a small MLP in the joint
+    graph torch builds) and the gradients stay eager's."""
+    import torch._inductor.config as inductor_config
+
+    from sb3_cacc.common import compiling
+
+    rewrites = []
+
+    class Counting(compiling.ReLUBackwardFromOutput):
+        def __call__(self, graph):
+            count = lambda: sum(n.target is th.ops.aten.where.self for n in graph.nodes)  # noqa: E731
+            before = count()
+            super().__call__(graph)
+            rewrites.append(before - count())
+
+    monkeypatch.setattr(compiling, "ReLUBackwardFromOutput", Counting)
+    monkeypatch.setattr(inductor_config, "force_disable_caches", True)  # compile here, whatever is cached
+    th.manual_seed(0)
+    net = th.nn.Sequential(th.nn.Linear(5, 16), th.nn.ReLU(), th.nn.Linear(16, 16), th.nn.ReLU(), th.nn.Linear(16, 1))
+    x = th.randn(64, 5)
+
+    def loss(inputs: th.Tensor) -> th.Tensor:
+        return net(inputs).pow(2).mean()
+
+    eager = th.autograd.grad(loss(x), list(net.parameters()))
+    compiled = th.autograd.grad(compiling.compile_update(loss)(x), list(net.parameters()))
+    assert sum(rewrites) == 2, f"the pass rewrote {rewrites} ReLU backwards, expected 2"
+    for a, b in zip(eager, compiled):
+        assert th.allclose(a, b, atol=1e-6)
 
 
 def test_zero_grad_sets_the_gradients_to_none_and_respects_an_override():

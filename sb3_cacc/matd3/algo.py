@@ -36,7 +36,6 @@ import contextlib
 import io
 import os
 import pathlib
-import shutil
 import warnings
 from collections import deque
 from typing import Any, ClassVar, Iterator, TypeVar
@@ -58,9 +57,10 @@ from stable_baselines3.common.utils import FloatSchedule, safe_mean, should_coll
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
+from ..common.compiling import compile_update, require_cxx_compiler
 from ..common.guards import require_finite
 from ..common.noise import DEFAULT_NOISE_STD, DEFAULT_NOISE_TYPE, exploration_noise
-from ..common.optim import adam_step, zero_grad
+from ..common.optim import adam_step, polyak_update_, zero_grad
 from .buffers import PlatoonReplayBuffer
 from .executed import ExecutedCommand
 from .policies import AttentionPolicy, CentralizedCritic, MATD3Policy, MlpPolicy, MultiAgentActor
@@ -70,14 +70,6 @@ CRITIC_ACTIONS = ("proposal", "executed")
 Algorithm 1 read literally) or the command the env executes (the OVM filter's ``u*``)."""
 SATURATION = 0.99
 """An action component counts as saturated when ``|tanh(x)| > SATURATION`` (``train/actor_saturation_*``)."""
-
-def _require_cxx_compiler() -> None:
-    """A C++ compiler for torch.compile's CPU backend (``$CXX``, else g++ / c++ / clang++), or a clear error."""
-    if not any(shutil.which(name) for name in (os.environ.get("CXX"), "g++", "c++", "clang++") if name):
-        raise ValueError("compile_updates=True needs a C++ compiler for torch.compile's inductor backend and none "
-                         "was found (set CXX or install g++); or train without it (compile_updates=False; in a config: "
-                         "learner.compile_updates=false)")
-
 
 @contextlib.contextmanager
 def _frozen(module: th.nn.Module) -> Iterator[None]:
@@ -163,9 +155,10 @@ class MATD3(TD3):
     :param reward_scale: factor on the rewards the learner sees (not on any metric)
     :param actor_reg: weight of the penalty ``mean(x²)`` on the actor's pre-``tanh`` output
     :param compile_updates: run the update's TD targets, critic loss and actor loss through
-        ``torch.compile`` (inductor; needs a C++ compiler). The same update up to float rounding,
-        ~1.2x the gradient steps per second on one CPU core after ~30-60 s of compilation at the
-        first ``train`` (docs/learner.md); off by default
+        ``torch.compile`` (inductor, with :func:`sb3_cacc.common.compiling.compile_update`'s ReLU
+        pass; needs a C++ compiler). The same update up to float rounding, ~1.4x the gradient
+        steps per second on one CPU core after ~30-60 s of compilation at the first ``train``
+        (docs/learner.md); off by default
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy,
@@ -238,7 +231,7 @@ class MATD3(TD3):
         self.reward_scale, self.actor_reg = float(reward_scale), float(actor_reg)
         self.compile_updates = bool(compile_updates)
         if self.compile_updates:
-            _require_cxx_compiler()
+            require_cxx_compiler()
         self.teacher, self.teacher_q_weight, self.freeze_actor = None, None, False
         self.critic_learning_rate = critic_learning_rate
         self.exploration_noise = exploration_noise
@@ -627,8 +620,8 @@ class MATD3(TD3):
             return getattr(self, "_" + name)
         compiled = self.__dict__.setdefault("_compiled_updates", {})
         if name not in compiled:
-            _require_cxx_compiler()  # also for a loaded model (load() does not run the constructor's check)
-            compiled[name] = th.compile(getattr(self, "_" + name), dynamic=False)
+            require_cxx_compiler()  # also for a loaded model (load() does not run the constructor's check)
+            compiled[name] = compile_update(getattr(self, "_" + name))
         return compiled[name]
 
     def _compiles(self, name: str) -> bool:
@@ -688,10 +681,7 @@ class MATD3(TD3):
                         # Gradients for the actor only: the critic's weight gradients are never computed.
                         actor_loss.backward(inputs=actor_params)
                         adam_step(self.actor.optimizer)
-                    # Polyak averaging, SB3's polyak_update (mul_ then add) over all tensors at once.
-                    with th.no_grad():
-                        th._foreach_mul_(target_params, 1 - self.tau)
-                        th._foreach_add_(target_params, online_params, alpha=self.tau)
+                    polyak_update_(target_params, online_params, self.tau)
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if actor_losses:
