@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -342,8 +343,11 @@ def test_local_workers_share_the_budget(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     study = optuna.load_study(study_name="shared", storage=open_storage(str(out / "study.journal")).storage)
     assert sorted(t.state.name for t in study.trials) == ["COMPLETE"] * 4
-    workers = {t.user_attrs[WORKER_ATTR]["pid"] for t in study.trials}
-    assert len(workers) == 2, "both workers ran trials"
+    # Both workers ran to the end on the one budget: 4 trials in all, not 4 each. (Which worker
+    # ran how many depends on timing: a fast moment lets the first take all 4 before the second
+    # has imported torch, so the count per worker is not asserted.)
+    assert "worker 0: done" in proc.stderr and "worker 1: done" in proc.stderr
+    assert {t.user_attrs[WORKER_ATTR]["host"] for t in study.trials} == {socket.gethostname()}
 
 
 # -- bad input and secrets --------------------------------------------------------------------------
