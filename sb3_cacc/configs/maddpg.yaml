@@ -51,7 +51,7 @@ learner:
   n_steps: auto                 # action delay k + 1 = 6 at tau = 0.5 s
   reward_scale: 0.1             # rewards seen by the learner (R-bar is unchanged)
   actor_reg: 0.01               # L2 on the actor's pre-tanh output
-  compile_updates: false        # true: the update through torch.compile (~1.3x on CPU, needs g++)
+  compile_updates: false        # true: the update through torch.compile (~1.5x on CPU, needs g++)
   policy_kwargs: {}
   device: auto
 warm_start:                     # optional start from a classical controller (sb3_cacc.warm_start)

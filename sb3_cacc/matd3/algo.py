@@ -156,7 +156,7 @@ class MATD3(TD3):
     :param actor_reg: weight of the penalty ``mean(x²)`` on the actor's pre-``tanh`` output
     :param compile_updates: run the update's TD targets, critic loss and actor loss through
         ``torch.compile`` (inductor, with :func:`sb3_cacc.common.compiling.compile_update`'s ReLU
-        pass; needs a C++ compiler). The same update up to float rounding, ~1.4x the gradient
+        pass; needs a C++ compiler). The same update up to float rounding, ~1.5x the gradient
         steps per second on one CPU core after ~30-60 s of compilation at the first ``train``
         (docs/learner.md); off by default
     """
