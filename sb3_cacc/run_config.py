@@ -249,7 +249,7 @@ class LearnerConfig:
     actor_reg: float = 0.0
     """Weight of the L2 penalty on the actor's pre-tanh output (anti-saturation; damarl/maddpg)."""
     compile_updates: bool = False
-    """damarl/maddpg: the update's TD targets and losses through ``torch.compile`` (~1.2x the gradient
+    """damarl/maddpg: the update's TD targets and losses through ``torch.compile`` (~1.5x the gradient
     steps/s on CPU after ~30-60 s of compilation; needs a C++ compiler). The same update up to rounding."""
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
     """Extra keywords for the policy class (plain YAML values only; for SB3 learners

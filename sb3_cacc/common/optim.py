@@ -48,38 +48,39 @@ def adam_step(optimizer: th.optim.Optimizer) -> None:
     steps = [s["step"] for s in states]  # type: ignore[index]
     beta1, beta2 = group["betas"]
     with th.no_grad():
-        counts = _shared_step_counts(optimizer, states) if len(params) == len(group["params"]) else None
-        if counts is None:
+        shared = _shared_step_counts(optimizer, states, steps) if len(params) == len(group["params"]) else None
+        if shared is None:
             th._foreach_add_(steps, 1)
         else:  # one add for every step count (CPU's _foreach_add_ is a loop of ~10 µs adds)
+            counts, steps = shared
             counts.add_(1)
-            steps = [s["step"] for s in states]  # type: ignore[index]
         kernel(params, [p.grad for p in params], [s["exp_avg"] for s in states],  # type: ignore[index]
                [s["exp_avg_sq"] for s in states], [], steps, lr=group["lr"], beta1=beta1, beta2=beta2,  # type: ignore[index]
                weight_decay=group["weight_decay"], eps=group["eps"], amsgrad=False, maximize=False)
 
 
-def _shared_step_counts(optimizer: th.optim.Optimizer, states: list) -> th.Tensor | None:
-    """One 1-D tensor whose elements are the parameters' ``state["step"]`` counts, as 0-d views.
+def _shared_step_counts(optimizer: th.optim.Optimizer, states: list,
+                        steps: list) -> tuple[th.Tensor, list[th.Tensor]] | None:
+    """``(counts, views)``: one 1-D tensor whose elements are the ``steps`` (the ``states``'
+    ``state["step"]`` counts), and those elements as the 0-d views the states now hold.
 
     Made on first use from the counts' values and cached on the optimizer; made again when the
     state holds other tensors (``load_state_dict`` puts new ones in). The optimizer's state keeps
     one 0-d ``step`` tensor per parameter with the same values, so ``state_dict`` is unchanged.
     ``None`` when the counts are not all 0-d tensors of one dtype and device.
     """
-    steps = [s["step"] for s in states]
     cached = optimizer.__dict__.get("_shared_step_counts")
     if cached is not None and len(cached[1]) == len(steps) and all(a is b for a, b in zip(cached[1], steps)):
-        return cached[0]
+        return cached
     if any(not isinstance(t, th.Tensor) or t.dim() != 0 or t.dtype != steps[0].dtype or t.device != steps[0].device
            for t in steps):
         return None
     counts = th.stack(steps)
-    views = counts.unbind(0)
+    views = list(counts.unbind(0))
     for state, view in zip(states, views):
         state["step"] = view
     optimizer.__dict__["_shared_step_counts"] = (counts, views)
-    return counts
+    return counts, views
 
 
 def polyak_update_(targets: list[th.Tensor], online: list[th.Tensor], tau: float) -> None:
