@@ -88,8 +88,10 @@ def assert_no_password(server, tmp_path: Path, study: optuna.Study) -> None:
     assert secret not in json.dumps(attrs, default=str)
 
 
-def load(server, name: str) -> optuna.Study:
-    return optuna.load_study(study_name=name, storage=open_storage(server.url).storage)
+def load(server, name: str, storage=None) -> optuna.Study:
+    """The study ``name`` on ``server``, through ``storage`` when given (a loop that polls passes one:
+    each new storage is an engine with its own connections, and 50 of them exhaust the server)."""
+    return optuna.load_study(study_name=name, storage=storage or open_storage(server.url).storage)
 
 
 def test_three_workers_share_the_budget(postgres, tmp_path):
@@ -121,10 +123,11 @@ def test_killed_worker_trial_fails_and_is_retried(postgres, tmp_path):
     victim = workers[1][0]
     deadline = time.monotonic() + 120
     victim_trial = None
+    storage = open_storage(postgres.url).storage  # one for the whole poll
     while victim_trial is None and time.monotonic() < deadline:
         time.sleep(0.1)
         try:
-            running = load(postgres, "killed").get_trials(states=(TrialState.RUNNING,))
+            running = load(postgres, "killed", storage).get_trials(states=(TrialState.RUNNING,))
         except KeyError:  # the study is not created yet
             continue
         # Kill it mid-training: once its trial has every parameter (not between two suggest calls).
