@@ -8,6 +8,14 @@ env >= 1x, VecEnv at 256 platoons >= 150x; (issue 2) VecEnv at 256 platoons with
 the OVM filter >= 30x. The PettingZoo env
 in the DAMARL setting (liu2024, delay 0.5 s, OVM filter) is printed for information.
 
+The 150x row does the yardstick's work: its control, the OVM command with gains α = β = 0.5 for
+every vehicle (``gain_action=True``, action 0.5, 0.5), which keeps catchup platoons apart for
+the whole 600-step horizon, as in the yardstick's episodes. (The yardstick times only its
+``step`` calls; the VecEnv's timings also hold its auto-resets at the horizon, 256 / 600 a step.)
+The rows with the constant command 0.2 * u_max (0.5 m/s² for ``chu2020``, which makes catchup
+platoons collide within ~130 steps: ~1.9 of 256 reset a step, 4.5x as many episode ends as the
+yardstick's control) time the reset path at that rate, for information.
+
     python scripts/bench_env.py [--steps 2000] [--repeats 5]
 
 Fixed seeds. Every row is timed ``--repeats`` times, each timing right after a timing of the
@@ -76,24 +84,25 @@ def pz_timer(steps: int, **kwargs) -> Callable[[int], float]:
     return once
 
 
-def vec_timer(n_platoons: int, steps: int, action_scale: float = 0.2, **kwargs) -> Callable[[int], float]:
+def vec_timer(n_platoons: int, steps: int, action_scale: float = 0.2, action: float | None = None,
+              **kwargs) -> Callable[[int], float]:
     """``n_platoons`` platoons in one VecEnv; each call advances every platoon by one step.
 
-    The action is ``action_scale * high`` for every agent: 0.2 (0.5 m/s² for ``chu2020``) makes
-    catchup platoons collide within ~130 steps, so ~1.9 of 256 platoons reset per step.
+    The action is ``action`` in every component (e.g. the gains 0.5, 0.5 with ``gain_action``),
+    else ``action_scale * high`` for every agent: 0.2 (0.5 m/s² for ``chu2020``) makes catchup
+    platoons collide within ~130 steps, so ~1.9 of 256 platoons reset per step.
     """
     env = make_vec_env(n_platoons=n_platoons, seed=0, n_vehicles=N_VEHICLES, **kwargs)
-    action = np.broadcast_to(np.asarray(env.action_space.high) * action_scale,
-                             (env.num_envs,) + env.action_space.shape)
-    action = np.ascontiguousarray(action, dtype=np.float32)
+    value = np.asarray(env.action_space.high) * action_scale if action is None else action
+    actions = np.ascontiguousarray(np.broadcast_to(value, (env.num_envs,) + env.action_space.shape), dtype=np.float32)
     env.reset()
     for _ in range(10):  # warm-up
-        env.step(action)
+        env.step(actions)
 
     def once(r: int) -> float:
         t0 = clock()
         for _ in range(steps):
-            env.step(action)
+            env.step(actions)
         return steps * n_platoons / (clock() - t0)
 
     return once
@@ -136,10 +145,12 @@ def main(argv: list[str] | None = None) -> None:
     ]
     for p in (1, 16, 64, 256):
         steps = max(args.steps // max(p // 16, 1), 600)
-        specs.append((f"make_vec_env n_platoons={p}", lambda p=p, steps=steps: vec_timer(p, steps, **plain),
-                      150.0 if p == 256 else None))
+        specs.append((f"make_vec_env n_platoons={p}, command 0.2 u_max",
+                      lambda p=p, steps=steps: vec_timer(p, steps, **plain), None))
     specs.append(("make_vec_env n_platoons=256, command 0 (no collisions: resets at the horizon only)",
                   lambda: vec_timer(256, big, action_scale=0.0, **plain), None))
+    specs.append(("make_vec_env n_platoons=256, the yardstick's control (OVM gains α = β = 0.5)",
+                  lambda: vec_timer(256, big, action=0.5, gain_action=True, **plain), 150.0))
     specs.append(("make_vec_env n_platoons=256, delay=0.5, ovm_filter",
                   lambda: vec_timer(256, big, preset="liu2024", scenario="catchup", delay=0.5, ovm_filter=True), 30.0))
     yard: list[float] = []

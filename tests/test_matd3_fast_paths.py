@@ -302,10 +302,68 @@ def test_compiled_updates_match_the_eager_update(tmp_path):
         "td_targets", "critic_loss", "actor_loss"}
     for a, b in zip(eager.policy.parameters(), compiled.policy.parameters()):
         assert th.allclose(a, b, atol=1e-5), "the compiled update moved the parameters differently"
+    # A hyperparameter the compiled TD targets read changes between train calls: the calls that
+    # skip Dynamo's guards (GuardSkippingUpdate) must not run the graph compiled for the old value.
+    for model in models:
+        model.gamma = 0.5
+        np.random.seed(1)
+        model.train(gradient_steps=2, batch_size=8)
+    for a, b in zip(eager.policy.parameters(), compiled.policy.parameters()):
+        assert th.allclose(a, b, atol=1e-5), "the compiled update did not follow the new gamma"
     assert not any(p.requires_grad is False for p in compiled.critic.parameters())  # unfrozen after the actor loss
     compiled.save(tmp_path / "compiled.zip")
     loaded = MATD3.load(tmp_path / "compiled.zip", env=make_vec_env(seed=0, **ENV), device="cpu")
     assert loaded.compile_updates and "_compiled_updates" not in loaded.__dict__
+
+
+def test_guard_skipping_update_follows_its_key_shapes_and_recompiles():
+    """GuardSkippingUpdate inside skipping_guards: calls like an earlier one skip Dynamo's guards
+    (a change the key does not cover is then not seen: that is what is skipped); a new key or a
+    new shape runs with all guards; a call that Dynamo refuses with the guards skipped runs again
+    with them."""
+    from sb3_cacc.common.compiling import GuardSkippingUpdate, Same, skipping_guards
+
+    first, second = th.zeros(2), th.zeros(2)  # equal values, two objects: keys compare them by identity
+    assert Same(first) == Same(first) and Same(first) != Same(second) and len({Same(first), Same(second)}) == 2
+
+    class Holder:
+        scale = 2.0
+
+    holder = Holder()
+
+    def scaled(x):
+        return x * holder.scale
+
+    keyed = GuardSkippingUpdate(scaled, key=lambda: holder.scale)
+    blind = GuardSkippingUpdate(scaled, key=lambda: None)
+    x3, x4 = th.ones(3), th.ones(4)
+    with skipping_guards():
+        assert keyed(x3).tolist() == [2.0] * 3 and keyed(x3).tolist() == [2.0] * 3
+        assert keyed(x4).tolist() == [2.0] * 4  # a new shape: all guards, a new graph
+        holder.scale = 3.0
+        assert keyed(x3).tolist() == [3.0] * 3  # the key changed: all guards, the new constant
+        assert blind(x3).tolist() == [3.0] * 3
+        holder.scale = 5.0
+        assert blind(x3).tolist() == [3.0] * 3  # outside its key and guards skipped: the old graph
+    assert blind(x3).tolist() == [5.0] * 3  # outside the block every call runs its guards
+
+    # Dynamo refuses to compile with the guards skipped when the ones it ran fit no entry: the call
+    # runs again with all guards.
+    attempts = []
+
+    def refuses_once(*args):
+        attempts.append(args)
+        if len(attempts) == 2:
+            raise RuntimeError("Recompilation triggered with skip_guard_eval_unsafe stance. ...")
+        return "ran"
+
+    keyed.fn = refuses_once
+    with skipping_guards():
+        assert keyed(x3) == "ran" and len(attempts) == 1  # a new signature (scale 5)
+        assert keyed(x3) == "ran" and len(attempts) == 3  # seen: refused with the guards skipped, run again
+        keyed.fn = lambda *args: (_ for _ in ()).throw(RuntimeError("another error"))
+        with pytest.raises(RuntimeError, match="another error"):
+            keyed(x3)
 
 
 def test_compile_updates_without_a_compiler_is_a_clear_error(monkeypatch):

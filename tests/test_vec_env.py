@@ -190,3 +190,29 @@ def test_token_gather_matches_assemble_tokens(kwargs):
     expected = core.assemble_tokens(own, pub, pipe.comm_range, np.float32).reshape(3, pipe.n_vehicles, -1)
     np.testing.assert_array_equal(pipe.observations(), expected)
     np.testing.assert_array_equal(pipe.observations(np.array([False, True, True])), expected[1:])
+
+
+def test_gain_action_command_is_the_ovm_command_of_the_current_state_across_resets():
+    """With the OVM gain action the base keeps v°(h) of the current state (float64) for the
+    command and the features: every step's command must be the OVM command computed afresh from
+    the state before it, also right after some platoons reset (the auto-reset's partial reset)."""
+    from sb3_cacc.envs import core
+
+    env = make_vec_env(n_platoons=6, seed=4, n_vehicles=4, preset="chu2020", scenario="catchup", gain_action=True)
+    base, p = env.pipeline.base, env.pipeline.base.preset
+    rng = np.random.default_rng(0)
+    env.reset()
+    resets = 0
+    for t in range(400):
+        if t % 25 == 24:  # the stable OVM command does not crash: reset some platoons as an episode end would
+            mask = rng.random(6) < 0.5
+            env.pipeline.reset(mask)
+            resets += int(mask.sum())
+        h, v, v_lead = base.h.copy(), base.v.copy(), base.predecessor_speeds().copy()
+        gains = rng.uniform(-0.2, 1.2, (env.num_envs, 2)).astype(np.float32)  # outside the range too: clipped
+        env.step(gains)
+        a = np.clip(gains.reshape(6, 4, 2).astype(np.float64), 0.0, 1.0)
+        expected = np.clip(a[..., 0] * (core.ovm_velocity(h, p) - v) + a[..., 1] * (v_lead - v), p.u_min, p.u_max)
+        np.testing.assert_array_equal(env.last_info["command"], expected)
+        np.testing.assert_array_equal(base.ovm_velocity(), core.ovm_velocity(base.h, p))
+    assert 0 < resets < 6 * 16

@@ -17,12 +17,18 @@ compiled update without the pass (docs/learner.md).
 
 The pass has a :meth:`~ReLUBackwardFromOutput.uuid`, so inductor's caches key on it: a graph
 compiled without it is never reused for one with it, and the other way round.
+
+:class:`GuardSkippingUpdate` wraps a compiled update so that, inside :func:`skipping_guards`,
+a call like one already run with Dynamo's guards skips their evaluation (~170 µs a call, ~7% of
+a gradient step at batch 32 platoon rows; docs/learner.md).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
+from collections.abc import Hashable, Iterator
 from typing import Any, Callable
 
 import torch as th
@@ -94,4 +100,100 @@ def compile_update(fn: Callable[..., Any]) -> Callable[..., Any]:
     return th.compile(fn, dynamic=False, options={"joint_custom_pre_pass": ReLUBackwardFromOutput()})
 
 
-__all__ = ["compile_update", "require_cxx_compiler", "ReLUBackwardFromOutput"]
+_SKIPPING = [False]  # inside skipping_guards()
+
+
+@contextlib.contextmanager
+def skipping_guards() -> Iterator[None]:
+    """Inside the block, :class:`GuardSkippingUpdate` calls like an earlier one skip Dynamo's guards.
+
+    It enters ``torch.compiler.set_stance("default", skip_guard_eval_unsafe=True)`` once (entering
+    a stance costs ~15 µs, so not once per call); a call that is new to its
+    :class:`GuardSkippingUpdate` switches back to the default stance for itself. Nested blocks are
+    one block.
+    """
+    if _SKIPPING[0]:
+        yield
+        return
+    with th.compiler.set_stance("default", skip_guard_eval_unsafe=True):
+        _SKIPPING[0] = True
+        try:
+            yield
+        finally:
+            _SKIPPING[0] = False
+
+
+def _signature(arg: Any) -> Hashable:
+    """What Dynamo's guards check of one argument: a tensor's shape, strides, dtype, device and
+    ``requires_grad``; ``None`` (any other argument is compared by value, so it must be hashable)."""
+    if isinstance(arg, th.Tensor):
+        return (tuple(arg.shape), arg.stride(), arg.dtype, arg.device, arg.requires_grad)
+    return arg
+
+
+class Same:
+    """``obj`` compared by identity, in a key of :class:`GuardSkippingUpdate` (it holds ``obj``,
+    so no new object can take its ``id`` while the key is kept; tensors would compare by value)."""
+
+    __slots__ = ("obj",)
+
+    def __init__(self, obj: Any) -> None:
+        self.obj = obj
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Same) and other.obj is self.obj
+
+    def __hash__(self) -> int:
+        return id(self.obj)
+
+
+class GuardSkippingUpdate:
+    """``fn`` through :func:`compile_update`; inside :func:`skipping_guards`, a call whose
+    signature has been seen runs without Dynamo's guard evaluation.
+
+    Dynamo guards every call of a compiled function: the arguments' shapes, strides and dtypes,
+    the identity, shape and ``requires_grad`` of every parameter it reads, the Python attributes it
+    reads (hyperparameters, flags), the grad mode. For the MATD3 update that is ~170 µs a call on
+    CPU, two to three calls a gradient step. A call's *signature* is the grad mode and each
+    argument's :func:`_signature`; ``key()`` must return everything else the function reads that
+    can change between calls (the caller's parameters and objects as :class:`Same`, their
+    ``requires_grad`` and ``training`` flags, the hyperparameters it reads): when it changes, the
+    signatures noted are forgotten. A call whose signature is new runs with all guards (it may
+    compile) and its signature is noted; inside
+    :func:`skipping_guards`, a call whose signature was noted runs with
+    ``skip_guard_eval_unsafe`` (PyTorch's documented stance for a warmed-up function): Dynamo
+    then evaluates only the guards that tell its cache entries for this code apart (e.g. two
+    models in one process). Parameters must change in place (optimizers, ``load_state_dict``,
+    SB3's ``set_parameters`` do).
+    """
+
+    def __init__(self, fn: Callable[..., Any], key: Callable[[], Hashable]) -> None:
+        self.fn = compile_update(fn)
+        self.key = key
+        self._key: Hashable = None
+        self._seen: set[Hashable] = set()
+
+    def __call__(self, *args: Any) -> Any:
+        key = self.key()
+        if key is not self._key:  # compared once per new key object (the caller makes one per train() call)
+            if key != self._key:
+                self._seen.clear()
+            self._key = key
+        signature = (th.is_grad_enabled(), *map(_signature, args))
+        if _SKIPPING[0] and signature in self._seen:
+            try:
+                return self.fn(*args)
+            except RuntimeError as error:  # the guards it ran found no entry: something outside the key changed
+                if "skip_guard_eval_unsafe" not in str(error):
+                    raise
+        if _SKIPPING[0]:
+            with th.compiler.set_stance("default"):  # all guards for a call unlike the ones seen
+                out = self.fn(*args)
+        else:
+            out = self.fn(*args)
+        self._seen.add(signature)
+        return out
+
+
+__all__ = ["compile_update", "require_cxx_compiler", "ReLUBackwardFromOutput", "GuardSkippingUpdate", "Same",
+           "skipping_guards"]

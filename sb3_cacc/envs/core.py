@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import types
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -70,9 +71,35 @@ def ovm_velocity(h: np.ndarray, p: Preset, cos_dtype=None) -> np.ndarray:
     return x
 
 
-def ovm_acceleration(h, v, v_lead, alpha, beta, p: Preset) -> np.ndarray:
-    """OVM command ``u'(α, β) = α (v°(h) - v) + β (v_lead - v)`` (SPEC §3, paper eq. 12)."""
-    return alpha * (ovm_velocity(h, p) - v) + beta * (v_lead - v)
+def column_bounds(low: Sequence[float] | np.ndarray,
+                  high: Sequence[float] | np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``(low[k], high[k])`` as 0-d float64 arrays, one pair per action column (for :func:`clip_columns`)."""
+    return [(np.array(lo, dtype=np.float64), np.array(hi, dtype=np.float64)) for lo, hi in zip(low, high)]
+
+
+def clip_columns(actions: np.ndarray, bounds: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+    """The columns of ``actions`` ``(..., K)``, column ``k`` clipped to ``bounds[k]``, float64 ``(...)`` each.
+
+    The same numbers as ``np.clip(actions, low, high)[..., k]``, ~5x faster on a VecEnv's actions:
+    a clip broadcast against ``(K,)`` bounds runs its inner loop once per row of ``K`` numbers
+    (2,048 loops of 3 at 256 platoons of 8), a clip per column with 0-d bounds runs one loop.
+    """
+    a = np.asarray(actions, dtype=np.float64)  # one contiguous cast (SB3 hands float32 actions)
+    return [_clip(a[..., k], lo, hi) for k, (lo, hi) in enumerate(bounds)]
+
+
+def clip_command(u: np.ndarray, p: Preset) -> np.ndarray:
+    """``u`` clipped to ``[u_min, u_max]`` (one ufunc call with 0-d bounds)."""
+    c = _numbers(p)
+    return _clip(u, c.u_min, c.u_max)
+
+
+def ovm_acceleration(h, v, v_lead, alpha, beta, p: Preset, v_opt=None) -> np.ndarray:
+    """OVM command ``u'(α, β) = α (v°(h) - v) + β (v_lead - v)`` (SPEC §3, paper eq. 12).
+
+    ``v_opt``: ``ovm_velocity(h, p)``, if the caller has it.
+    """
+    return alpha * ((ovm_velocity(h, p) if v_opt is None else v_opt) - v) + beta * (v_lead - v)
 
 
 def speed_update(v, command, p: Preset):
@@ -190,19 +217,20 @@ def predecessor_speeds(v, v_lead):
     return out
 
 
-def vehicle_features(h, v, u, v_pred, p: Preset) -> np.ndarray:
+def vehicle_features(h, v, u, v_pred, p: Preset, v_opt=None) -> np.ndarray:
     """The five features of every vehicle, shape ``(..., N, 5)`` (SPEC §6).
 
     The result is a view of a feature-major ``(5, ..., N)`` array: each feature is written
     contiguously (a strided write costs twice as much), and copies of it that iterate in memory
-    order (``TokenAssembler``) keep that fast order.
+    order (``TokenAssembler``) keep that fast order. ``v_opt``: ``ovm_velocity(h, p)`` if the
+    caller has it (else it is computed with a float32 cosine, see :func:`ovm_velocity`).
     """
     out = np.empty((N_FEATURES,) + np.shape(v))
     c = _numbers(p)
     dv = np.subtract(v_pred, v, out=out[1])  # vdiff unscaled for now: h_state needs it
     np.divide(v - c.v_star, c.v_star, out=out[0])
     np.divide(h + dv * c.dt - c.h_star, c.h_star, out=out[3])
-    np.subtract(ovm_velocity(h, p, np.float32), v, out=out[2])
+    np.subtract(ovm_velocity(h, p, np.float32) if v_opt is None else v_opt, v, out=out[2])
     vdiffs = out[1:3]  # vdiff and vhdiff are scaled and clipped alike: one call each for both
     _clip(np.divide(vdiffs, 5.0, out=vdiffs), -2.0, 2.0, out=vdiffs)
     np.divide(u, c.u_max, out=out[4])

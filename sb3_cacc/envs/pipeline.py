@@ -133,6 +133,7 @@ class PlatoonBatch(Stage):
         self._rows: np.ndarray | None = None
         self._ahead: tuple | None = None  # scenario draws made ahead (see _next_initial_states)
         self._platoons = np.arange(n_platoons)
+        self._v_opt: np.ndarray | None = None  # v°(h) of the current state, float64, kept for the OVM gain action
         self._low = np.array([preset.u_min])
         self._high = np.array([preset.u_max])
 
@@ -143,6 +144,16 @@ class PlatoonBatch(Stage):
 
     def stages(self) -> list[Stage]:
         return [self]
+
+    def keep_ovm_velocity(self) -> None:
+        """Keep ``v°(h)`` of the current state (float64) from now on: the OVM gain action's command
+        needs it every step, and the features then take it too instead of computing their own."""
+        if self._v_opt is None:
+            self._v_opt = core.ovm_velocity(self.h, self.preset)
+
+    def ovm_velocity(self) -> np.ndarray:
+        """``(P, N)`` ``v°(h)`` of the current state (kept, with :meth:`keep_ovm_velocity`)."""
+        return core.ovm_velocity(self.h, self.preset) if self._v_opt is None else self._v_opt
 
     def seed(self, seeds: Sequence[int | None]) -> None:
         """One generator per platoon, ``np.random.default_rng(seed)`` (as PettingZoo's seeding)."""
@@ -169,6 +180,9 @@ class PlatoonBatch(Stage):
         new[:, index] = state  # SPEC §6: the applied acceleration is 0 at reset
         self.h, self.v, self.u, self._v_pred = new
         self._initial[:, index] = state[:2]  # the views' reset infos
+        if self._v_opt is not None:  # (a new array: the old one may be referenced)
+            self._v_opt = self._v_opt.copy()
+            self._v_opt[index] = core.ovm_velocity(state[0], self.preset)
         self.leader[index] = leader
         self.t[index] = 0
         self._v0 = self._v0.copy()
@@ -296,7 +310,9 @@ class PlatoonBatch(Stage):
         self.t = self.t + 1
         self._v0 = v0_next
         rewards, collision = core.platoon_rewards(self.h, self.v, self.u, p, self.shaping, self.t, self.present)
-        self._rows = core.vehicle_features(self.h, self.v, self.u, self._v_pred, p)
+        if self._v_opt is not None:
+            self._v_opt = core.ovm_velocity(self.h, p)
+        self._rows = core.vehicle_features(self.h, self.v, self.u, self._v_pred, p, self._v_opt)
         truncated = (self.t >= p.horizon) & ~collision
         info = {"headway": self.h, "velocity": self.v, "acceleration": self.u, "command": command,
                 "collision": collision}
@@ -304,7 +320,8 @@ class PlatoonBatch(Stage):
 
     def own_rows(self) -> np.ndarray:
         if self._rows is None:
-            self._rows = core.vehicle_features(self.h, self.v, self.u, self.predecessor_speeds(), self.preset)
+            self._rows = core.vehicle_features(self.h, self.v, self.u, self.predecessor_speeds(), self.preset,
+                                               self._v_opt)
         return self._rows
 
     published_rows = own_rows
@@ -528,6 +545,7 @@ class OVMFilterStage(Stage):
         p = self.base.preset
         self._low = np.array([alpha_range[0], beta_range[0], p.u_min])
         self._high = np.array([alpha_range[1], beta_range[1], p.u_max])
+        self._bounds = core.column_bounds(self._low, self._high)
 
     action_low = property(lambda self: self._low)
     action_high = property(lambda self: self._high)
@@ -548,12 +566,12 @@ class OVMFilterStage(Stage):
 
     def step(self, actions: np.ndarray) -> StepResult:
         p = self.base.preset
-        a = np.clip(actions, self._low, self._high)
+        alpha, beta, u_hat = core.clip_columns(actions, self._bounds)
         # The state the last step predicted for now, unless a reset came in between (the prediction's cost).
         h, v, v_lead = self.filter_state() if self._next is None else self._next
-        u_star, use_ovm = core.ovm_filter(h, v, v_lead, a[..., 0], a[..., 1], a[..., 2], p)
+        u_star, use_ovm = core.ovm_filter(h, v, v_lead, alpha, beta, u_hat, p)
         # SPEC §8: u* enters the queue clipped (execution clips anyway; the pending features stay in ±1).
-        u_star = np.minimum(np.maximum(u_star, p.u_min), p.u_max)
+        u_star = core.clip_command(u_star, p)
         result = self.inner.step(u_star[..., None])
         result.info["command"] = u_star
         result.info["filter_ovm"] = use_ovm
@@ -662,6 +680,8 @@ class OVMGainStage(Stage):
                 raise ValueError(f"{name}=({low}, {high}) is not a valid range: need low <= high")
         self._low = np.array([alpha_range[0], beta_range[0]])
         self._high = np.array([alpha_range[1], beta_range[1]])
+        self._bounds = core.column_bounds(self._low, self._high)
+        self.base.keep_ovm_velocity()
 
     action_low = property(lambda self: self._low)
     action_high = property(lambda self: self._high)
@@ -669,9 +689,9 @@ class OVMGainStage(Stage):
     def step(self, actions: np.ndarray) -> StepResult:
         base = self.base
         p = base.preset
-        a = np.clip(actions, self._low, self._high)
-        u = core.ovm_acceleration(base.h, base.v, base.predecessor_speeds(), a[..., 0], a[..., 1], p)
-        u = np.minimum(np.maximum(u, p.u_min), p.u_max)
+        alpha, beta = core.clip_columns(actions, self._bounds)
+        u = core.ovm_acceleration(base.h, base.v, base.predecessor_speeds(), alpha, beta, p, base.ovm_velocity())
+        u = core.clip_command(u, p)
         result = self.inner.step(u[..., None])
         result.info["command"] = u
         return result

@@ -57,7 +57,7 @@ from stable_baselines3.common.utils import FloatSchedule, safe_mean, should_coll
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
-from ..common.compiling import compile_update, require_cxx_compiler
+from ..common.compiling import GuardSkippingUpdate, Same, require_cxx_compiler, skipping_guards
 from ..common.guards import require_finite
 from ..common.noise import DEFAULT_NOISE_STD, DEFAULT_NOISE_TYPE, exploration_noise
 from ..common.optim import adam_step, polyak_update_, zero_grad
@@ -72,9 +72,9 @@ SATURATION = 0.99
 """An action component counts as saturated when ``|tanh(x)| > SATURATION`` (``train/actor_saturation_*``)."""
 
 @contextlib.contextmanager
-def _frozen(module: th.nn.Module) -> Iterator[None]:
-    """``module``'s parameters as constants (``requires_grad=False``) inside the block, restored after."""
-    params = [p for p in module.parameters() if p.requires_grad]
+def _frozen(parameters: list[th.Tensor]) -> Iterator[None]:
+    """The ``parameters`` as constants (``requires_grad=False``) inside the block, restored after."""
+    params = [p for p in parameters if p.requires_grad]
     for p in params:
         p.requires_grad_(False)
     try:
@@ -346,6 +346,7 @@ class MATD3(TD3):
             raise ValueError("critic_action='executed' needs the env's settings and executed commands: use "
                              "sb3_cacc.envs.make_vec_env (or critic_action='proposal')")
         command = ExecutedCommand(config)
+        command.prepare(self.device)
         if command.needs_state and not hasattr(env, "pipeline"):
             raise ValueError("critic_action='executed' with the OVM filter needs the filter's state from "
                              "sb3_cacc.envs.make_vec_env; this env does not report it (use critic_action='proposal')")
@@ -353,7 +354,8 @@ class MATD3(TD3):
 
     def _excluded_save_params(self) -> list[str]:
         return super()._excluded_save_params() + ["_platoon_episodes", "_filter_counts", "_env_platoon", "teacher",
-                                                  "_executed", "_saturation", "_presence_column", "_compiled_updates"]
+                                                  "_executed", "_saturation", "_presence_column", "_compiled_updates",
+                                                  "_update_state"]
 
     def set_teacher(self, teacher: Any, q_weight: float | None) -> None:
         """Regularise the actor towards ``teacher`` (a bound :mod:`sb3_cacc.controllers` controller):
@@ -621,8 +623,18 @@ class MATD3(TD3):
         compiled = self.__dict__.setdefault("_compiled_updates", {})
         if name not in compiled:
             require_cxx_compiler()  # also for a loaded model (load() does not run the constructor's check)
-            compiled[name] = compile_update(getattr(self, "_" + name))
+            compiled[name] = GuardSkippingUpdate(getattr(self, "_" + name), lambda: self.__dict__.get("_update_state"))
         return compiled[name]
+
+    def _compiled_update_state(self, params: list[th.Tensor]) -> tuple[Any, ...]:
+        """What the update functions read besides their arguments, the key of their
+        :class:`~sb3_cacc.common.compiling.GuardSkippingUpdate`: the networks' parameters (identity,
+        ``requires_grad``), the networks' modes, the differentiable filter and the hyperparameters
+        the update reads."""
+        nets = (self.actor, self.actor_target, self.critic, self.critic_target)
+        return (tuple(map(Same, params)), tuple(p.requires_grad for p in params), tuple(m.training for m in nets),
+                Same(self._executed), self.teacher is None, self.critic_action, self.target_policy_noise,
+                self.target_noise_clip, self.gamma, self.reward_scale, self.actor_reg)
 
     def _compiles(self, name: str) -> bool:
         """Whether ``_<name>`` runs compiled: with ``compile_updates``, except the actor loss with a
@@ -635,13 +647,25 @@ class MATD3(TD3):
         if self.critic_action == "executed" and self._executed is None:
             raise ValueError("critic_action='executed' needs the env to train on: pass env= to the constructor "
                              "or load()")
-        actor_losses, critic_losses, q_values, saturation = [], [], [], []
         actor_params: list[th.Tensor] = list(self.actor.parameters())
-        online_params: list[th.Tensor] = [*self.critic.parameters(), *actor_params]
+        critic_params: list[th.Tensor] = list(self.critic.parameters())
+        online_params: list[th.Tensor] = [*critic_params, *actor_params]
         target_params: list[th.Tensor] = [*self.critic_target.parameters(), *self.actor_target.parameters()]
         if len(online_params) != len(target_params):
             raise ValueError("the target networks do not match the online networks")
         groups = self._target_groups(gradient_steps)
+        if self.compile_updates:  # compiled calls like earlier ones skip Dynamo's guard evaluation
+            self._update_state = self._compiled_update_state(online_params + target_params)
+            with skipping_guards():
+                self._train_groups(groups, batch_size, online_params, target_params, actor_params, critic_params)
+        else:
+            self._train_groups(groups, batch_size, online_params, target_params, actor_params, critic_params)
+
+    def _train_groups(self, groups: list[int], batch_size: int, online_params: list[th.Tensor],
+                      target_params: list[th.Tensor], actor_params: list[th.Tensor],
+                      critic_params: list[th.Tensor]) -> None:
+        """The gradient steps of :meth:`train`, in groups of fixed target networks, and their logs."""
+        actor_losses, critic_losses, q_values, saturation = [], [], [], []
         for size, group in zip(groups, self._group_batches(groups, batch_size)):
             executed = getattr(group, "executed", None)
             group_targets = self.td_targets(group)  # (size * B, N): fixed target networks, one call
@@ -671,7 +695,7 @@ class MATD3(TD3):
                         states = None if states is None else states[rows]
                         # Compiled, the critic's weights enter as constants: else the compiled backward
                         # would compute their gradients (eager, backward(inputs=...) below skips them).
-                        with _frozen(self.critic) if self._compiles("actor_loss") else contextlib.nullcontext():
+                        with _frozen(critic_params) if self._compiles("actor_loss") else contextlib.nullcontext():
                             actor_loss, saturated = self._update_function("actor_loss")(obs, actions, states, present)
                         actor_losses.append(actor_loss.item())
                         saturation.append(saturated)

@@ -35,6 +35,13 @@ class ExecutedCommand:
             low, high = [p.u_min], [p.u_max]
         self.low, self.high = np.array(low, dtype=np.float64), np.array(high, dtype=np.float64)
         self._tensors: dict[tuple[th.dtype, th.device], tuple[th.Tensor, th.Tensor]] = {}
+        self.prepare(th.device("cpu"))
+
+    def prepare(self, device: th.device | str, dtype: th.dtype = th.float32) -> None:
+        """Make the bounds' tensors for ``device`` now: made on first use inside a compiled update,
+        they would change the dict that the compiled code's guards read, and the next call would
+        compile the update again."""
+        self._bounds(th.empty(0, dtype=dtype, device=device))
 
     @property
     def needs_state(self) -> bool:
