@@ -216,7 +216,10 @@ class CentralizedCritic(BaseModel):
         # Row i of agent i: W [x, a_buf] + b + W_a,i (own_i - a_i); einsum is one batched matmul over agents.
         h = first(x)[:, None] + th.einsum("bna,hna->bnh", own_actions - actions, w_act)  # (B, N, H)
         if len(net) > 1:
-            h = net[1:-1](h)
+            # The hidden layers on (B * N, H) rows: on the 3-D sum (a broadcast add's layout),
+            # torch.compile's decomposition ran them as a bmm against the weight expanded B times,
+            # ~3x the time of this mm.
+            h = net[1:-1](h.reshape(-1, h.shape[-1])).reshape(h.shape[0], n, -1)
             # Last layer: head i only, for row i.
             return th.einsum("bnh,nh->bn", h, last.weight) + last.bias
         # A single linear layer: the whole network is first; its head i for row i.
