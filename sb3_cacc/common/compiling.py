@@ -19,8 +19,8 @@ The pass has a :meth:`~ReLUBackwardFromOutput.uuid`, so inductor's caches key on
 compiled without it is never reused for one with it, and the other way round.
 
 :class:`GuardSkippingUpdate` wraps a compiled update so that, inside :func:`skipping_guards`,
-a call like one already run with Dynamo's guards skips their evaluation (~170 µs a call, ~7% of
-a gradient step at batch 32 platoon rows; docs/learner.md).
+a call like one already run with Dynamo's guards skips their evaluation (~170 µs a call; 1.155x
+the platoon steps/s at batch 32 platoon rows in a same-process A/B, docs/learner.md).
 """
 
 from __future__ import annotations
@@ -125,7 +125,7 @@ def skipping_guards() -> Iterator[None]:
 
 def _signature(arg: Any) -> Hashable:
     """What Dynamo's guards check of one argument: a tensor's shape, strides, dtype, device and
-    ``requires_grad``; ``None`` (any other argument is compared by value, so it must be hashable)."""
+    ``requires_grad``; any other argument (``None`` here) itself, compared by value (so hashable)."""
     if isinstance(arg, th.Tensor):
         return (tuple(arg.shape), arg.stride(), arg.dtype, arg.device, arg.requires_grad)
     return arg
