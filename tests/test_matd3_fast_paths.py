@@ -366,6 +366,41 @@ def test_guard_skipping_update_follows_its_key_shapes_and_recompiles():
             keyed(x3)
 
 
+def test_skipping_guards_is_one_thread_at_a_time():
+    """torch's compile stance is process-wide: while one thread is inside skipping_guards(), a
+    GuardSkippingUpdate call from another thread waits for the block to end (else it could run a
+    new signature with the guards skipped)."""
+    import threading
+    import time
+
+    from sb3_cacc.common.compiling import GuardSkippingUpdate, skipping_guards
+
+    update = GuardSkippingUpdate(lambda x: x + 1, key=lambda: None)
+    update.fn = lambda x: x + 1  # not compiled: the test is about the lock around the stance
+    inside, release, order = threading.Event(), threading.Event(), []
+
+    def trainer():
+        with skipping_guards():
+            inside.set()
+            release.wait(10)
+            order.append("block ended")
+
+    def other():
+        inside.wait(10)
+        order.append(("called", update(1)))
+
+    threads = [threading.Thread(target=trainer), threading.Thread(target=other)]
+    for t in threads:
+        t.start()
+    inside.wait(10)
+    time.sleep(0.3)
+    assert order == []  # the other thread's call waits for the block
+    release.set()
+    for t in threads:
+        t.join(10)
+    assert order == ["block ended", ("called", 2)]
+
+
 def test_compile_updates_without_a_compiler_is_a_clear_error(monkeypatch):
     monkeypatch.setattr("shutil.which", lambda name: None)
     with pytest.raises(ValueError, match="needs a C\\+\\+ compiler"):

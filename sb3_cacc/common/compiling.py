@@ -28,6 +28,7 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import threading
 from collections.abc import Hashable, Iterator
 from typing import Any, Callable
 
@@ -100,7 +101,12 @@ def compile_update(fn: Callable[..., Any]) -> Callable[..., Any]:
     return th.compile(fn, dynamic=False, options={"joint_custom_pre_pass": ReLUBackwardFromOutput()})
 
 
-_SKIPPING = [False]  # inside skipping_guards()
+_STANCE_LOCK = threading.Lock()  # held by the thread inside skipping_guards()
+_THREAD = threading.local()  # .skipping: this thread is inside skipping_guards()
+
+
+def _skipping() -> bool:
+    return getattr(_THREAD, "skipping", False)
 
 
 @contextlib.contextmanager
@@ -110,17 +116,20 @@ def skipping_guards() -> Iterator[None]:
     It enters ``torch.compiler.set_stance("default", skip_guard_eval_unsafe=True)`` once (entering
     a stance costs ~15 µs, so not once per call); a call that is new to its
     :class:`GuardSkippingUpdate` switches back to the default stance for itself. Nested blocks are
-    one block.
+    one block. torch's stance is process-wide, so one thread at a time is inside a block, and a
+    :class:`GuardSkippingUpdate` call from another thread waits for the block to end (two
+    compiled models training in threads of one process take turns in their updates). Other
+    compiled code run by another thread during a block would skip its guards too.
     """
-    if _SKIPPING[0]:
+    if _skipping():
         yield
         return
-    with th.compiler.set_stance("default", skip_guard_eval_unsafe=True):
-        _SKIPPING[0] = True
+    with _STANCE_LOCK, th.compiler.set_stance("default", skip_guard_eval_unsafe=True):
+        _THREAD.skipping = True
         try:
             yield
         finally:
-            _SKIPPING[0] = False
+            _THREAD.skipping = False
 
 
 def _signature(arg: Any) -> Hashable:
@@ -180,17 +189,18 @@ class GuardSkippingUpdate:
                 self._seen.clear()
             self._key = key
         signature = (th.is_grad_enabled(), *map(_signature, args))
-        if _SKIPPING[0] and signature in self._seen:
-            try:
-                return self.fn(*args)
-            except RuntimeError as error:  # the guards it ran found no entry: something outside the key changed
-                if "skip_guard_eval_unsafe" not in str(error):
-                    raise
-        if _SKIPPING[0]:
-            with th.compiler.set_stance("default"):  # all guards for a call unlike the ones seen
+        if not _skipping():
+            with _STANCE_LOCK:  # (not while another thread is inside skipping_guards())
                 out = self.fn(*args)
         else:
-            out = self.fn(*args)
+            if signature in self._seen:
+                try:
+                    return self.fn(*args)
+                except RuntimeError as error:  # the guards it ran found no entry: something outside the key changed
+                    if "skip_guard_eval_unsafe" not in str(error):
+                        raise
+            with th.compiler.set_stance("default"):  # all guards for a call unlike the ones seen
+                out = self.fn(*args)
         self._seen.add(signature)
         return out
 
