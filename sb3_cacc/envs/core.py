@@ -106,7 +106,7 @@ def speed_update(v, command, p: Preset):
     """``v[t+1] = clip(v + clip(c, u_min, u_max) dt, 0, v_max)`` and the applied ``u = Δv / dt`` (SPEC §2)."""
     # The clip ufunc rather than np.clip: the same numbers with far less call overhead on small arrays.
     c = _numbers(p)
-    v_next = _clip(v + _clip(command, c.u_min, c.u_max) * c.dt, c.zero, c.v_max)
+    v_next = _clip(v + clip_command(command, p) * c.dt, c.zero, c.v_max)
     return v_next, (v_next - v) / c.dt
 
 
