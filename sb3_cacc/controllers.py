@@ -140,8 +140,7 @@ class PredictiveController(LinearController):
         self.k_v = float(k_v)
         self.alpha, self.beta = float(alpha), float(beta)
         self.filter_gains = (self.alpha, self.beta)
-        self._pending: tuple[np.ndarray, np.ndarray] | None = None
-        self._valid: tuple[np.ndarray, np.ndarray] | None = None  # the padded layout's masks (issue 14)
+        self._pending: tuple[np.ndarray, ...] | None = None  # own and predecessor's queues and their lengths
 
     def _decode(self, obs: np.ndarray) -> _Decoded:
         x = super()._decode(obs)
@@ -152,45 +151,33 @@ class PredictiveController(LinearController):
         p = self.preset
         assert self.n_tokens is not None and self.token_dim is not None, "bind() sets the token layout"
         tokens = np.asarray(obs, dtype=np.float64).reshape(len(x.v), self.n_tokens, self.token_dim)
+        present = tokens[:, PREDECESSOR, core.PRESENCE_INDEX] > 0.5  # no token: the leader
         own = tokens[:, OWN, pending] * p.u_max
-        pred = tokens[:, PREDECESSOR, pending] * p.u_max * tokens[:, PREDECESSOR, core.PRESENCE_INDEX, None]
-        self._pending = (own, pred)
+        pred = tokens[:, PREDECESSOR, pending] * p.u_max * present[:, None]
         masks = [j for j, name in enumerate(self.columns) if name.startswith("mask_pending_")]
-        self._valid = (tokens[:, OWN, masks] > 0.5, tokens[:, PREDECESSOR, masks] > 0.5) if masks else None
+        if masks:  # the padded layout (issue 14): each vehicle's own k_i valid slots, a prefix
+            steps = (tokens[:, OWN, masks] > 0.5).sum(axis=1)
+            lead_steps = (tokens[:, PREDECESSOR, masks] > 0.5).sum(axis=1) * present
+        else:
+            steps, lead_steps = np.full(len(own), own.shape[1]), np.where(present, own.shape[1], 0)
+        self._pending = (own, pred, steps, lead_steps)
         return x
 
     def predicted_state(self, x: _Decoded) -> _Decoded:
-        """The state when the new command will run: ``x`` rolled ahead over the queued commands."""
+        """The state when the new command will run: ``x`` rolled ahead over the queued commands
+        (:func:`~sb3_cacc.envs.core.predict_ahead`, the leader's speed held), with the predecessor's
+        newest queued command as its acceleration."""
         if self._pending is None:
             return x
-        p = self.preset
-        h, v, v_lead = x.h, x.v, x.v_lead
-        own, pred = self._pending
-        if self._valid is None:
-            for j in range(own.shape[1]):  # k steps of SPEC §2 (a loop over time, not vehicles)
-                v_next = core.speed_update(v, own[:, j], p)[0]
-                v_lead_next = core.speed_update(v_lead, pred[:, j], p)[0]
-                h = core.gap_update(h, v, v_next, v_lead, v_lead_next, p)
-                v, v_lead = v_next, v_lead_next
-            return _Decoded(h, v, v_lead, pred[:, -1])
-        # Padded layout: each vehicle's own k_i steps (its valid slots); the predecessor's last valid command.
-        valid, pred_valid = self._valid
-        for j in range(own.shape[1]):
-            v_next = core.speed_update(v, own[:, j], p)[0]
-            v_lead_next = core.speed_update(v_lead, pred[:, j], p)[0]
-            h_next = core.gap_update(h, v, v_next, v_lead, v_lead_next, p)
-            step = valid[:, j]
-            h, v, v_lead = np.where(step, h_next, h), np.where(step, v_next, v), np.where(step, v_lead_next, v_lead)
-        last = np.maximum(pred_valid.sum(axis=1) - 1, 0)
-        u_lead = np.where(pred_valid.any(axis=1), pred[np.arange(len(pred)), last], 0.0)
-        return _Decoded(h, v, v_lead, u_lead)
+        own, pred, steps, lead_steps = self._pending
+        h, v, v_lead = core.predict_ahead(x.h, x.v, x.v_lead, own, steps, pred, lead_steps, self.preset)
+        return _Decoded(h, v, v_lead, core.newest_queued(pred, lead_steps))
 
     def command(self, x: _Decoded) -> np.ndarray:
         p = self.preset
         y = self.predicted_state(x)
-        u = self.k_p * (y.h - p.h_star) + self.k_d * (y.v_lead - y.v) + self.k_a * y.u_lead \
-            + self.k_v * (p.v_star - y.v)
-        return np.clip(u, p.u_min, p.u_max)
+        return np.clip(core.cacc_law(y.h, y.v, y.v_lead, y.u_lead, self.k_p, self.k_d, self.k_a, self.k_v, p),
+                       p.u_min, p.u_max)
 
     def __repr__(self) -> str:
         return (f"PredictiveController(k_p={self.k_p}, k_d={self.k_d}, k_a={self.k_a}, k_v={self.k_v}, "

@@ -15,6 +15,8 @@ from .envs import make_vec_env
 from .envs.config import metric_env_kwargs
 
 METRIC_KEYS = ("episodes", "collisions", "avg_headway", "avg_velocity", "mean_reward")
+LATE_SECONDS = 10.0
+"""The window at the end of an episode over which ``gap_error_last10`` is measured (s)."""
 
 
 def _bind(policy: Any, env: Any) -> None:
@@ -39,6 +41,8 @@ def _run_batch(policy, env, deterministic: bool, record: bool = False,
     collision_step = np.full(p, -1, dtype=np.int64)
     last_unsettled = np.full(p, -1, dtype=np.int64)
     dev_first, dev_last = np.zeros(p), np.zeros(p)
+    late_start = horizon - int(round(LATE_SECONDS / env.config.preset.dt))
+    gap_late = np.zeros(p)
     trace: dict[str, list[np.ndarray]] = {"headway": [], "velocity": [], "acceleration": [], "command": [],
                                           "leader": []}
     star = env.config.preset
@@ -70,6 +74,8 @@ def _run_batch(policy, env, deterministic: bool, record: bool = False,
         steps[a] += 1
         dev_first[a] += ((v[:, 0] - star.v_star) ** 2)[a]
         dev_last[a] += ((v[:, -1] - star.v_star) ** 2)[a]
+        if t >= late_start:
+            gap_late[a] += np.abs(h - star.h_star).mean(axis=1)[a]
         unsettled = (np.abs(h - star.h_star) > 1.0).any(axis=1) | (np.abs(v - star.v_star) > 0.5).any(axis=1)
         last_unsettled[a & unsettled] = t
         collided = a & info["collision"]
@@ -86,6 +92,7 @@ def _run_batch(policy, env, deterministic: bool, record: bool = False,
         "steps": steps, "reward_sum": reward_sum + frozen * collision_value, "h_sum": h_sum, "v_sum": v_sum,
         "u2_sum": u2_sum, "min_gap": min_gap, "collision_step": collision_step,
         "last_unsettled": last_unsettled, "dev_first": dev_first, "dev_last": dev_last,
+        "gap_late": gap_late / max(horizon - late_start, 1),
     }
     if record:
         out["trace"] = {k: np.stack(val, axis=1) for k, val in trace.items()}  # (P, T, N) / (P, T)
@@ -109,7 +116,10 @@ def evaluate(policy: Any, n_episodes: int = 50, seed: int = 0, deterministic: bo
     speed within 0.5 m/s of v*, over the collision-free episodes that settle; ``None`` if none),
     ``settled_episodes``, ``speed_amplification`` (RMS speed error of the last vehicle over that
     of the first; below 1 means disturbances shrink down the platoon), ``episode_rewards``,
-    ``collision_steps`` and ``seed``.
+    ``collision_steps`` and ``seed``; ``reward_ci95`` (half-width of the normal 95 % interval of
+    R̄ over the episodes: ``1.96 std / sqrt(episodes)``) and ``gap_error_last10`` (mean ``|h - h*|``
+    over the vehicles and the last 10 s of the collision-free episodes, m: the standing gap error
+    a controller leaves; ``None`` if every episode collided).
 
     ``progress``, if given, is called with the episodes completed since its last call (fractions
     of an episode as its steps run; e.g. a tqdm bar's ``update``); the calls add up to ``n_episodes``.
@@ -154,6 +164,8 @@ def evaluate(policy: Any, n_episodes: int = 50, seed: int = 0, deterministic: bo
         "settling_time": float(settle_times.mean()) if settle.any() else None,
         "settled_episodes": int(settle.sum()),
         "speed_amplification": float(np.median(ratio[~collided])) if (~collided).any() else None,
+        "reward_ci95": float(1.96 * episode_rewards.std(ddof=1) / np.sqrt(n_episodes)) if n_episodes > 1 else None,
+        "gap_error_last10": float(r["gap_late"][~collided].mean()) if (~collided).any() else None,
         "episode_rewards": episode_rewards.tolist(),
         "collision_steps": [int(s) if s >= 0 else None for s in r["collision_step"]],
         "seed": int(seed),

@@ -89,6 +89,9 @@ class EnvSettings:
     """Actions are ``(α, β, û)`` through the OVM filter (SPEC §8)."""
     gain_action: bool = False
     """Actions are the OVM gains ``(α, β)``, executed as ``u'(α, β)`` (Chu et al.'s control; not with ovm_filter)."""
+    predictive_gain_action: bool = False
+    """Actions are the gains ``(k_p, k_d, k_a, k_v)`` of the delay-compensating CACC law, executed on
+    the predicted state (our extension, not the paper's; no filter): docs/learner.md."""
     alpha_range: tuple[float, float] = (0.0, 1.0)
     """Range of the OVM gain α the filter's action maps to."""
     beta_range: tuple[float, float] = (0.0, 1.0)
@@ -172,6 +175,7 @@ class EnvSettings:
             delay=seconds(delays.get("action")), sensor_delay=seconds(delays.get("sensor")),
             comm_delay=seconds(delays.get("comm")), delay_aware=bool(config.get("delay_aware", True)),
             ovm_filter=bool(config.get("ovm_filter", False)), gain_action=bool(config.get("gain_action", False)),
+            predictive_gain_action=bool(config.get("predictive_gain_action", False)),
             alpha_range=tuple(config.get("alpha_range", (0.0, 1.0))),
             beta_range=tuple(config.get("beta_range", (0.0, 1.0))),
             reward_shaping=config.get("reward_shaping"), comm_range=int(config.get("comm_range", 1)),

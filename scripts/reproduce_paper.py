@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import csv
 import functools
+import hashlib
 import json
 import shutil
 import time
@@ -42,8 +43,10 @@ import numpy as np
 
 import yaml
 
+from sb3_cacc import __version__
 from sb3_cacc.controllers import LinearController, OVMController, PredictiveController
 from sb3_cacc.evaluation import evaluate, record_episode
+from sb3_cacc.optimal_control import LQRController, MPCController
 from sb3_cacc.loading import load_model
 from sb3_cacc.plotting import _figure, _save, plot_episode
 from sb3_cacc.run_config import load_train_config, read_yaml
@@ -54,6 +57,8 @@ PAPER_STEPS = 1_000_000
 LABELS = {"damarl": "DAMARL", "maddpg": "MADDPG", "maddpg_ws": "MADDPG (warm start)",
           "damarl_ws": "DAMARL (warm start)", "ovm": "OVM (α=β=0.5)",
           "linear": "linear CACC", "linear_tuned": "linear CACC, tuned", "predictive": "predictive CACC (teacher)",
+          "predictive_tuned": "predictive CACC, tuned", "lqr": "LQR (reference)", "mpc": "MPC (reference)",
+          "mpc_preview": "MPC + leader preview (reference)", "damarl_universal": "DAMARL (universal model)",
           "consenet": "ConseNet", "neurcomm": "NeurComm", "ia2c": "IA2C",
           # SB3 learners with one shared policy on DAMARL's env (sb3_cacc.wrappers.SharedPolicyVecEnv)
           "ppo": "IPPO", "a2c": "IA2C (SB3)", "sac": "ISAC", "td3": "ITD3", "ddpg": "IDDPG", "tqc": "ITQC",
@@ -103,7 +108,16 @@ def parse_args() -> argparse.Namespace:
                    help="validation episodes for --select validation (default 50)")
     p.add_argument("--val-seed", type=int, default=1_000_000,
                    help="seed of validation episode 0 (default 1000000, disjoint from --eval-seed's)")
-    p.add_argument("--episodes", type=int, default=50, help="evaluation episodes per model (default 50)")
+    p.add_argument("--episodes", type=int, default=500,
+                   help="test episodes per model and controller (default 500; SPEC §10's protocol for our claims)")
+    p.add_argument("--paper-episodes", type=int, default=50,
+                   help="the first this many test episodes are also reported alone, the paper's protocol (default 50)")
+    p.add_argument("--models", nargs="+", default=[], metavar="DIR|ALGO=DIR|ALGO=FILE",
+                   help="shipped models to evaluate as learner rows: DIR's {algo}-{scenario}-n{N}.zip, ALGO=DIR's "
+                        "files of that learner, or ALGO=FILE.zip one model for every setting (default: none)")
+    p.add_argument("--controller-gains", type=Path, default=SCRIPTS / "controller_gains.yaml",
+                   help="tuned classical rows per setting, from scripts/tune_controllers.py "
+                        "(default scripts/controller_gains.yaml)")
     p.add_argument("--eval-seed", type=int, default=100_000, help="seed of evaluation episode 0 (default 100000)")
     p.add_argument("--runs", type=Path, default=Path("runs/reproduce"), help="run folders (default runs/reproduce)")
     p.add_argument("--out", type=Path, default=Path("docs/results"), help="tables and figures (default docs/results)")
@@ -205,16 +219,16 @@ def select_model(run_dir: Path, args: argparse.Namespace) -> tuple[Path, dict[st
 
 def previous_rows(args: argparse.Namespace, scenario: str, n: int) -> list[dict[str, Any]]:
     """The learner rows of ``--previous`` for a setting, for learners this invocation does not train
-    (their numbers were measured on the same held-out seeds; marked ``"previous": true``)."""
+    (marked ``"previous": true``). They keep the episodes they were measured on and are shown in the
+    page's "previous" section only, never mixed into the tables of this invocation's test episodes."""
     source: dict[str, list[dict[str, Any]]] = {}  # algo -> its rows of this setting in the last file that has them
     for path in args.previous:
         old = read_page(path)
-        if (old.get("episodes"), old.get("eval_seed")) != (args.episodes, args.eval_seed):
-            raise SystemExit(f"{path} was evaluated on other episodes; use the same --episodes / --eval-seed")
         learners = [r for r in old["rows"] if r.get("run") and r["algo"] not in args.algos
                     and r["scenario"] == scenario and r["n"] == n]
         for algo in dict.fromkeys(r["algo"] for r in learners):
-            source[algo] = [r for r in learners if r["algo"] == algo]
+            source[algo] = [dict(r, episodes=r.get("episodes", old.get("episodes"))) for r in learners
+                            if r["algo"] == algo]
     return [dict(r, previous=True) for rows in source.values() for r in rows]
 
 
@@ -238,27 +252,130 @@ def scoring_env(loaded: Any) -> dict[str, Any]:
     return loaded.default_settings().env_kwargs()
 
 
-def _summary(metrics: dict[str, Any]) -> dict[str, Any]:
-    keys = ("episodes", "collisions", "avg_headway", "avg_velocity", "mean_reward", "min_headway", "rms_acceleration")
-    return {k: metrics[k] for k in keys}
+SUMMARY_KEYS = ("episodes", "collisions", "avg_headway", "avg_velocity", "mean_reward", "reward_std", "reward_ci95",
+                "min_headway", "rms_acceleration", "speed_amplification", "gap_error_last10")
+
+
+def _summary(metrics: dict[str, Any], paper_episodes: int = 50) -> dict[str, Any]:
+    """A row's metrics: the summary keys, the per-episode R̄ (for paired comparisons) and the first
+    ``paper_episodes`` episodes alone (the paper's protocol: R̄ and collisions)."""
+    episode = metrics["episode_rewards"]
+    first = episode[:paper_episodes]
+    return {**{k: metrics[k] for k in SUMMARY_KEYS},
+            "paper_episodes": len(first), "mean_reward_paper": float(np.mean(first)),
+            "collisions_paper": sum(s is not None for s in metrics["collision_steps"][:paper_episodes]),
+            "episode_rewards": [round(float(x), 4) for x in episode]}
+
+
+# -- classical rows and references -------------------------------------------------------------------
+TEACHER_TUNING_STEPS = 120 * 30 * 600
+"""The teacher's search (scripts/tune_teacher.py: 120 trials x 30 episodes x 600 steps, an upper
+bound: a collided episode ends early)."""
+DEPLOYABLE = ("ovm", "linear", "linear_tuned", "predictive", "predictive_tuned")
+"""The classical rows a learner is compared with (the references are centralised, full-state: not the bar)."""
+REFERENCES = ("lqr", "mpc", "mpc_preview")
+
+
+def controller_gains(args: argparse.Namespace) -> dict[str, Any]:
+    path = args.controller_gains
+    return (yaml.safe_load(path.read_text()) or {}) if path.exists() else {}
+
+
+def controller_specs(scenario: str, n: int, args: argparse.Namespace) -> list[tuple[str, Any, dict, dict]]:
+    """``(algo, controller, env kwargs, extra row fields)`` of every classical and reference row."""
+    plain = dict(scenario=scenario, n_vehicles=n, delay=0.5, delay_aware=False)
+    aware = dict(plain, delay_aware=True)
+    specs: list[tuple[str, Any, dict, dict]] = [("ovm", OVMController(0.5, 0.5), plain, {}),
+                                                ("linear", LinearController(), plain, {})]
+    tuned = controller_gains(args)
+    for name, env in (("linear_tuned", plain), ("predictive_tuned", aware)):
+        entry = tuned.get(name, {}).get(f"{scenario}-n{n}")
+        if entry:
+            specs.append((name, PredictiveController(**entry["gains"]), env, {
+                "gains": entry["gains"], "tuning_platoon_steps": entry["tuning_platoon_steps"],
+                "tuning": {k: entry[k] for k in ("trials", "episodes", "seed")}}))
+    gains = teacher_gains(args, scenario, n)
+    specs.append(("predictive", PredictiveController(**gains), dict(aware, ovm_filter=True),
+                  {"gains": gains, "tuning_platoon_steps": TEACHER_TUNING_STEPS,
+                   "tuning": {"trials": 120, "episodes": 30, "seed": 5000, "bound": True}}))
+    specs.append(("lqr", LQRController(), aware, {"reference": True}))
+    specs.append(("mpc", MPCController(), aware, {"reference": True}))
+    if scenario == "slowdown":  # catchup's leader holds v*: the preview would change nothing
+        specs.append(("mpc_preview", MPCController(preview=True), aware, {"reference": True}))
+    return specs
+
+
+def cached_evaluation(key: dict[str, Any], policy: Any, env: dict[str, Any],
+                      args: argparse.Namespace) -> dict[str, Any]:
+    """``policy``'s metrics on the test episodes in ``env``, kept in ``--runs/evaluations`` under a hash
+    of ``key`` (what was evaluated), ``env``, the episodes and the package version, so a page can be
+    rebuilt without re-running the slow references; a changed controller, env or version evaluates afresh."""
+    text = json.dumps(dict(key, env=env, version=__version__, episodes=args.episodes, eval_seed=args.eval_seed),
+                      sort_keys=True, default=str)
+    path = args.runs / "evaluations" / f"{hashlib.sha1(text.encode()).hexdigest()[:16]}.json"
+    if path.exists():
+        return json.loads(path.read_text())["metrics"]
+    metrics = evaluate(policy, n_episodes=args.episodes, seed=args.eval_seed, n_platoons=100, **env)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"key": text, "metrics": metrics}))
+    tmp.replace(path)
+    return metrics
 
 
 def controllers(scenario: str, n: int, args: argparse.Namespace) -> list[dict[str, Any]]:
-    """On the delayed env: fixed-gain OVM, linear CACC with its default gains and with the gains
-    tuned for the delay-unaware env (MADDPG's warm-start teacher); on DAMARL's env: its teacher."""
+    """Every classical and reference row of a setting on the test episodes (:func:`controller_specs`)."""
     out = []
-    plain = dict(scenario=scenario, n_vehicles=n, delay=0.5, delay_aware=False)
-    tuned = teacher_gains(args, scenario, n, aware=False)
-    for name, ctrl, env in (("ovm", OVMController(0.5, 0.5), plain), ("linear", LinearController(), plain),
-                            *((("linear_tuned", PredictiveController(**tuned), plain),) if tuned else ()),
-                            ("predictive", PredictiveController(**teacher_gains(args, scenario, n)),
-                             dict(plain, delay_aware=True, ovm_filter=True))):
-        metrics = evaluate(ctrl, n_episodes=args.episodes, seed=args.eval_seed, **env)
-        out.append({"method": LABELS[name], "algo": name, "scenario": scenario, "n": n, "seed": None,
-                    **_summary(metrics)})
+    for name, ctrl, env, extra in controller_specs(scenario, n, args):
+        metrics = cached_evaluation({"controller": repr(ctrl)}, ctrl, env, args)
+        out.append({"method": LABELS[name], "algo": name, "scenario": scenario, "n": n, "seed": None, **extra,
+                    **_summary(metrics, args.paper_episodes)})
+        print(f"{LABELS[name]} {scenario} N={n}: R̄ {metrics['mean_reward']:.2f}, collisions {metrics['collisions']}",
+              flush=True)
     return out
 
 
+# -- shipped models -------------------------------------------------------------------------------------
+def model_entries(args: argparse.Namespace, scenario: str, n: int) -> list[tuple[str, Path]]:
+    """``(algo, model file)`` of ``--models`` for a setting."""
+    out = []
+    for entry in args.models:
+        algo, _, where = entry.rpartition("=")
+        path = Path(where)
+        if path.suffix == ".zip":
+            out.append((algo or path.stem, path))
+        elif algo:
+            candidate = path / f"{algo.removesuffix('_ws')}-{scenario}-n{n}.zip"
+            out += [(algo, candidate)] if candidate.is_file() else []
+        else:
+            for algo_name in LABELS:
+                candidate = path / f"{algo_name}-{scenario}-n{n}.zip"
+                out += [(algo_name, candidate)] if candidate.is_file() else []
+    return out
+
+
+def shipped_rows(args: argparse.Namespace, scenario: str, n: int) -> list[dict[str, Any]]:
+    """Each ``--models`` model of a setting on the test episodes (a universal model: at this setting)."""
+    out = []
+    for algo, path in model_entries(args, scenario, n):
+        if algo not in LABELS:
+            raise SystemExit(f"--models {algo}=...: unknown learner {algo!r}; one of {', '.join(LABELS)}")
+        loaded = load_model(path)
+        env = scoring_env(loaded)
+        if env.get("n_vehicles") != n or env.get("scenario") != scenario:  # a universal model
+            env = dict(env, scenario=scenario, n_vehicles=n, delay=0.5, sensor_delay=0.0, comm_delay=0.0)
+        config = path.with_suffix(".yml")
+        seed = (yaml.safe_load(config.read_text()) or {}).get("seed") if config.is_file() else None
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        metrics = cached_evaluation({"model": digest}, loaded.policy, env, args)
+        out.append({"method": LABELS[algo], "algo": algo, "scenario": scenario, "n": n, "seed": seed,
+                    "model": str(path), "shipped": True, **_summary(metrics, args.paper_episodes)})
+        print(f"{LABELS[algo]} {scenario} N={n} ({path}): R̄ {metrics['mean_reward']:.2f}, "
+              f"collisions {metrics['collisions']}", flush=True)
+    return out
+
+
+# -- tables -----------------------------------------------------------------------------------------------
 def _cell(values: list[float], fmt: str = "{:.1f}") -> str:
     if not values:
         return "–"
@@ -266,28 +383,141 @@ def _cell(values: list[float], fmt: str = "{:.1f}") -> str:
     return mean if len(values) == 1 else f"{mean} ± {fmt.format(float(np.std(values)))}"
 
 
+def _settings(args: argparse.Namespace) -> list[tuple[str, int]]:
+    return [(scenario, n) for scenario in args.scenarios for n in args.sizes]
+
+
+def _reward_cell(sel: list[dict[str, Any]]) -> str:
+    """One method in one setting: R̄ ± its 95 % interval (one model) or mean ± std over seeds; collisions."""
+    if not sel:
+        return "–"
+    collisions = sum(r["collisions"] for r in sel) / len(sel)
+    tail = f" ({collisions:.3g} coll.)" if collisions else ""
+    if len(sel) == 1:
+        ci = sel[0].get("reward_ci95")
+        return f"{sel[0]['mean_reward']:.1f}" + (f" ± {ci:.1f}" if ci is not None else "") + tail
+    return _cell([r["mean_reward"] for r in sel]) + tail
+
+
+def _select(rows: list[dict[str, Any]], method: str, scenario: str, n: int) -> list[dict[str, Any]]:
+    return [r for r in rows if r["method"] == method and r["scenario"] == scenario and r["n"] == n]
+
+
 def tables(rows: list[dict[str, Any]], args: argparse.Namespace) -> tuple[str, str]:
+    """Table I (headway / velocity / collisions at N = 8) and Table II (R̄ per setting), one row per method."""
     methods = list(dict.fromkeys(r["method"] for r in rows))
     size = 8 if 8 in args.sizes else args.sizes[0]
-    t1 = [f"| N = {size}, τ = 0.5 s | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
-    for scenario in args.scenarios:
-        sel = {m: [r for r in rows if r["method"] == m and r["scenario"] == scenario and r["n"] == size]
-               for m in methods}
-        t1.append(f"| {scenario} avg headway / velocity | " + " | ".join(
-            f"{_cell([r['avg_headway'] for r in sel[m]])} / {_cell([r['avg_velocity'] for r in sel[m]])}"
-            for m in methods) + " |")
-        t1.append(f"| {scenario} collisions (of {args.episodes}) | " + " | ".join(
-            _cell([r["collisions"] for r in sel[m]], "{:.3g}") for m in methods) + " |")
-    t2 = ["| R̄ | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
-    for scenario in args.scenarios:
+    t1 = [f"| N = {size}, τ = 0.5 s | " + " | ".join(f"{sc} headway / velocity | {sc} collisions (of {args.episodes})"
+                                                     for sc in args.scenarios) + " |",
+          "|---|" + "---|---|" * len(args.scenarios)]
+    for m in methods:
         cells = []
-        for m in methods:
-            cells.append(" / ".join(_cell([r["mean_reward"] for r in rows if r["method"] == m
-                                           and r["scenario"] == scenario and r["n"] == n]) for n in args.sizes))
-        t2.append(f"| {scenario}, N = {' / '.join(map(str, args.sizes))} | " + " | ".join(cells) + " |")
+        for scenario in args.scenarios:
+            sel = _select(rows, m, scenario, size)
+            cells.append(f"{_cell([r['avg_headway'] for r in sel])} / {_cell([r['avg_velocity'] for r in sel])}"
+                         if sel else "–")
+            cells.append(_cell([r["collisions"] for r in sel], "{:.3g}"))
+        t1.append(f"| {m} | " + " | ".join(cells) + " |")
+    settings = _settings(args)
+    t2 = ["| R̄ (± 95 % interval) | " + " | ".join(f"{sc} N = {n}" for sc, n in settings) + " |",
+          "|---|" + "---|" * len(settings)]
+    for m in methods:
+        t2.append(f"| {m} | " + " | ".join(_reward_cell(_select(rows, m, sc, n)) for sc, n in settings) + " |")
     return "\n".join(t1), "\n".join(t2)
 
 
+def _fmt(value: Any, fmt: str = "{:.2f}") -> str:
+    return "–" if value is None else fmt.format(value)
+
+
+def bar_rows(rows: list[dict[str, Any]], scenario: str, n: int) -> dict[str, Any] | None:
+    """The setting's bar: the best deployable classical row (collision-free first, then R̄) on the test episodes."""
+    cands = [r for r in rows if r["algo"] in DEPLOYABLE and r["scenario"] == scenario and r["n"] == n]
+    return min(cands, key=lambda r: (r["collisions"], -r["mean_reward"])) if cands else None
+
+
+def bar_table(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
+    """Every classical and reference row per setting with the string-stability and gap columns."""
+    lines = ["| setting | controller | R̄ ± 95 % | R̄, first 50 | collisions | speed amplification | "
+             "last-10-s mean abs. gap error (m) | min headway (m) | tuning platoon steps |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for scenario, n in _settings(args):
+        bar = bar_rows(rows, scenario, n)
+        for r in rows:
+            if r["scenario"] != scenario or r["n"] != n or r["algo"] not in DEPLOYABLE + REFERENCES:
+                continue
+            name = f"**{r['method']}** (the bar)" if r is bar else r["method"]
+            budget = r.get("tuning_platoon_steps")
+            lines.append(
+                f"| {scenario} N = {n} | {name} | {r['mean_reward']:.2f} ± {_fmt(r['reward_ci95'])} | "
+                f"{r['mean_reward_paper']:.2f} | {r['collisions']} | {_fmt(r['speed_amplification'])} | "
+                f"{_fmt(r['gap_error_last10'])} | {r['min_headway']:.1f} | "
+                f"{'–' if budget is None else ('≤ ' if r.get('tuning', {}).get('bound') else '') + f'{budget:,}'} |")
+    return "\n".join(lines)
+
+
+def paired_gap(a: dict[str, Any], b: dict[str, Any]) -> tuple[float, float]:
+    """Mean and 95 % half-width of ``R̄_a - R̄_b`` paired per test episode."""
+    d = np.asarray(a["episode_rewards"]) - np.asarray(b["episode_rewards"])
+    return float(d.mean()), float(1.96 * d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0
+
+
+def gaps_table(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
+    """Each learner row against the setting's bar, paired per episode; its string stability beside it."""
+    settings = _settings(args)
+    lines = ["| learner − bar, paired (R̄; amplification) | " + " | ".join(f"{sc} N = {n}" for sc, n in settings)
+             + " |", "|---|" + "---|" * len(settings)]
+    bars = {s: bar_rows(rows, *s) for s in settings}
+    lines.append("| *the bar* | " + " | ".join(
+        f"{bars[s]['method']}: {bars[s]['mean_reward']:.2f} ({_fmt(bars[s]['speed_amplification'])})"
+        if bars[s] else "–" for s in settings) + " |")
+    learners = [r for r in rows if r["algo"] not in DEPLOYABLE + REFERENCES]
+    for m in dict.fromkeys(r["method"] for r in learners):
+        cells = []
+        for s in settings:
+            sel = [r for r in _select(learners, m, *s) if len(r["episode_rewards"]) == args.episodes]
+            bar = bars[s]
+            if not sel or bar is None:
+                cells.append("–")
+                continue
+            diffs = [paired_gap(r, bar) for r in sel]
+            mean, ci = float(np.mean([d[0] for d in diffs])), diffs[0][1] if len(diffs) == 1 else float(
+                np.std([d[0] for d in diffs]))
+            amp = np.mean([r["speed_amplification"] for r in sel if r["speed_amplification"] is not None] or [np.nan])
+            cells.append(f"{mean:+.2f} ± {ci:.2f} ({amp:.2f})")
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    references = [r for r in rows if r["algo"] in REFERENCES]
+    for m in dict.fromkeys(r["method"] for r in references):
+        cells = []
+        for s in settings:
+            sel = _select(references, m, *s)
+            cells.append(f"{paired_gap(sel[0], bars[s])[0]:+.2f} ± {paired_gap(sel[0], bars[s])[1]:.2f} "
+                         f"({_fmt(sel[0]['speed_amplification'])})" if sel and bars[s] else "–")
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def previous_table(previous: list[dict[str, Any]], args: argparse.Namespace) -> str:
+    """The earlier page's learner rows (their own episodes, mean ± std over their seeds), for continuity."""
+    if not previous:
+        return ""
+    settings = _settings(args)
+    episodes = sorted({r.get("episodes") for r in previous}, key=str)
+    lines = [f"| R̄ on {', '.join(map(str, episodes))} test episodes (seeds {args.eval_seed}+) | "
+             + " | ".join(f"{sc} N = {n}" for sc, n in settings) + " |", "|---|" + "---|" * len(settings)]
+    for m in dict.fromkeys(r["method"] for r in previous):
+        cells = []
+        for s in settings:
+            sel = _select(previous, m, *s)
+            collisions = sum(r["collisions"] for r in sel) / len(sel) if sel else 0
+            cells.append((_cell([r["mean_reward"] for r in sel]) + (f" ({collisions:.3g} coll.)" if collisions
+                                                                     else "")) if sel else "–")
+        lines.append(f"| {m} ({len({r['seed'] for r in previous if r['method'] == m})} seeds) | " + " | ".join(cells)
+                     + " |")
+    return "\n".join(lines)
+
+
+# -- figures -----------------------------------------------------------------------------------------------
 def curves(rows: list[dict[str, Any]], scenario: str, n: int, path: Path) -> Path | None:
     """Fig. 3: periodic-evaluation R̄ over platoon steps, mean over seeds, per learner."""
     fig, axes = _figure(1, size=(7.0, 4.0))
@@ -315,20 +545,20 @@ def curves(rows: list[dict[str, Any]], scenario: str, n: int, path: Path) -> Pat
     return _save(fig, path)
 
 
-def size_transfer(best: dict[tuple[str, str, int], dict[str, Any]], args: argparse.Namespace) -> tuple[str, list]:
-    """Each shipped DAMARL model (one shared policy) evaluated on every platoon size of the table."""
+def size_transfer(models: dict[tuple[str, int], str], args: argparse.Namespace) -> tuple[str, list]:
+    """Each per-setting DAMARL model (one shared policy) evaluated on every platoon size of the table."""
     lines = ["| trained on → evaluated on | " + " | ".join(f"N = {n}" for n in args.sizes) + " |",
              "|---|" + "---|" * len(args.sizes)]
     records = []
-    for (algo, scenario, n), r in sorted(best.items()):
-        if algo != "damarl":
-            continue
-        loaded = load_model(r["model"])
+    for (scenario, n), path in sorted(models.items()):
+        loaded = load_model(path)
+        digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
         cells = []
         for m in args.sizes:
             env = dict(scoring_env(loaded), n_vehicles=m)
-            metrics = evaluate(loaded.policy, n_episodes=args.episodes, seed=args.eval_seed, **env)
-            records.append({"scenario": scenario, "trained_n": n, "evaluated_n": m, **_summary(metrics)})
+            metrics = cached_evaluation({"model": digest}, loaded.policy, env, args)
+            records.append({"scenario": scenario, "trained_n": n, "evaluated_n": m,
+                            **{k: metrics[k] for k in SUMMARY_KEYS}})
             cells.append(f"{metrics['mean_reward']:.1f} ({metrics['collisions']})")
         lines.append(f"| {scenario}, N = {n} | " + " | ".join(cells) + " |")
     return "\n".join(lines), records
@@ -361,7 +591,8 @@ def main() -> None:
     args = parse_args()
     set_torch_threads(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
-    rows: list[dict[str, Any]] = []
+    rows: list[dict[str, Any]] = []  # measured by this invocation on the --episodes test episodes
+    previous: list[dict[str, Any]] = []  # earlier pages' rows: shown apart
     for scenario in args.scenarios:
         for n in args.sizes:
             for algo in args.algos:
@@ -373,29 +604,31 @@ def main() -> None:
                     print(f"{r['method']} {scenario} N={n} seed {seed}: R̄ {r['mean_reward']:.1f}, "
                           f"collisions {r['collisions']}/{r['episodes']} ({r['train_seconds'] / 60:.1f} min)",
                           flush=True)
-            rows += previous_rows(args, scenario, n)
+            rows += shipped_rows(args, scenario, n)
+            previous += previous_rows(args, scenario, n)
             rows += controllers(scenario, n, args)
     table1, table2 = tables(rows, args)
-    (args.out / "table1.md").write_text(table1 + "\n")
-    (args.out / "table2.md").write_text(table2 + "\n")
+    bars, gaps, old = bar_table(rows, args), gaps_table(rows, args), previous_table(previous, args)
+    for name, text in (("table1.md", table1), ("table2.md", table2), ("bar.md", bars), ("gaps.md", gaps)):
+        (args.out / name).write_text(text + "\n")
     figures = []
-    drawn = [r for r in rows if r.get("curve")]  # the learners whose rows carry their curves
-    suffix = "-".join(dict.fromkeys(r["algo"] for r in drawn))
+    drawn = [r for r in rows + previous if r.get("curve")]  # the learners whose rows carry their curves
+    suffix = "-".join(dict.fromkeys(r["algo"] for r in drawn if not r.get("previous") or args.keep_figures))
     for scenario in args.scenarios:
         for n in args.sizes:
             path = args.out / f"curves_{scenario}_n{n}.png"
-            if args.keep_figures:  # the kept figure, and the curves the rows carry beside it
+            if args.keep_figures:  # the kept figure, and the curves this invocation's rows carry beside it
                 figures += [path.name] if path.exists() else []
+                fresh = [r for r in drawn if not r.get("previous")]
                 extra = args.out / f"curves_{scenario}_n{n}_{suffix}.png"
-                if drawn and curves(drawn, scenario, n, extra):
+                if fresh and curves(fresh, scenario, n, extra):
                     figures.append(extra.name)
-            elif curves(rows, scenario, n, path):
+            elif curves(drawn, scenario, n, path):
                 figures.append(path.name)
     best = best_runs(rows)
     figure_n, episodes = 8 if 8 in args.sizes else args.sizes[0], []
     for algo, scenario in dict.fromkeys((r["algo"], r["scenario"]) for r in rows if r.get("run")):
-        # Fig. 4: one episode of each learner at the figure size. Kept figures stay; a missing one
-        # is drawn from the best run's model, or the shipped model when the run folders are gone.
+        # Fig. 4: one episode of each trained learner at the figure size (kept figures stay).
         name = f"episode_{algo}_{scenario}_n{figure_n}.png"
         if args.keep_figures and (args.out / name).exists():
             continue
@@ -412,35 +645,37 @@ def main() -> None:
             args.ship.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(r["model"], args.ship / f"{algo}-{scenario}-n{n}.zip")
             shutil.copyfile(Path(r["run"]) / "config.yml", args.ship / f"{algo}-{scenario}-n{n}.yml")
-    if args.keep_figures:  # the table and its records as the previous invocation wrote them
-        transfer = (args.out / "size_transfer.md").read_text().strip() if (args.out / "size_transfer.md").exists() \
-            else ""
-        transfer_rows = next((t for t in (read_page(p).get("size_transfer") for p in args.previous) if t), [])
-    else:
-        transfer, transfer_rows = size_transfer(best, args)
-        (args.out / "size_transfer.md").write_text(transfer + "\n")
+    transfer_models = {(r["scenario"], r["n"]): r["model"] for r in rows if r["algo"] == "damarl" and r.get("shipped")}
+    transfer_models.update({(a_s_n[1], a_s_n[2]): r["model"] for a_s_n, r in best.items() if a_s_n[0] == "damarl"})
+    transfer, transfer_rows = size_transfer(transfer_models, args) if transfer_models else ("", [])
+    (args.out / "size_transfer.md").write_text(transfer + "\n")
     (args.out / "results.json").write_text(json.dumps({"budget": args.budget, "seeds": args.seeds,
                                                        "episodes": args.episodes, "eval_seed": args.eval_seed,
+                                                       "paper_episodes": args.paper_episodes,
                                                        "overrides": args.overrides, "rows": rows,
+                                                       "previous_rows": previous,
                                                        "size_transfer": transfer_rows}, indent=1))
-    hours = sum(r.get("train_seconds", 0.0) for r in rows) / 3600
-    (args.out / "README.md").write_text(results_page(args, table1, table2, figures, rows, hours, transfer))
+    hours = sum(r.get("train_seconds", 0.0) for r in rows + previous) / 3600
+    (args.out / "README.md").write_text(results_page(args, table1, table2, figures, rows + previous, hours, transfer,
+                                                     bars, gaps, old))
     if args.readme:
-        update_readme(args.readme, args, table1, table2)
-    print("\n" + table1 + "\n\n" + table2)
+        update_readme(args.readme, args, table2, gaps)
+    print("\n" + bars + "\n\n" + table2 + "\n\n" + gaps)
     print(f"\ntraining wall clock: {hours:.2f} h in all; figures: {', '.join(figures)}")
 
 
 README_START, README_END = "<!-- reproduce_paper:start -->", "<!-- reproduce_paper:end -->"
 
 
-def readme_block(args: argparse.Namespace, table1: str, table2: str) -> str:
-    """What goes between the README's results markers: the two tables, as the script wrote them."""
+def readme_block(args: argparse.Namespace, table2: str, gaps: str) -> str:
+    """What goes between the README's results markers: Table II and the learners' gaps to the bar."""
     return (f"{README_START}\n<!-- generated by scripts/reproduce_paper.py; do not edit by hand -->\n\n"
-            f"Budget {'at most ' if args.no_train else ''}{args.budget:g} × 1M platoon steps per model, seeds "
-            f"{' '.join(map(str, args.seeds))}{' (where trained)' if args.no_train else ''}; "
-            f"{args.episodes} held-out episodes (seeds {args.eval_seed}+), mean ± std over seeds.\n\n"
-            f"{table1}\n\n{table2}\n{README_END}")
+            f"{args.episodes} test episodes (seeds {args.eval_seed}+) per model and controller; a cell is R̄ ± the "
+            f"95 % interval of the mean over episodes (one model: the shipped one, or mean ± std over seeds where "
+            f"several were trained). Budget {'at most ' if args.no_train else ''}{args.budget:g} × 1M platoon steps "
+            f"per learned model.\n\n{table2}\n\nEach learner against the best classical controller of the setting "
+            f"(the bar), paired per test episode; speed amplification in brackets (≤ 1: string-stable):\n\n"
+            f"{gaps}\n{README_END}")
 
 
 def discussion(args: argparse.Namespace) -> str:
@@ -449,57 +684,98 @@ def discussion(args: argparse.Namespace) -> str:
     return "\n" + path.read_text().strip() + "\n" if path.exists() else ""
 
 
-def update_readme(path: Path, args: argparse.Namespace, table1: str, table2: str) -> None:
+def update_readme(path: Path, args: argparse.Namespace, table2: str, gaps: str) -> None:
     text = path.read_text()
     start, end = text.find(README_START), text.find(README_END)
     if start < 0 or end < start:
         raise SystemExit(f"{path} has no {README_START} … {README_END} block to fill; add the two markers first")
-    path.write_text(text[:start] + readme_block(args, table1, table2) + text[end + len(README_END):])
+    path.write_text(text[:start] + readme_block(args, table2, gaps) + text[end + len(README_END):])
+
+
+def command_line(args: argparse.Namespace) -> str:
+    """The invocation that rebuilds the page, as the page shows it."""
+    return " ".join(["python scripts/reproduce_paper.py", f"--budget {args.budget:g}",
+                     "--seeds " + " ".join(map(str, args.seeds)), "--scenarios " + " ".join(args.scenarios),
+                     "--sizes " + " ".join(map(str, args.sizes)), "--algos" + "".join(" " + a for a in args.algos),
+                     *(["--set " + " ".join(args.overrides)] if args.overrides else []),
+                     *([f"--recipes {args.recipes}"] if args.recipes != SCRIPTS / "recipes" else []),
+                     *([f"--teacher-gains {args.teacher_gains}"]
+                       if args.teacher_gains != SCRIPTS / "teacher_gains.yaml" else []),
+                     *([f"--controller-gains {args.controller_gains}"]
+                       if args.controller_gains != SCRIPTS / "controller_gains.yaml" else []),
+                     *(["--models " + " ".join(args.models)] if args.models else []),
+                     *(["--previous " + " ".join(map(str, args.previous))] if args.previous else []),
+                     *(["--no-train"] if args.no_train else []),
+                     *([f"--select {args.select}"] if args.select != "validation" else []),
+                     f"--episodes {args.episodes}", f"--eval-seed {args.eval_seed}",
+                     *([f"--paper-episodes {args.paper_episodes}"] if args.paper_episodes != 50 else []),
+                     *(["--keep-figures"] if args.keep_figures else []),
+                     *([f"--ship {args.ship}"] if args.ship else []),
+                     *(["--ship-algos " + " ".join(args.ship_algos)]
+                       if args.ship and args.ship_algos != ["damarl", "maddpg"] else []),
+                     *([f"--readme {args.readme}"] if args.readme else [])])
 
 
 def results_page(args: argparse.Namespace, table1: str, table2: str, figures: list[str], rows: list[dict[str, Any]],
-                 hours: float, transfer: str = "") -> str:
-    """The generated part of the results page: command, budget, tables, times, figures."""
-    command = " ".join(["python scripts/reproduce_paper.py", f"--budget {args.budget:g}",
-                        "--seeds " + " ".join(map(str, args.seeds)), "--scenarios " + " ".join(args.scenarios),
-                        "--sizes " + " ".join(map(str, args.sizes)), "--algos" + "".join(" " + a for a in args.algos),
-                        *(["--set " + " ".join(args.overrides)] if args.overrides else []),
-                        *([f"--recipes {args.recipes}"] if args.recipes != SCRIPTS / "recipes" else []),
-                        *([f"--teacher-gains {args.teacher_gains}"]
-                          if args.teacher_gains != SCRIPTS / "teacher_gains.yaml" else []),
-                        *(["--previous " + " ".join(map(str, args.previous))] if args.previous else []),
-                        *(["--no-train"] if args.no_train else []),
-                        *([f"--select {args.select}"] if args.select != "validation" else []),
-                        f"--episodes {args.episodes}", f"--eval-seed {args.eval_seed}",
-                        *(["--keep-figures"] if args.keep_figures else []),
-                        *([f"--ship {args.ship}"] if args.ship else []),
-                        *(["--ship-algos " + " ".join(args.ship_algos)]
-                          if args.ship and args.ship_algos != ["damarl", "maddpg"] else []),
-                        *([f"--readme {args.readme}"] if args.readme else [])])
+                 hours: float, transfer: str = "", bars: str = "", gaps: str = "", old: str = "") -> str:
+    """The generated part of the results page: command, protocol, tables, times, figures."""
     times = "\n".join(f"| {r['method']}{' (previous page)' if r.get('previous') else ''} | {r['scenario']} | "
                       f"{r['n']} | {r['seed']} | {r['timesteps']:,} | {r['train_seconds'] / 60:.1f} |"
                       for r in rows if r.get("run"))
     paper = "\n".join(f"| {m} | {sc} | {v['headway']} / {v['velocity']} | {v['collisions']} | "
                       + " / ".join(str(v["R"][n]) for n in (5, 8, 10)) + " |" for (m, sc), v in PAPER.items())
+    last = args.eval_seed + args.episodes - 1
+    previous_section = f"""
+## The previous page (50 test episodes, three seeds per learner)
+
+The learner rows of the earlier page, as they were measured: mean ± std over each learner's training
+seeds on the 50 test episodes {args.eval_seed} … {args.eval_seed + 49}. Their run folders are gone, so
+only the shipped model of each setting (the best seed on the validation episodes) is in the tables
+above, on all {args.episodes} test episodes; these rows are kept for continuity, not mixed in.
+
+{old}
+""" if old else ""
     return f"""# Results (generated by scripts/reproduce_paper.py)
 
 ```bash
-{command}
+{command_line(args)}
 ```
 
-Budget: {"at most " if args.no_train else ""}{args.budget:g} × the paper's 1M platoon steps per model (each run's
-length is in the wall-clock table), seeds {args.seeds}{" where trained" if args.no_train else ""}; every model and
-controller evaluated on {args.episodes} episodes with seeds {args.eval_seed} … {args.eval_seed + args.episodes - 1}
-(never used in training), τ = 0.5 s, `liu2024`. Mean ± standard deviation over seeds.
+**Protocol.** Every row of the tables below is measured on the same {args.episodes} test episodes, seeds
+{args.eval_seed} … {last} (never used in training, tuning or model choice), τ = 0.5 s, `liu2024`,
+deterministic actions. A cell with one model or controller is R̄ ± the 95 % interval of the mean over the
+episodes (1.96 std / √{args.episodes}); where several seeds were trained, mean ± std over seeds. "R̄, first
+50" is the paper's protocol (seeds {args.eval_seed} … {args.eval_seed + args.paper_episodes - 1}), kept for
+continuity: it is an easy block (the tuned controllers score 0.9–2.8 better there than on the 500).
+Validation episodes (model choice) are seeds 1,000,000+, the classical gains' tuning episodes seeds
+5000+. Learned models: {"at most " if args.no_train else ""}{args.budget:g} × the paper's 1M platoon steps.
 
-## Table I
+## The bar: classical controllers and optimal-control references
 
-{table1}
+Per setting, every classical row and the references. *Tuning platoon steps* is the search each tuned
+row's gains had (trials × episodes × steps simulated; learners choose among ≤ 13 saved models on 50
+validation episodes). **The bar** is the best deployable classical controller on the test episodes
+(collision-free first, then R̄). LQR and MPC are references, not deployable controllers: centralised, full
+state (every gap, speed and queued command), the known linear model (`sb3_cacc.optimal_control`).
 
-## Table II
+{bars}
+
+## Learners against the bar
+
+Paired per test episode: mean of (learner's R̄ − the bar's R̄) ± its 95 % interval, and the learner's
+speed amplification (median over episodes of the last vehicle's RMS speed error over the first's; ≤ 1
+is string-stable) in brackets.
+
+{gaps}
+
+## Table II: R̄ per setting
 
 {table2}
 
+## Table I: N = 8
+
+{table1}
+{previous_section}
 ## The paper's numbers (SPEC §10)
 
 | method | scenario | avg headway / velocity | collisions | R̄, N = 5 / 8 / 10 |
@@ -508,8 +784,8 @@ controller evaluated on {args.episodes} episodes with seeds {args.eval_seed} …
 
 ## One shared policy on other platoon sizes
 
-The shipped DAMARL model of each setting (a policy shared by all agents) evaluated on every
-size, same {args.episodes} held-out episodes: R̄ (collisions).
+Each per-setting DAMARL model (a policy shared by all agents) evaluated on every size, the same
+{args.episodes} test episodes: R̄ (collisions).
 
 {transfer}
 

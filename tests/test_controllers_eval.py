@@ -86,14 +86,18 @@ def test_evaluate_matches_a_manual_parallel_env_rollout():
     env = parallel_env(preset="chu2020", scenario="slowdown", n_vehicles=3, reward_shaping=False)
     obs, _ = env.reset(seed=11)
     ctrl.bind(env)
-    total, headways = 0.0, []
+    total, headways, late = 0.0, [], []
     while env.agents:
         actions, _ = ctrl.predict(np.stack([obs[a] for a in env.agents]))
         obs, rewards, _, _, infos = env.step(dict(zip(env.agents, actions)))
         total += sum(rewards.values())
         headways += [i["headway"] for i in infos.values()]
+        late += [abs(i["headway"] - 20.0) for i in infos.values()]
     assert result["mean_reward"] == pytest.approx(total / 600, rel=1e-9)
     assert result["avg_headway"] == pytest.approx(np.mean(headways), rel=1e-9)
+    # the standing gap error: |h - h*| over the vehicles and the last 10 s (100 steps)
+    assert result["gap_error_last10"] == pytest.approx(np.mean(late[-100 * 3:]), rel=1e-9)
+    assert result["reward_ci95"] is None  # one episode: no interval
 
 
 def test_record_episode_shapes():

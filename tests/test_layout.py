@@ -11,7 +11,7 @@ import sb3_cacc
 PACKAGE = Path(sb3_cacc.__file__).parent
 FLOORS = {
     "common": 0, "steps": 0, "utils": 0,
-    "envs": 1, "wrappers": 1, "controllers": 1,
+    "envs": 1, "wrappers": 1, "controllers": 1, "optimal_control": 1,
     "matd3": 2, "nc": 2, "sb3_algos": 2,
     "run_config": 3, "evaluation": 3, "plotting": 3,
     "model_io": 4, "callbacks": 4, "warm_start": 4,

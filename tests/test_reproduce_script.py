@@ -53,11 +53,13 @@ def test_previous_rows_take_each_learner_and_setting_from_the_last_file_that_has
     assert {r["algo"] for r in reproduce.previous_rows(args, "catchup", 5)} == {"maddpg"}
 
 
-def test_previous_rows_refuse_pages_evaluated_on_other_episodes(reproduce, tmp_path: Path) -> None:
-    other = _page(tmp_path / "other.json", [_row("damarl", 0, -15.0)], episodes=10)
-    args = argparse.Namespace(previous=[other], algos=[], episodes=50, eval_seed=100000)
-    with pytest.raises(SystemExit, match="other episodes"):
-        reproduce.previous_rows(args, "catchup", 5)
+def test_previous_rows_keep_the_episodes_they_were_measured_on(reproduce, tmp_path: Path) -> None:
+    other = _page(tmp_path / "other.json", [_row("damarl", 0, -15.0)], episodes=50)
+    args = argparse.Namespace(previous=[other], algos=[], episodes=500, eval_seed=100000)
+    rows = reproduce.previous_rows(args, "catchup", 5)
+    assert [(r["episodes"], r["previous"]) for r in rows] == [(50, True)]
+    assert "50 test episodes" in reproduce.previous_table(rows, argparse.Namespace(
+        scenarios=["catchup"], sizes=[5], eval_seed=100000))
 
 
 def test_rows_keep_their_curve_and_best_runs_skip_missing_models(reproduce, tmp_path: Path) -> None:

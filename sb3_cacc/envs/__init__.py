@@ -2,9 +2,9 @@
 
 Both factories take the same keywords (see :func:`sb3_cacc.envs.config.resolve_config`):
 ``scenario``, ``n_vehicles``, ``preset``, ``reward_shaping``, ``delay``, ``sensor_delay``,
-``comm_delay``, ``delay_aware``, ``ovm_filter``, ``gain_action``, ``alpha_range``, ``beta_range``,
-``comm_range``, ``max_delay``, ``delay_aware_filter``, ``randomize`` (the batched env only) and
-any :class:`Preset` field as an override.
+``comm_delay``, ``delay_aware``, ``ovm_filter``, ``gain_action``, ``predictive_gain_action``,
+``alpha_range``, ``beta_range``, ``comm_range``, ``max_delay``, ``delay_aware_filter``, ``randomize``
+(the batched env only) and any :class:`Preset` field as an override.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ def wrap_parallel(env: ParallelEnv, config: PlatoonConfig) -> ParallelEnv:
     """Apply the delay and filter wrappers a config asks for, in the canonical order
     (:func:`sb3_cacc.envs.pipeline.stage_plan`, the same as the batched stack's)."""
     # The wrappers import this package (they are PettingZoo views of its stages): imported here.
-    from ..wrappers import ActionDelay, ObservationDelay, OVMFilter, OVMGainAction
+    from ..wrappers import ActionDelay, ObservationDelay, OVMFilter, OVMGainAction, PredictiveGainAction
 
     for kind, a in stage_plan(config):
         if kind == "action_delay":
@@ -33,8 +33,10 @@ def wrap_parallel(env: ParallelEnv, config: PlatoonConfig) -> ParallelEnv:
             env = ObservationDelay(env, steps=(a["sensor"], a["comm"]), max_steps=a["max_steps"])
         elif kind == "ovm_filter":
             env = OVMFilter(env, a["alpha_range"], a["beta_range"], delay_aware=a["delay_aware"])
-        else:
+        elif kind == "ovm_gain":
             env = OVMGainAction(env, a["alpha_range"], a["beta_range"])
+        else:
+            env = PredictiveGainAction(env)
     return env
 
 

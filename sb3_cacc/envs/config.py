@@ -189,6 +189,10 @@ class PlatoonConfig:
     gain_action: bool = False
     """Action ``(α, β)``, executed as the OVM command ``u'(α, β)`` (SPEC §3): Chu et al.'s control.
     Excludes ``ovm_filter``."""
+    predictive_gain_action: bool = False
+    """Action ``(k_p, k_d, k_a, k_v)``, executed as the delay-compensating CACC law's command on the
+    predicted state (:class:`~sb3_cacc.envs.pipeline.PredictiveGainStage`; our extension, not the
+    paper's). Excludes ``ovm_filter`` and ``gain_action``."""
     alpha_range: tuple[float, float] = (0.0, 1.0)
     beta_range: tuple[float, float] = (0.0, 1.0)
     comm_range: int = 1
@@ -271,6 +275,7 @@ def resolve_config(
     delay_aware: bool = True,
     ovm_filter: bool = False,
     gain_action: bool = False,
+    predictive_gain_action: bool = False,
     alpha_range: Sequence[float] = (0.0, 1.0),
     beta_range: Sequence[float] = (0.0, 1.0),
     comm_range: int = 1,
@@ -317,6 +322,9 @@ def resolve_config(
     if ovm_filter and gain_action:
         raise ValueError("ovm_filter and gain_action are two different actions ((α, β, û) and (α, β)); "
                          "choose one")
+    if predictive_gain_action and (ovm_filter or gain_action):
+        raise ValueError("predictive_gain_action is its own action (the gains of the delay-compensating law): "
+                         "use it without ovm_filter and gain_action")
     if delay_aware_filter and not ovm_filter:
         raise ValueError("delay_aware_filter changes the OVM filter: use it with ovm_filter=True")
     random = _resolve_randomization(randomize, base)
@@ -338,6 +346,7 @@ def resolve_config(
         delay_aware=bool(delay_aware),
         ovm_filter=bool(ovm_filter),
         gain_action=bool(gain_action),
+        predictive_gain_action=bool(predictive_gain_action),
         alpha_range=check_gain_range("alpha_range", alpha_range),
         beta_range=check_gain_range("beta_range", beta_range),
         comm_range=int(comm_range),

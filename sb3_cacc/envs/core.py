@@ -304,23 +304,54 @@ def predict_execution_state(h, v, v_lead, queue, steps, p: Preset, predecessors:
     ``queue`` ``(..., N, K)``, ``steps`` ``(N,)`` or ``(..., N)``; a loop over the ``K`` queue
     slots, not over vehicles. With ``steps == 0`` the state is returned unchanged.
     """
-    h, v = np.asarray(h, dtype=np.float64), np.asarray(v, dtype=np.float64)
-    v_lead = np.asarray(v_lead, dtype=np.float64)
-    steps = np.broadcast_to(np.asarray(steps), v.shape)
+    steps = np.broadcast_to(np.asarray(steps), np.shape(v))
     if predecessors:  # vehicle i's predecessor is i - 1 (its queue and steps shifted down the platoon)
         lead_queue = np.concatenate([np.zeros_like(queue[..., :1, :]), queue[..., :-1, :]], axis=-2)
         lead_steps = np.concatenate([np.zeros_like(steps[..., :1]), steps[..., :-1]], axis=-1)
+    else:
+        lead_queue, lead_steps = queue, np.zeros_like(steps)
+    return predict_ahead(h, v, v_lead, queue, steps, lead_queue, lead_steps, p)
+
+
+def predict_ahead(h, v, v_lead, queue, steps, lead_queue, lead_steps, p: Preset):
+    """``(h, v, v_lead)`` rolled ahead ``steps`` steps (SPEC §2) through the vehicle's queued commands
+    ``queue`` ``(..., K)`` (oldest first) and the predecessor's speed through ``lead_queue`` for its
+    first ``lead_steps`` steps, held after them (``lead_steps = 0``: the leader, held throughout).
+    The one prediction of the delay-aware filter, the predictive gain action and
+    :class:`~sb3_cacc.controllers.PredictiveController`."""
+    h, v = np.asarray(h, dtype=np.float64), np.asarray(v, dtype=np.float64)
+    v_lead = np.asarray(v_lead, dtype=np.float64)
+    steps, lead_steps = np.broadcast_to(np.asarray(steps), v.shape), np.broadcast_to(np.asarray(lead_steps), v.shape)
     for j in range(queue.shape[-1]):
         active = j < steps
         if not np.any(active):
             break
-        v_lead_next = v_lead
-        if predecessors:
-            v_lead_next = np.where(j < lead_steps, speed_update(v_lead, lead_queue[..., j], p)[0], v_lead)
+        v_lead_next = np.where(j < lead_steps, speed_update(v_lead, lead_queue[..., j], p)[0], v_lead)
         v_next = speed_update(v, queue[..., j], p)[0]
         h_next = gap_update(h, v, v_next, v_lead, v_lead_next, p)
         h, v, v_lead = np.where(active, h_next, h), np.where(active, v_next, v), np.where(active, v_lead_next, v_lead)
     return h, v, v_lead
+
+
+def cacc_law(h, v, v_lead, u_lead, k_p, k_d, k_a, k_v, p: Preset) -> np.ndarray:
+    """The linear CACC law with constant spacing ``h*`` and a speed term:
+    ``k_p (h - h*) + k_d (v_lead - v) + k_a u_lead + k_v (v* - v)`` (gap and speed-error feedback,
+    the predecessor's acceleration as feedforward; :class:`~sb3_cacc.controllers.PredictiveController`
+    applies it on the predicted state, and so does the predictive gain action)."""
+    return k_p * (h - p.h_star) + k_d * (v_lead - v) + k_a * u_lead + k_v * (p.v_star - v)
+
+
+def newest_queued(queue, steps) -> np.ndarray:
+    """``(..., N)``: each vehicle's newest queued command (slot ``steps[i] - 1``), 0 without a queue."""
+    steps = np.broadcast_to(np.asarray(steps), queue.shape[:-1])
+    index = np.maximum(steps - 1, 0)[..., None]
+    return np.where(steps > 0, np.take_along_axis(queue, index, axis=-1)[..., 0], 0.0)
+
+
+def predecessor_values(x) -> np.ndarray:
+    """``(..., N)``: each vehicle's predecessor's value of ``x`` (0 for vehicle 0, whose predecessor is the leader)."""
+    x = np.asarray(x, dtype=np.float64)
+    return np.concatenate([np.zeros_like(x[..., :1]), x[..., :-1]], axis=-1)
 
 
 def one_step_reward(h, v, v_lead, command, p: Preset) -> np.ndarray:

@@ -9,6 +9,8 @@ an action queue, an observation history) and calls :mod:`sb3_cacc.envs.core` for
 - :class:`ObservationDelayStage`: stale own features (sensor) and neighbour tokens (V2V) (§7);
 - :class:`OVMFilterStage`: action ``(α, β, û)`` → ``u*`` by the OVM filter (§8);
 - :class:`OVMGainStage`: action ``(α, β)`` → the OVM command ``u'(α, β)`` (§3, Chu et al.'s control).
+- :class:`PredictiveGainStage`: action ``(k_p, k_d, k_a, k_v)`` → the delay-compensating CACC law's
+  command on the predicted state (our extension, not the paper's: docs/learner.md).
 
 :class:`Pipeline` puts the tokens together and is what the views talk to.
 """
@@ -697,6 +699,57 @@ class OVMGainStage(Stage):
         return result
 
 
+PREDICTIVE_GAIN_NAMES = ("k_p", "k_d", "k_a", "k_v")
+PREDICTIVE_GAIN_RANGES = ((0.0, 1.0), (0.0, 2.0), (0.0, 1.0), (0.0, 0.5))
+"""The box of the predictive gain action: generic CACC gain ranges, fixed before any tuning (the
+search ranges ``scripts/tune_teacher.py`` used for the first teacher); no tuned gains go into it."""
+
+
+class PredictiveGainStage(Stage):
+    """Action ``(k_p, k_d, k_a, k_v)`` → the delay-compensating CACC command (our extension, issue 27).
+
+    Each agent picks the gains of :func:`~sb3_cacc.envs.core.cacc_law` (clipped to
+    :data:`PREDICTIVE_GAIN_RANGES`); the stage applies the law on the state predicted for when the
+    command will run (:func:`~sb3_cacc.envs.core.predict_execution_state` through the action queues
+    below, the leader's speed held), with the predecessor's newest queued command as its
+    acceleration (the applied one without a queue; 0 behind the leader), exactly as
+    :class:`~sb3_cacc.controllers.PredictiveController` does on the delay-aware observation. The
+    command, clipped to ``[u_min, u_max]``, goes down the stack. A constant action is that
+    controller with those gains; a policy makes the gains depend on the situation. No filter.
+    """
+
+    def __init__(self, inner: Stage) -> None:
+        super().__init__(inner)
+        if len(inner.action_low) != 1:
+            raise ValueError("the predictive gain action needs an environment whose action is one acceleration command")
+        self._queue_stage = next((s for s in inner.stages() if isinstance(s, ActionDelayStage)), None)
+        self._low = np.array([r[0] for r in PREDICTIVE_GAIN_RANGES])
+        self._high = np.array([r[1] for r in PREDICTIVE_GAIN_RANGES])
+        self._bounds = core.column_bounds(self._low, self._high)
+
+    action_low = property(lambda self: self._low)
+    action_high = property(lambda self: self._high)
+
+    def law_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(h, v, v_lead, u_lead)`` the law acts on: predicted to the command's execution time."""
+        base = self.base
+        h, v, v_lead = base.h, base.v, base.predecessor_speeds()
+        q = self._queue_stage
+        if q is not None and q.k_max > 0:
+            h, v, v_lead = core.predict_execution_state(h, v, v_lead, q.queue[..., 0], q.steps, base.preset)
+            return h, v, v_lead, core.predecessor_values(core.newest_queued(q.queue[..., 0], q.steps))
+        return h, v, v_lead, core.predecessor_values(base.u)
+
+    def step(self, actions: np.ndarray) -> StepResult:
+        p = self.base.preset
+        k_p, k_d, k_a, k_v = core.clip_columns(actions, self._bounds)
+        h, v, v_lead, u_lead = self.law_state()
+        u = core.clip_command(core.cacc_law(h, v, v_lead, u_lead, k_p, k_d, k_a, k_v, p), p)
+        result = self.inner.step(u[..., None])
+        result.info["command"] = u
+        return result
+
+
 class Pipeline:
     """The outermost stage plus token assembly: what the env views call (SPEC §6)."""
 
@@ -743,7 +796,7 @@ class Pipeline:
 
 def stage_plan(config: Any) -> list[tuple[str, dict[str, Any]]]:
     """The layers a :class:`~sb3_cacc.envs.config.PlatoonConfig` asks for above the base, in the
-    canonical order — action delay → observation delay → OVM filter or OVM gain action — as
+    canonical order — action delay → observation delay → OVM filter, OVM gain or predictive gain action — as
     ``(kind, arguments)``. The one source of that order: :func:`build_stack` (the batched stages)
     and :func:`sb3_cacc.envs.wrap_parallel` (the PettingZoo wrappers) both follow it."""
     max_delay = getattr(config, "max_delay", None)
@@ -757,6 +810,8 @@ def stage_plan(config: Any) -> list[tuple[str, dict[str, Any]]]:
                                         delay_aware=getattr(config, "delay_aware_filter", False))))
     if getattr(config, "gain_action", False):
         plan.append(("ovm_gain", dict(alpha_range=config.alpha_range, beta_range=config.beta_range)))
+    if getattr(config, "predictive_gain_action", False):
+        plan.append(("predictive_gain", {}))
     return plan
 
 
@@ -771,7 +826,9 @@ def build_stack(config: Any, n_platoons: int) -> Pipeline:
             stage = ObservationDelayStage(stage, a["sensor"], a["comm"], a["max_steps"])
         elif kind == "ovm_filter":
             stage = OVMFilterStage(stage, a["alpha_range"], a["beta_range"], a["delay_aware"])
-        else:
+        elif kind == "ovm_gain":
             stage = OVMGainStage(stage, a["alpha_range"], a["beta_range"])
+        else:
+            stage = PredictiveGainStage(stage)
     return Pipeline(stage, config.comm_range)
 

@@ -142,7 +142,8 @@ class CACCParallelEnv(PipelineParallelMixin, ParallelEnv):
             raise ValueError("randomised episodes (randomize=...) are an option of the batched env: use "
                              "sb3_cacc.envs.make_vec_env")
         self.config = dataclasses.replace(config, delays=DelayConfig(zero, zero, zero), ovm_filter=False,
-                                          gain_action=False, max_delay=None, delay_aware_filter=False)
+                                          gain_action=False, predictive_gain_action=False, max_delay=None,
+                                          delay_aware_filter=False)
         self.render_mode = render_mode
         self.possible_agents = agent_names(config.n_vehicles)
         self.agents: list[str] = []

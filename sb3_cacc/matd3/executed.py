@@ -27,6 +27,9 @@ class ExecutedCommand:
 
     def __init__(self, config: PlatoonConfig) -> None:
         p = config.preset
+        if getattr(config, "gain_action", False) or getattr(config, "predictive_gain_action", False):
+            raise ValueError("critic_action='executed' values the filter's or the bare command; with a gain action "
+                             "(gain_action, predictive_gain_action) use critic_action='proposal'")
         self.preset, self.ovm_filter = p, bool(config.ovm_filter)
         if self.ovm_filter:
             low = [config.alpha_range[0], config.beta_range[0], p.u_min]

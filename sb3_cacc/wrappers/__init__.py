@@ -3,9 +3,9 @@ action delay for any single-agent env with a Box action space, and the shared-po
 batched platoon VecEnv for any SB3 algorithm; the SuperSuit adapter."""
 
 from .gym_delay import GymActionDelay
-from .platoon import ActionDelay, ObservationDelay, OVMFilter, OVMGainAction
+from .platoon import ActionDelay, ObservationDelay, OVMFilter, OVMGainAction, PredictiveGainAction
 from .shared_policy import SharedPolicyVecEnv
 from .supersuit import SuperSuitVecEnv, make_supersuit_vec_env
 
-__all__ = ["ActionDelay", "ObservationDelay", "OVMFilter", "OVMGainAction", "GymActionDelay", "SharedPolicyVecEnv",
-           "SuperSuitVecEnv", "make_supersuit_vec_env"]
+__all__ = ["ActionDelay", "ObservationDelay", "OVMFilter", "OVMGainAction", "PredictiveGainAction", "GymActionDelay",
+           "SharedPolicyVecEnv", "SuperSuitVecEnv", "make_supersuit_vec_env"]

@@ -23,6 +23,7 @@ from ..envs.pipeline import (
     OVMFilterStage,
     OVMGainStage,
     Pipeline,
+    PredictiveGainStage,
     Stage,
 )
 
@@ -120,3 +121,13 @@ class OVMGainAction(_StageWrapper):
         beta_range = check_gain_range("beta_range", beta_range)
         stage = OVMGainStage(inner.top, alpha_range, beta_range)
         super().__init__(env, stage, gain_action=True, alpha_range=alpha_range, beta_range=beta_range)
+
+
+class PredictiveGainAction(_StageWrapper):
+    """Each agent's action becomes the gains ``(k_p, k_d, k_a, k_v)`` of the delay-compensating
+    CACC law, executed on the predicted state (:class:`~sb3_cacc.envs.pipeline.PredictiveGainStage`;
+    our extension). The command is what enters the delay queue."""
+
+    def __init__(self, env: ParallelEnv) -> None:
+        inner = self._inner_pipeline(env, "PredictiveGainAction")
+        super().__init__(env, PredictiveGainStage(inner.top), predictive_gain_action=True)
