@@ -24,8 +24,10 @@ from .steps import PlatoonStepCallback as _PlatoonCallback
 from .utils import atomic_save_model
 
 EVAL_FIELDS = ("timesteps", "mean_reward", "reward_std", "collisions", "episodes", "collision_rate",
-               "avg_headway", "avg_velocity", "wall_time")
-"""Columns of ``eval_log.csv`` (``timesteps`` in platoon steps, ``wall_time`` in s since the start)."""
+               "avg_headway", "avg_velocity", "wall_time", "speed_amplification", "gap_error_last10")
+"""Columns of ``eval_log.csv`` (``timesteps`` in platoon steps, ``wall_time`` in s since the start;
+string stability and the standing gap error of :func:`~sb3_cacc.evaluation.evaluate` last: a log
+started before they existed keeps its own columns)."""
 EPISODE_FIELDS = ("timesteps", "platoon", "reward", "length", "collision")
 """Columns of ``train_log.csv``: one row per finished training episode of one platoon; ``reward``
 is the platoon's ``(1/T) Σ_t Σ_i r_i`` over the executed steps (shaping included, no frozen fill)."""
@@ -120,12 +122,15 @@ class PeriodicEval(_PlatoonCallback):
         self.last_metrics = metrics
         row = {"timesteps": self.steps, "wall_time": round(time.time() - self.start_time, 3)}
         row.update({k: metrics[k] for k in EVAL_FIELDS if k in metrics})
-        for key in ("mean_reward", "collision_rate", "avg_headway", "avg_velocity"):
-            self.logger.record(f"eval/{key}", metrics[key])
+        for key in ("mean_reward", "collision_rate", "avg_headway", "avg_velocity", "speed_amplification",
+                    "gap_error_last10"):
+            if metrics.get(key) is not None:
+                self.logger.record(f"eval/{key}", metrics[key])
         if self.log_path is not None:
             new = not self.log_path.exists()
+            fields = EVAL_FIELDS if new else tuple(next(csv.reader(self.log_path.open()), EVAL_FIELDS))
             with open(self.log_path, "a", newline="") as f:
-                writer = csv.DictWriter(f, fieldnames=EVAL_FIELDS)
+                writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
                 if new:
                     writer.writeheader()
                 writer.writerow(row)
