@@ -285,3 +285,34 @@ def test_reset_infos_carry_the_initial_state(kwargs):
     assert [infos[a]["headway"] for a in env.agents] == [21.0, 22.0, 23.0]
     assert [infos[a]["velocity"] for a in env.agents] == base.v[0].tolist()
     assert all(infos[a]["acceleration"] == 0.0 for a in env.agents)
+
+
+INFO_SETTINGS = [dict(delay=0.0), dict(delay=0.5, ovm_filter=True), dict(delay=0.5, gain_action=True),
+                 dict(delay=0.3, ovm_filter=True, max_delay=1.0, sensor_delay=0.2)]
+
+
+@pytest.mark.parametrize("kwargs", INFO_SETTINGS, ids=["plain", "filter", "gains", "max_delay"])
+def test_reset_infos_have_every_step_key_all_numeric(kwargs):
+    """Clients that build their info specs from reset() (TorchRL's PettingZooWrapper) need every key
+    step() reports, with a value of the same numeric kind (issue 29)."""
+    env = parallel_env(n_vehicles=3, **kwargs)
+    _, reset_infos = env.reset(seed=0)
+    _, _, _, _, step_infos = env.step({a: env.action_space(a).sample() for a in env.agents})
+    for a in env.possible_agents:
+        assert set(reset_infos[a]) == set(step_infos[a])
+        for key, value in step_infos[a].items():
+            assert isinstance(value, (bool, int, float)), (key, value)
+            assert type(reset_infos[a][key]) is type(value), key
+    assert reset_infos["cav_0"]["collision"] is False and reset_infos["cav_0"]["command"] == 0.0
+
+
+@pytest.mark.parametrize("kwargs", INFO_SETTINGS[:2], ids=["plain", "filter"])
+def test_space_dicts(kwargs):
+    """PettingZoo's ``observation_spaces`` / ``action_spaces`` dicts, on the base env and its wrappers."""
+    env = parallel_env(n_vehicles=3, **kwargs)
+    for e in (env, env.unwrapped):
+        assert list(e.observation_spaces) == list(e.action_spaces) == env.possible_agents
+        for a in env.possible_agents:
+            assert e.observation_spaces[a] is e.observation_space(a)
+            assert e.action_spaces[a] is e.action_space(a)
+    assert env.action_spaces["cav_0"].shape == ((3,) if kwargs.get("ovm_filter") else (1,))

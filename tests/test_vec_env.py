@@ -54,8 +54,7 @@ def test_vec_env_matches_parallel_env_across_episode_ends(name):
             for key in ("headway", "velocity", "acceleration", "command"):
                 np.testing.assert_array_equal(vec.last_info[key][p], [inf[a][key] for a in agents])
             if "filter_ovm" in vec.last_info:
-                assert [("ovm" if b else "policy") for b in vec.last_info["filter_ovm"][p]] == \
-                    [inf[a]["filter_branch"] for a in agents]
+                assert [int(b) for b in vec.last_info["filter_ovm"][p]] == [inf[a]["filter_branch"] for a in agents]
             done = term["cav_0"] or trunc["cav_0"]
             assert list(dones[sl]) == [done] * n
             if done:

@@ -25,7 +25,15 @@ from pettingzoo.test import api_test, parallel_api_test
 from pettingzoo.utils.conversions import parallel_to_aec
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-from sb3_cacc.envs import CACCParallelEnv, make_vec_env, parallel_env, resolve_config
+from sb3_cacc.envs import (
+    FILTER_BRANCH_NAMES,
+    FILTER_BRANCH_OVM,
+    FILTER_BRANCH_POLICY,
+    CACCParallelEnv,
+    make_vec_env,
+    parallel_env,
+    resolve_config,
+)
 from sb3_cacc.envs.config import PRESETS
 from sb3_cacc.wrappers import ActionDelay, GymActionDelay, ObservationDelay, OVMFilter
 
@@ -243,10 +251,10 @@ def test_ovm_filter_matches_independent_rule(case):
         for i, a in enumerate(agents):
             u_star, branch, margin = expected[i]
             if abs(margin) > 1e-9 * max(1.0, abs(p.w1) * 1e3):  # away from a tie, the branch is determined
-                assert infos[a]["filter_branch"] == branch
+                assert FILTER_BRANCH_NAMES[infos[a]["filter_branch"]] == branch
                 assert infos[a]["command"] == pytest.approx(u_star, abs=1e-9)
             else:
-                assert infos[a]["filter_branch"] in ("ovm", "policy")
+                assert infos[a]["filter_branch"] in (FILTER_BRANCH_OVM, FILTER_BRANCH_POLICY)
             queue[i].append(infos[a]["command"])  # what entered the queue ...
             executed.append(queue[i].pop(0))  # ... and what leaves it now
         v_next = []
@@ -267,10 +275,10 @@ def test_filter_branch_reported_and_extremes():
     env = parallel_env(preset="liu2024", n_vehicles=2, delay=0.0, ovm_filter=True)
     env.reset(options={"headways": [20.0, 20.0], "velocities": [15.0, 15.0]})
     _, _, _, _, infos = env.step({a: np.array([0.0, 0.0, 2.0]) for a in env.agents})
-    assert all(infos[a]["filter_branch"] == "ovm" and infos[a]["command"] == 0.0 for a in infos)
+    assert all(infos[a]["filter_branch"] == FILTER_BRANCH_OVM and infos[a]["command"] == 0.0 for a in infos)
     env.reset(options={"headways": [20.0, 20.0], "velocities": [10.0, 10.0]})  # too slow: accelerate
     _, _, _, _, infos = env.step({a: np.array([0.0, 0.0, 2.0]) for a in env.agents})
-    assert all(infos[a]["filter_branch"] == "policy" and infos[a]["command"] == 2.0 for a in infos)
+    assert all(infos[a]["filter_branch"] == FILTER_BRANCH_POLICY and infos[a]["command"] == 2.0 for a in infos)
 
 
 # -- every wrapper combination through the PettingZoo checkers --------------------------

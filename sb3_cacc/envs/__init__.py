@@ -15,7 +15,7 @@ from pettingzoo import ParallelEnv
 
 from .config import PRESETS, SCENARIOS, DelayConfig, PlatoonConfig, Preset, Randomization, resolve_config
 from .pipeline import stage_plan
-from .platoon_env import CACCParallelEnv, agent_names
+from .platoon_env import FILTER_BRANCH_NAMES, FILTER_BRANCH_OVM, FILTER_BRANCH_POLICY, CACCParallelEnv, agent_names
 from .spaces import TokenBox, token_layout
 from .vec_env import CACCVecEnv
 
@@ -63,6 +63,6 @@ def make_vec_env(n_platoons: int = 16, seed: int | None = 0, **kwargs: Any) -> C
 
 __all__ = [
     "PRESETS", "SCENARIOS", "Preset", "PlatoonConfig", "DelayConfig", "Randomization", "resolve_config",
-    "CACCParallelEnv",
+    "CACCParallelEnv", "FILTER_BRANCH_NAMES", "FILTER_BRANCH_OVM", "FILTER_BRANCH_POLICY",
     "CACCVecEnv", "TokenBox", "token_layout", "agent_names", "parallel_env", "make_vec_env", "wrap_parallel",
 ]

@@ -20,6 +20,26 @@ from .pipeline import Pipeline, build_stack
 from .spaces import TokenBox, action_box
 
 
+#: ``infos[agent]["filter_branch"]`` with the OVM filter: which candidate became the command ``u*``.
+#: ``FILTER_BRANCH_NAMES[b]`` names the value ``b``; ``reset()`` reports ``FILTER_BRANCH_POLICY``
+#: (nothing overridden yet). An int, so clients that derive specs from the infos (TorchRL) see numbers.
+FILTER_BRANCH_POLICY = 0  # û, the agent's own acceleration
+FILTER_BRANCH_OVM = 1  # u'(α, β), the OVM command of the agent's gains
+FILTER_BRANCH_NAMES = ("policy", "ovm")
+
+
+def reset_info(headway: float, velocity: float, ovm_filter: bool) -> dict[str, Any]:
+    """One agent's ``reset()`` info: its initial state, to draw from t = 0, and every other key
+    ``step()`` reports with a neutral value (nothing applied, commanded or overridden yet), so clients
+    that derive their info specs from ``reset()`` (TorchRL's ``PettingZooWrapper``) see every key,
+    all numeric."""
+    info: dict[str, Any] = {"headway": headway, "velocity": velocity, "acceleration": 0.0, "command": 0.0,
+                            "collision": False}
+    if ovm_filter:
+        info["filter_branch"] = FILTER_BRANCH_POLICY
+    return info
+
+
 def agent_names(n_vehicles: int) -> list[str]:
     """``cav_0 … cav_{N-1}`` in platoon order; ``cav_0`` follows the leader."""
     return [f"cav_{i}" for i in range(n_vehicles)]
@@ -44,6 +64,16 @@ class PipelineParallelMixin:
     def observation_space(self, agent: str) -> spaces.Space:
         return self._observation_space
 
+    @property
+    def observation_spaces(self) -> dict[str, spaces.Space]:
+        """PettingZoo's dict form: every possible agent's observation space (one shared object)."""
+        return dict.fromkeys(self.unwrapped.possible_agents, self._observation_space)
+
+    @property
+    def action_spaces(self) -> dict[str, spaces.Space]:
+        """PettingZoo's dict form: every possible agent's action space (one shared object)."""
+        return dict.fromkeys(self.unwrapped.possible_agents, self._action_space)
+
     def action_space(self, agent: str) -> spaces.Space:
         return self._action_space
 
@@ -62,8 +92,8 @@ class PipelineParallelMixin:
         self.pipeline.reset(options=options)
         env.agents = list(env.possible_agents)
         obs = self.pipeline.observations()[0]
-        base = self.pipeline.base
-        infos = {a: {"headway": h, "velocity": v, "acceleration": 0.0}  # the initial state, to draw from t = 0
+        base, ovm_filter = self.pipeline.base, self.config.ovm_filter
+        infos = {a: reset_info(h, v, ovm_filter)
                  for a, h, v in zip(env.agents, base.initial_h[0].tolist(), base.initial_v[0].tolist())}
         return dict(zip(env.agents, obs)), infos
 
@@ -98,7 +128,7 @@ class PipelineParallelMixin:
                  for a, h, v, u, c in zip(agents, headway, velocity, accel, command)}
         if branch is not None:
             for a, b in zip(agents, branch[0].tolist()):
-                infos[a]["filter_branch"] = "ovm" if b else "policy"
+                infos[a]["filter_branch"] = FILTER_BRANCH_OVM if b else FILTER_BRANCH_POLICY
         out = (
             dict(zip(agents, obs)),
             dict(zip(agents, rewards)),
@@ -156,4 +186,5 @@ class CACCParallelEnv(PipelineParallelMixin, ParallelEnv):
         return self
 
 
-__all__ = ["CACCParallelEnv", "PipelineParallelMixin", "agent_names"]
+__all__ = ["CACCParallelEnv", "PipelineParallelMixin", "agent_names", "reset_info", "FILTER_BRANCH_POLICY", "FILTER_BRANCH_OVM",
+           "FILTER_BRANCH_NAMES"]

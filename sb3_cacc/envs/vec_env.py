@@ -17,6 +17,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 from .config import PlatoonConfig
 from .pipeline import build_stack
+from .platoon_env import reset_info
 from .spaces import TokenBox, action_box
 
 
@@ -96,7 +97,7 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
     ``filter_ovm``) and ``(P,)``
     (``collision``). Per-step ``infos`` dicts stay empty except at episode ends, so the hot
     path builds no per-vehicle Python objects. :attr:`reset_infos` holds each agent's initial
-    ``headway``, ``velocity`` and ``acceleration`` of its current episode.
+    ``headway`` and ``velocity`` of its current episode, with the other keys at their neutral values.
     """
 
     def __init__(self, config: PlatoonConfig, n_platoons: int = 16) -> None:
@@ -154,8 +155,9 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
 
     @property
     def reset_infos(self) -> list[dict[str, Any]]:
-        """``reset_infos[slot]`` (SB3's attribute): the agent's initial ``headway``, ``velocity`` and
-        ``acceleration`` (0) of its current episode, as ``parallel_env().reset()``'s infos.
+        """``reset_infos[slot]`` (SB3's attribute): the agent's initial ``headway``, ``velocity`` of its
+        current episode and the neutral step keys, as ``parallel_env().reset()``'s infos
+        (:func:`~sb3_cacc.envs.platoon_env.reset_info`).
 
         Set for every slot by ``reset()`` and for a platoon's slots by its auto-reset, as SB3's
         ``DummyVecEnv`` does, so a trajectory can be drawn from t = 0. The dicts are built when
@@ -163,10 +165,10 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
         """
         stale = np.flatnonzero(self._reset_infos_stale)
         if len(stale):
-            n, base = self.n_agents, self.pipeline.base
+            n, base, ovm_filter = self.n_agents, self.pipeline.base, self.config.ovm_filter
             for p, hp, vp in zip(stale.tolist(), base.initial_h[stale].tolist(), base.initial_v[stale].tolist()):
                 for i in range(n):
-                    self._reset_infos[p * n + i] = {"headway": hp[i], "velocity": vp[i], "acceleration": 0.0}
+                    self._reset_infos[p * n + i] = reset_info(hp[i], vp[i], ovm_filter)
             self._reset_infos_stale[:] = False
         return self._reset_infos
 

@@ -95,8 +95,9 @@ class OVMFilter(_StageWrapper):
 
     ``u* = u'(α, β)`` when its one-step reward is at least that of ``û``, else ``û``; ``u*`` is
     what enters the delay queue. ``infos[agent]["command"]`` is ``u*`` and
-    ``infos[agent]["filter_branch"]`` is ``"ovm"`` or ``"policy"``. ``delay_aware`` compares the
-    candidates on the state predicted at execution time (issue 14).
+    ``infos[agent]["filter_branch"]`` is ``FILTER_BRANCH_OVM`` (1, ``u'``) or ``FILTER_BRANCH_POLICY``
+    (0, ``û``; also at reset), :data:`sb3_cacc.envs.FILTER_BRANCH_NAMES` their names.
+    ``delay_aware`` compares the candidates on the state predicted at execution time (issue 14).
     """
 
     def __init__(self, env: ParallelEnv, alpha_range: Sequence[float] = (0.0, 1.0),

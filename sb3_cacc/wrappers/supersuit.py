@@ -17,6 +17,7 @@ from typing import Any, Sequence
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvStepReturn
 
+from ..envs.platoon_env import FILTER_BRANCH_OVM
 from ..envs.vec_env import WholeEnvAttributes
 
 
@@ -91,7 +92,8 @@ class SuperSuitVecEnv(WholeEnvAttributes, VecEnv):
         p, n = self.n_platoons, self.n_agents
         self.last_info = {"collision": np.asarray(terminated.reshape(p, n).any(axis=1))}
         if "filter_branch" in infos[0]:
-            self.last_info["filter_ovm"] = np.array([i.get("filter_branch") == "ovm" for i in infos]).reshape(p, n)
+            ovm = [i.get("filter_branch") == FILTER_BRANCH_OVM for i in infos]
+            self.last_info["filter_ovm"] = np.array(ovm).reshape(p, n)
 
     def close(self) -> None:
         self.venv.close()
