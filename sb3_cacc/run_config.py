@@ -46,8 +46,8 @@ import yaml
 
 from .common.noise import DEFAULT_NOISE_STD, DEFAULT_NOISE_TYPE, NOISE_TYPES
 from .controllers import CONTROLLERS, make_controller
-from .envs.config import (PRESETS, RANDOMIZE_KEYS, REWARD_FIELDS, SCENARIOS, Preset, heterogeneous_setting,
-                          resolve_config)
+from .envs.config import (PRESETS, RANDOMIZE_KEYS, REWARD_FIELDS, SCENARIOS, Preset, derived_max_delay,
+                          heterogeneous_setting, resolve_config)
 from .matd3.algo import CRITIC_ACTIONS
 from .nc.config import NC_ALGOS, A2CConfig
 from .sb3_algos import ON_POLICY, SB3_ALGOS, check_algo_kwargs, is_sb3, resolve_policy_kwargs
@@ -128,8 +128,10 @@ class EnvSettings:
         """A copy with the preset's own reward, what R̄ (SPEC §10) is measured with: no reward
         overrides (``w1..w3``, ``reward_scale``, ``collision_reward``), no shaping, no collision
         cost-to-go (:func:`~sb3_cacc.envs.config.scoring_env_kwargs`, the one rule), and one fixed
-        setting: a randomised run's base setting (its slot count ``N_max``, the configured delays)."""
+        setting: a randomised run's base setting (its slot count ``N_max``, the configured delays, the
+        ``max_delay`` its drawn delays gave the observation)."""
         return dataclasses.replace(self, reward_shaping=False, collision_cost_to_go=False, randomize=None,
+                                   max_delay=derived_max_delay(self.env_kwargs()),
                                    overrides={k: v for k, v in self.overrides.items() if k not in REWARD_FIELDS})
 
     def effective_delay(self) -> float | list[float]:

@@ -255,21 +255,42 @@ def _train(cfg: TrainConfig, out_dir: str | Path | None, callbacks: list | None,
         if isinstance(exc, TrainingDivergedError):
             raise
         raise TrainingDivergedError(str(exc)) from exc
+    except Exception as exc:  # any other error: the run is not "running" any more
+        if bar is not None:
+            bar.close()
+        if run is not None:
+            run.write_metadata("failed", model, cfg, error=_error_line(exc))
+        raise
     finally:
         episode_log._on_training_end()
     if bar is not None:
         bar.close()
     if run is not None:
-        with _no_sigint():
-            save_model(model, run.path / "model.zip", cfg, env)
-            run.checkpoint(model, cfg, env, [episode_log])
-        if cfg.final_eval_episodes:
-            metrics = evaluate_model(model, cfg, cfg.final_eval_episodes)
-            metrics["settings"] = _jsonable(scoring_env_kwargs(cfg.env.env_kwargs()))
-            metrics["num_timesteps"] = platoon_steps(model)
-            atomic_write_json(run.path / "final_eval.json", metrics)
-        run.write_metadata("finished", model, cfg)
+        try:
+            _finish(run, model, cfg, env, episode_log)
+        except Exception as exc:
+            run.write_metadata("failed", model, cfg, error=_error_line(exc))
+            raise
     return model
+
+
+def _finish(run: RunFolder, model: Any, cfg: TrainConfig, env: Any, episode_log: EpisodeLog) -> None:
+    """The end of a run: ``model.zip``, a last checkpoint, ``final_eval.json``, status ``finished``."""
+    with _no_sigint():
+        save_model(model, run.path / "model.zip", cfg, env)
+        run.checkpoint(model, cfg, env, [episode_log])
+    if cfg.final_eval_episodes:
+        metrics = evaluate_model(model, cfg, cfg.final_eval_episodes)
+        metrics["settings"] = _jsonable(scoring_env_kwargs(cfg.env.env_kwargs()))
+        metrics["num_timesteps"] = platoon_steps(model)
+        atomic_write_json(run.path / "final_eval.json", metrics)
+    run.write_metadata("finished", model, cfg)
+
+
+def _error_line(exc: BaseException) -> str:
+    """``metadata.json``'s ``error``: the exception's type and first line."""
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
 
 
 def _jsonable(value: Any) -> Any:

@@ -4,6 +4,7 @@ randomised episodes, masked agents in the critics, the delay-aware OVM filter an
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -476,3 +477,23 @@ def test_train_universal_finetune_stage_config(capsys):
     assert shown["init_model"] == "stage1.zip" and shown["seed"] == 1 and shown["timesteps"] == 200_000
     assert shown["env"]["randomize"]["heterogeneous"] == 0.5 and shown["env"]["randomize"]["n_vehicles"] == [3, 16]
     assert module.command(["--resume", "runs/x"]) == ["train", "--resume", "runs/x"]
+
+
+def test_randomized_delay_without_max_delay_trains_and_evaluates(tmp_path):
+    """Issue 29: drawn delays without ``max_delay`` pad the training observation to the longest draw;
+    the periodic and final evaluations (randomize dropped) keep that width, and the run finishes."""
+    from sb3_cacc.run_config import load_train_config
+    from sb3_cacc.training import train
+
+    cfg = load_train_config("damarl", None, {
+        "timesteps": 40, "n_platoons": 2, "env.n_vehicles": 3, "env.horizon": 20, "learner.learning_starts": 20,
+        "learner.buffer_size": 200, "learner.batch_size": 8, "learner.net_arch": {"pi": [], "qf": [8]},
+        "env.randomize": {"n_vehicles": [2, 3], "delay": [0.0, 1.0]}, "eval_freq": 20, "eval_episodes": 2,
+        "final_eval_episodes": 2, "checkpoint_freq": 0, "log_freq": 0,
+        "learner.policy_kwargs": {"features_extractor_kwargs": {"encoder_arch": [8], "attention_dim": 8,
+                                                                "decoder_arch": [8]}}})
+    assert cfg.env.max_delay is None and cfg.env.scored().max_delay == pytest.approx(1.0)
+    train(cfg, out_dir=tmp_path / "run")
+    final = json.loads((tmp_path / "run" / "final_eval.json").read_text())
+    assert final["episodes"] == 2 and final["settings"]["max_delay"] == pytest.approx(1.0)
+    assert json.loads((tmp_path / "run" / "metadata.json").read_text())["status"] == "finished"

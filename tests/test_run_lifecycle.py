@@ -201,3 +201,18 @@ def test_init_model_starts_from_the_saved_weights_and_checks_the_fit(tmp_path: P
     assert not (tmp_path / "x").exists()  # checked before the run folder is made
     with pytest.raises(ValueError, match="init_model and warm_start"):
         _tiny_damarl(init_model=str(path), **{"warm_start.controller": "predictive"})
+
+
+def test_an_error_after_training_marks_the_run_failed(tmp_path: Path, monkeypatch) -> None:
+    """Issue 29: no error path leaves ``metadata.json`` at "running" (here: the final evaluation fails)."""
+    import sb3_cacc.training as training
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("evaluation broke\nsecond line")
+
+    monkeypatch.setattr(training, "evaluate_model", broken)
+    out = tmp_path / "run"
+    with pytest.raises(RuntimeError, match="evaluation broke"):
+        train(_tiny_damarl(final_eval_episodes=2), out_dir=out)
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["status"] == "failed" and meta["error"] == "RuntimeError: evaluation broke"

@@ -117,8 +117,24 @@ def scoring_env_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
     trained with (the one rule of ``evaluate``, the tuner and the periodic evaluation inside
     ``train``; :meth:`sb3_cacc.run_config.EnvSettings.scored` for settings objects). ``randomize``
     is dropped too: R̄ is scored on one fixed setting, a randomised run's base setting (``n_max``
-    vehicles, the configured scenario and delays)."""
-    return metric_env_kwargs({k: v for k, v in env_kwargs.items() if k not in REWARD_FIELDS and k != "randomize"})
+    vehicles, the configured scenario and delays) with the observation width it trained with
+    (:func:`derived_max_delay`)."""
+    kwargs = {k: v for k, v in env_kwargs.items() if k not in REWARD_FIELDS and k != "randomize"}
+    if env_kwargs.get("randomize"):
+        kwargs["max_delay"] = derived_max_delay(env_kwargs)
+    return metric_env_kwargs(kwargs)
+
+
+def derived_max_delay(env_kwargs: dict[str, Any]) -> float | None:
+    """``max_delay`` in seconds of the env ``env_kwargs`` build: the keyword's own value, or, when
+    ``randomize`` draws delays and ``max_delay`` is not set, the longest drawn delay that
+    :func:`resolve_config` pads the observation to. A fixed setting of that run (an evaluation,
+    ``randomize`` dropped) needs it to keep the training observation's width."""
+    max_delay = env_kwargs.get("max_delay")
+    if max_delay is not None or not env_kwargs.get("randomize"):
+        return max_delay
+    config = resolve_config(**env_kwargs)
+    return None if config.max_delay is None else round(config.max_delay * config.preset.dt, 10)
 
 
 @dataclass(frozen=True)

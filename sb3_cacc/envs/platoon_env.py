@@ -186,5 +186,5 @@ class CACCParallelEnv(PipelineParallelMixin, ParallelEnv):
         return self
 
 
-__all__ = ["CACCParallelEnv", "PipelineParallelMixin", "agent_names", "reset_info", "FILTER_BRANCH_POLICY", "FILTER_BRANCH_OVM",
-           "FILTER_BRANCH_NAMES"]
+__all__ = ["CACCParallelEnv", "PipelineParallelMixin", "agent_names", "reset_info", "FILTER_BRANCH_POLICY",
+           "FILTER_BRANCH_OVM", "FILTER_BRANCH_NAMES"]
