@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shlex
 import signal
 import sys
@@ -19,7 +20,7 @@ from typing import Any, Sequence
 from . import __version__
 from .controllers import CONTROLLERS
 from .envs.config import PRESETS, SCENARIOS
-from .run_config import ALGOS, EnvSettings, evaluation_settings, parse_assignments, parse_value
+from .run_config import ALGOS, EnvSettings, check_seed, evaluation_settings, parse_assignments, parse_value
 
 PROG = "sb3_cacc"
 
@@ -68,6 +69,26 @@ def _parse_delay(text: str | None) -> Any:
     if not values:
         raise UserError(f"--delay must be seconds, one number or a comma-separated list, got {text!r}")
     return values[0] if len(values) == 1 else values
+
+
+def _seed(text: str) -> int:
+    """argparse type of every ``--seed`` (argparse's error names the flag)."""
+    try:
+        return check_seed(int(text), "the seed")
+    except ValueError as exc:
+        msg = str(exc) if text.strip().lstrip("+-").isdigit() else f"the seed must be an integer, got {text!r}"
+        raise argparse.ArgumentTypeError(msg) from None
+
+
+def _positive(text: str) -> int:
+    """argparse type of a count that must be >= 1 (``--window``)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {value}")
+    return value
 
 
 def _flat(items: list[list[str]]) -> list[str]:
@@ -136,7 +157,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--timesteps", type=int, metavar="STEPS",
                    help="training length in PLATOON STEPS, the paper's unit (one step of one platoon); with "
                         "--resume the new total (default: 1000000)")
-    t.add_argument("--seed", type=int, help="seed of model, noise and training platoons (default: 0)")
+    t.add_argument("--seed", type=_seed, help="seed of model, noise and training platoons, 0 .. 2**32 - 1 "
+                                              "(default: 0)")
     t.add_argument("--n-platoons", type=int, metavar="P", help="platoons simulated side by side (default: 8)")
     t.add_argument("--out", metavar="DIR",
                    help="run folder (default: runs/<algo>_<scenario>_N<n>_seed<seed>_<k>, first free k)")
@@ -167,7 +189,7 @@ def build_parser() -> argparse.ArgumentParser:
     _gains_flag(e)
     _env_flags(e, "the model's training setting; for controllers: catchup, 8 vehicles, liu2024, 0.5 s")
     e.add_argument("--episodes", type=int, default=50, help="episodes (default: 50)")
-    e.add_argument("--seed", type=int, default=0, help="seed of the first episode (default: 0)")
+    e.add_argument("--seed", type=_seed, default=0, help="seed of the first episode (default: 0)")
     e.add_argument("--json", metavar="PATH", help="write the metrics as JSON (default: none)")
     e.add_argument("--plot", metavar="PNG", help="also plot the first episode as in Fig. 4 (default: none)")
     e.add_argument("--trust-pickle", action="store_true",
@@ -191,7 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--set", dest="set", action="append", nargs="+", default=[], metavar="KEY=VALUE",
                    help="env settings for all, e.g. horizon=100 (default: none)")
     c.add_argument("--episodes", type=int, default=50, help="episodes per setting (default: 50)")
-    c.add_argument("--seed", type=int, default=0, help="seed of the first episode (default: 0)")
+    c.add_argument("--seed", type=_seed, default=0, help="seed of the first episode (default: 0)")
     c.add_argument("--csv", metavar="PATH", help="write the results, one row per method and setting (default: none)")
     c.add_argument("--markdown", metavar="PATH", help="write the table as markdown (default: none)")
     c.add_argument("--plot", metavar="PNG", help="also plot the results as bars (default: none)")
@@ -210,14 +232,15 @@ def build_parser() -> argparse.ArgumentParser:
                     help="plot a classical controller instead of a model (default: none)")
     _gains_flag(pe)
     _env_flags(pe, "the model's training setting; for controllers: catchup, 8 vehicles, liu2024, 0.5 s")
-    pe.add_argument("--seed", type=int, default=0, help="episode seed (default: 0)")
+    pe.add_argument("--seed", type=_seed, default=0, help="episode seed (default: 0)")
     pe.add_argument("--out", required=True, metavar="PNG", help="output file (required)")
     pe.add_argument("--trust-pickle", action="store_true", help="full SB3 load (default: off)")
     pc = psub.add_parser("curves", formatter_class=_Formatter, help="learning curves of a run folder (Fig. 3)",
                          description="Average reward and collision rate over training (the paper's Fig. 3).")
     pc.add_argument("run_dir", metavar="RUN_DIR", help="a run folder of `sb3_cacc train`")
     pc.add_argument("--out", metavar="PNG", help="output file (default: RUN_DIR/curves.png)")
-    pc.add_argument("--window", type=int, default=20, help="smoothing window in episodes (default: 20)")
+    pc.add_argument("--window", type=_positive, default=20,
+                    help="running mean over this many episodes, >= 1 (default: 20)")
     pb = psub.add_parser("compare", formatter_class=_Formatter, help="compare results as bars",
                          description="Bars of R̄ and collisions from `sb3_cacc compare --csv`.")
     pb.add_argument("csv", metavar="RESULTS.csv", help="the CSV of `sb3_cacc compare --csv`")
@@ -380,6 +403,9 @@ def _load_policy(args: argparse.Namespace) -> Any:
     if args.gains and args.controller is None:
         raise UserError("--gains sets a controller's gains: use it with --controller")
     gains = {key: parse_value(value) for key, value in parse_assignments(args.gains, flag="--gains").items()}
+    for key, value in gains.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise UserError(f"--gains {key}={value!r}: a gain must be a finite number")
     return load_policy(args.model, args.controller, trust_pickle=args.trust_pickle, controller_kwargs=gains)
 
 

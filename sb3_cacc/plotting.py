@@ -48,8 +48,13 @@ def plot_episode(trace: dict[str, Any], path: str | Path, title: str = "") -> Pa
 
 
 def episode_figure(trace: dict[str, Any], title: str = "") -> Any:
-    """The figure of :func:`plot_episode` (a matplotlib ``Figure``), not yet written."""
-    fig, axes = _figure(2, size=(7.5, 6.0))
+    """The figure of :func:`plot_episode` (a matplotlib ``Figure``), not yet written.
+
+    One legend for both panels, below them (it covers no line): the vehicles' colours, the leader
+    (drawn in the velocity panel only, and named so) and a collision. The axes show plain values,
+    never an offset (``+1.5e1``), and span at least :data:`MIN_SPAN` so that a platoon holding its
+    speed reads as flat, not as noise."""
+    fig, axes = _figure(2, size=(7.5, 6.4))
     t, h, v = np.asarray(trace["time"]), np.asarray(trace["headway"]), np.asarray(trace["velocity"])
     ax_h, ax_v = axes[0, 0], axes[1, 0]
     for i in range(h.shape[1]):
@@ -58,7 +63,7 @@ def episode_figure(trace: dict[str, Any], title: str = "") -> Any:
     handles = list(ax_h.get_lines())
     if "leader" in trace and len(trace["leader"]):
         handles += ax_v.plot(t, np.asarray(trace["leader"]).reshape(len(t), -1)[:, 0], "k--", lw=1.0,
-                             label="leader")
+                             label="leader (velocity)")
     step = trace.get("collision_step")
     if step is not None:
         for ax in (ax_h, ax_v):
@@ -68,11 +73,19 @@ def episode_figure(trace: dict[str, Any], title: str = "") -> Any:
     ax_v.set_ylabel("velocity (m/s)")
     ax_v.set_xlabel("time (s)")
     ax_h.set_title(title or "Headway and velocity of each vehicle")
-    for ax in (ax_h, ax_v):
+    for ax, key in ((ax_h, "headway"), (ax_v, "velocity")):
         ax.grid(alpha=0.3)
-    # One legend for both panels: the vehicles' colours, the leader's line (velocity panel), a collision.
-    ax_h.legend(handles=handles, fontsize=7, ncol=min(5, len(handles)), loc="upper right")
+        ax.ticklabel_format(axis="y", useOffset=False, style="plain")
+        low, high = ax.get_ylim()
+        if high - low < MIN_SPAN[key]:
+            mid = (high + low) / 2
+            ax.set_ylim(mid - MIN_SPAN[key] / 2, mid + MIN_SPAN[key] / 2)
+    fig.legend(handles=handles, fontsize=7, ncol=min(6, len(handles)), loc="outside lower center")
     return fig
+
+
+MIN_SPAN = {"headway": 2.0, "velocity": 1.0}
+"""The smallest y-range of :func:`episode_figure`'s panels (m, m/s)."""
 
 
 def _read_rows(path: Path) -> list[dict[str, str]]:
@@ -111,6 +124,8 @@ def plot_curves(run_dir: str | Path, path: str | Path, window: int = 20) -> Path
 def curves_figure(run_dir: str | Path, window: int = 20) -> Any:
     """The figure of :func:`plot_curves` (a matplotlib ``Figure``), not yet written."""
     run_dir = Path(run_dir)
+    if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 1:
+        raise ValueError(f"window must be an integer >= 1 (episodes of the running mean), got {window!r}")
     if not run_dir.is_dir():
         raise FileNotFoundError(f"run folder not found: {run_dir}")
     evals, episodes = _read_rows(run_dir / "eval_log.csv"), _read_rows(run_dir / "train_log.csv")
@@ -161,7 +176,13 @@ def curves_figure(run_dir: str | Path, window: int = 20) -> Any:
 
 
 def plot_compare(csv_path: str | Path, path: str | Path) -> Path:
-    """The ``compare`` table as bars: R̄ (top) and collisions (bottom) per method, grouped by setting."""
+    """The ``compare`` table as bars: R̄ (top) and collisions (bottom) per method, grouped by setting;
+    each bar labelled with its value (a zero-collision bar shows its 0)."""
+    return _save(compare_figure(csv_path), path)
+
+
+def compare_figure(csv_path: str | Path) -> Any:
+    """The figure of :func:`plot_compare` (a matplotlib ``Figure``), not yet written."""
     csv_path = Path(csv_path)
     if not csv_path.is_file():
         raise FileNotFoundError(f"results file not found: {csv_path}")
@@ -176,13 +197,16 @@ def plot_compare(csv_path: str | Path, path: str | Path) -> Path:
     width = 0.8 / max(1, len(methods))
     x = np.arange(len(settings))
     for k, method in enumerate(methods):
-        for ax, key in ((axes[0, 0], "mean_reward"), (axes[1, 0], "collisions")):
+        for ax, key, fmt in ((axes[0, 0], "mean_reward", "{:.1f}"), (axes[1, 0], "collisions", "{:.0f}")):
             cells = [(method, *s) for s in settings]
             ys = [float(value[c][key]) if c in value else np.nan for c in cells]
-            ax.bar(x + (k - (len(methods) - 1) / 2) * width, ys, width, label=method)
+            bars = ax.bar(x + (k - (len(methods) - 1) / 2) * width, ys, width, label=method)
+            # every bar carries its value: a zero-collision bar has no height but its "0" shows
+            ax.bar_label(bars, labels=["" if np.isnan(y) else fmt.format(y) for y in ys], fontsize=7, padding=2)
     labels = [f"{s.capitalize()}\nN = {n}" for s, n in settings]
     episodes = rows[0].get("episodes", "")
-    axes[1, 0].set_ylim(0, max(1.0, 1.1 * max(float(r["collisions"]) for r in rows)))
+    axes[1, 0].set_ylim(0, max(1.0, 1.15 * max(float(r["collisions"]) for r in rows)))
+    axes[0, 0].margins(y=0.12)  # room for the value labels
     axes[0, 0].set_ylabel("average reward R̄")
     axes[1, 0].set_ylabel(f"collisions (of {episodes})" if episodes else "collisions")
     for ax in axes[:, 0]:
@@ -190,10 +214,10 @@ def plot_compare(csv_path: str | Path, path: str | Path) -> Path:
         ax.grid(axis="y", alpha=0.3)
     axes[0, 0].legend(fontsize=8)
     axes[0, 0].set_title("Comparison on the same seeds")
-    return _save(fig, path)
+    return fig
 
 
-__all__ = ["plot_episode", "plot_curves", "plot_compare", "episode_figure", "curves_figure"]
+__all__ = ["plot_episode", "plot_curves", "plot_compare", "episode_figure", "curves_figure", "compare_figure"]
 
 
 def plot_delay_grid(cells: list[dict[str, Any]], path: str | Path, title: str = "") -> Path:

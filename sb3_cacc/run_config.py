@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -352,6 +353,11 @@ class TrainConfig:
         if self.algo not in ALGOS:
             raise ValueError(f"algo={self.algo!r} is not known; allowed values: {', '.join(ALGOS)}")
         self.env.validate()
+        check_seed(self.seed, "seed (--seed)")
+        check_seed(self.eval_seed, "eval_seed")
+        for section, prefix in ((self, ""), (self.learner, "learner."), (self.warm_start, "warm_start."),
+                                (self.a2c, "a2c.")):
+            _check_finite(section, prefix)
         for name in ("timesteps", "n_platoons"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -544,6 +550,25 @@ def parse_value(value: Any) -> Any:
         except ValueError:
             return parsed
     return parsed
+
+
+SEED_MAX = 2**32 - 1
+"""The largest seed numpy's generators take (``default_rng``, SB3's ``set_random_seed``)."""
+
+
+def check_seed(value: Any, name: str = "seed") -> int:
+    """``value`` if it is a seed numpy takes (an integer in ``[0, 2**32 - 1]``), else ValueError naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= SEED_MAX:
+        raise ValueError(f"{name} must be an integer in [0, 2**32 - 1] (numpy's seed range), got {value!r}")
+    return value
+
+
+def _check_finite(section: Any, prefix: str) -> None:
+    """ValueError naming the key for a float field of a config section that is NaN or infinite."""
+    for f in dataclasses.fields(section):
+        value = getattr(section, f.name)
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ValueError(f"{prefix}{f.name} must be a finite number, got {value}")
 
 
 def parse_assignments(items: list[str] | None, flag: str = "--set") -> dict[str, str]:

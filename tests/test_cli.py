@@ -328,6 +328,41 @@ def test_bad_input_is_one_line_error(argv, bad_files, capsys) -> None:
     assert len(lines) == 1 and "error" in lines[0] and "Traceback" not in err, err
 
 
+NAMED_BAD_INPUT = {  # issue 29: each one line naming the flag or key, before any "training ..." line
+    "train --seed -1": (["train", "--seed", "-1"], "argument --seed: the seed must be an integer in [0, 2**32 - 1]"),
+    "train --set seed=-1": (["train", "--set", "seed=-1"], "seed (--seed) must be an integer in [0, 2**32 - 1]"),
+    "evaluate --seed -1": (["evaluate", "--controller", "ovm", "--seed", "-1"], "argument --seed:"),
+    "compare --seed 2**32": (["compare", "ovm", "--seed", str(2**32)], "argument --seed:"),
+    "--gains alpha=abc": (["evaluate", "--controller", "ovm", "--gains", "alpha=abc"],
+                          "--gains alpha='abc': a gain must be a finite number"),
+    "--gains alpha=nan": (["evaluate", "--controller", "ovm", "--gains", "alpha=.nan"], "--gains alpha=nan"),
+    "learning_rate=nan": (["train", "--set", "learner.learning_rate=nan"],
+                          "learner.learning_rate must be a finite number, got nan"),
+    "noise_std=inf": (["train", "--set", "learner.noise_std=.inf"], "learner.noise_std must be a finite number"),
+    "plot curves --window -3": (["plot", "curves", "{root}", "--window", "-3"],
+                                "argument --window: must be an integer >= 1, got -3"),
+    "plot curves --window 0": (["plot", "curves", "{root}", "--window", "0"], "argument --window:"),
+    "tune --seed -1": (["tune", "--seed", "-1"], "argument --seed:"),
+}
+
+
+@pytest.mark.parametrize("argv, message", NAMED_BAD_INPUT.values(), ids=NAMED_BAD_INPUT.keys())
+def test_bad_input_names_the_flag(argv, message, bad_files, capsys) -> None:
+    code = main([a.format(**bad_files) for a in argv])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in err, err
+
+
+def test_plot_curves_window_is_checked_in_python_too(run_dir: Path) -> None:
+    from sb3_cacc.plotting import curves_figure
+
+    for bad in (0, -3, 2.5):
+        with pytest.raises(ValueError, match="window must be an integer >= 1"):
+            curves_figure(run_dir, window=bad)
+
+
 @pytest.mark.slow  # one subprocess per bad input
 def test_bad_input_from_the_script_has_no_traceback(bad_files) -> None:
     proc = subprocess.run([sys.executable, "-m", "sb3_cacc.cli", "evaluate", str(bad_files["corrupt"])],

@@ -7,6 +7,7 @@ import csv
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from sb3_cacc.callbacks import EPISODE_FIELDS, EVAL_FIELDS
 from sb3_cacc.controllers import OVMController
@@ -31,7 +32,8 @@ def write_run(folder: Path, episodes: list[tuple[int, float, int]], evals: list[
 
 
 def legend_texts(fig) -> list[str]:
-    return [t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().get_texts()]
+    legends = [ax.get_legend() for ax in fig.axes if ax.get_legend()] + list(fig.legends)
+    return [t.get_text() for legend in legends for t in legend.get_texts()]
 
 
 def test_short_run_draws_no_running_mean_and_no_vertical_segment(tmp_path: Path) -> None:
@@ -61,4 +63,42 @@ def test_long_run_names_its_running_mean_and_band(tmp_path: Path) -> None:
 def test_episode_plot_legend_has_the_leader() -> None:
     trace = record_episode(OVMController(), seed=0, n_vehicles=3, horizon=50)
     texts = legend_texts(episode_figure(trace))
-    assert "leader" in texts and "CAV 1" in texts
+    assert "leader (velocity)" in texts and "CAV 1" in texts
+
+
+def test_episode_plot_legend_covers_no_line_and_axes_show_no_offset() -> None:
+    """Issue 29: a platoon holding 15 m/s (±0.004) drew ticks 0-0.008 with an offset "+1.5e1", and
+    the legend sat on CAV 1's line in the headway panel, listing the leader that panel does not draw."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    t = np.arange(1, 51) * 0.1
+    trace = {"time": t, "headway": np.column_stack([20 + 0.01 * t, 20 - 0.01 * t]),
+             "velocity": np.column_stack([15 + 0.004 * np.sin(t), 15 - 0.004 * np.sin(t)]),
+             "leader": np.full(len(t), 15.0), "collision_step": None}
+    fig = episode_figure(trace)
+    FigureCanvasAgg(fig).draw()
+    ax_h, ax_v = fig.axes
+    assert ax_h.get_legend() is None and ax_v.get_legend() is None and len(fig.legends) == 1
+    legend_box = fig.legends[0].get_window_extent()
+    for ax in (ax_h, ax_v):
+        assert not legend_box.overlaps(ax.get_window_extent()), "the legend sits on a panel"
+        assert ax.yaxis.get_offset_text().get_text() == ""
+        low, high = ax.get_ylim()
+        assert high - low >= 1.0
+    assert float(ax_v.get_yticklabels()[len(ax_v.get_yticklabels()) // 2].get_text()) == pytest.approx(15, abs=1)
+
+
+def test_compare_bars_show_every_value_zero_collisions_too(tmp_path: Path) -> None:
+    from sb3_cacc.plotting import compare_figure
+
+    rows = [dict(method=m, scenario="catchup", n_vehicles=3, episodes=20, collisions=c, mean_reward=r)
+            for m, c, r in (("DAMARL", 0, -177.0), ("ovm", 20, -85.0), ("linear", 3, -15.2))]
+    path = tmp_path / "results.csv"
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    fig = compare_figure(path)
+    ax_r, ax_c = fig.axes
+    assert sorted(t.get_text() for t in ax_c.texts) == ["0", "20", "3"]
+    assert sorted(t.get_text() for t in ax_r.texts) == ["-15.2", "-177.0", "-85.0"]

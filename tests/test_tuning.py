@@ -442,3 +442,14 @@ def test_rdb_storage_retries_a_concurrent_schema_creation(monkeypatch):
     monkeypatch.setattr(storage_module.optuna.storages, "RDBStorage", broken)
     with pytest.raises(RuntimeError, match="connection refused"):
         storage_module._rdb_storage("sqlite://", {}, 60, 180, None)
+
+
+def test_tune_set_takes_several_assignments_like_train():
+    """Issue 29: ``tune --set`` takes several KEY=VALUE per flag, as ``train --set`` does, and repeats."""
+    from sb3_cacc.cli import build_parser
+    from sb3_cacc.tuning.command import _explicit
+
+    args = build_parser().parse_args(["tune", "--set", "learner.net_arch=[16]", "learner.batch_size=8",
+                                      "--set", "env.horizon=50"])
+    assert _explicit(args)["overrides"] == {"learner.net_arch": "[16]", "learner.batch_size": "8",
+                                            "env.horizon": "50"}

@@ -24,6 +24,17 @@ on several machines against one --storage to share the study; --n-trials is the 
 """
 
 
+def _seed(text: str) -> int:
+    """argparse type of ``--seed`` (as ``train``'s)."""
+    from ..run_config import check_seed
+
+    try:
+        return check_seed(int(text), "the seed")
+    except ValueError as exc:
+        msg = str(exc) if text.strip().lstrip("+-").isdigit() else f"the seed must be an integer, got {text!r}"
+        raise argparse.ArgumentTypeError(msg) from None
+
+
 def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``tune`` on an ``argparse`` subparsers object; its handler is :func:`run_tune`."""
     p = subparsers.add_parser("tune", help="tune reward weights, filter gains, learner hyperparameters (Optuna)",
@@ -36,9 +47,9 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
     task.add_argument("--timesteps", type=int, help="platoon steps of training per trial (default 100000)")
     task.add_argument("--config", dest="config_file", metavar="FILE",
                       help="base train config of every trial (default: the algo's shipped config)")
-    task.add_argument("--set", dest="overrides", action="append", metavar="KEY=VALUE",
-                      help="override a key of the base train config (repeatable), e.g. learner.net_arch=[16] "
-                           "(default: none)")
+    task.add_argument("--set", dest="overrides", action="append", nargs="+", metavar="KEY=VALUE",
+                      help="override keys of the base train config, as train's --set (several per flag, and the "
+                           "flag repeatable), e.g. learner.net_arch=[16] learner.batch_size=64 (default: none)")
     study = p.add_argument_group("the study")
     study.add_argument("--search-space", metavar="FILE", help="search-space YAML (default tuning/search_space.yaml)")
     study.add_argument("--n-trials", type=int, help="global budget: finished trials over all workers (default 50)")
@@ -46,7 +57,7 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
     study.add_argument("--storage", metavar="URL",
                        help=f"journal file or SQLAlchemy URL (postgresql://user@host/db); default "
                             f"${STORAGE_ENV}, else OUT/study.journal")
-    study.add_argument("--seed", type=int, help="sampler seed (trial k uses seed + k) and training seed (default 0)")
+    study.add_argument("--seed", type=_seed, help="sampler seed (trial k uses seed + k) and training seed (default 0)")
     study.add_argument("--out", metavar="DIR", help="best config and report folder (default runs/tune/STUDY)")
     study.add_argument("--threads", type=int, metavar="N",
                        help="torch CPU threads of this worker (default 1: several workers side by side do not "
@@ -83,7 +94,8 @@ def _explicit(args: argparse.Namespace) -> dict[str, Any]:
     if values["storage"] is None and os.environ.get(STORAGE_ENV):
         values["storage"] = os.environ[STORAGE_ENV]
     try:
-        values["overrides"] = parse_assignments(args.overrides) if args.overrides else None
+        items = [item for group in args.overrides or [] for item in group]
+        values["overrides"] = parse_assignments(items) if items else None
     except ValueError as e:
         raise TuneError(str(e)) from None
     return values
