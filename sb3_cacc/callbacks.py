@@ -61,6 +61,7 @@ class EpisodeLog(_PlatoonCallback):
             self.recent.append((reward, collision))
             if self._file is not None:
                 self._writer.writerow([self.steps, start // n, f"{reward:.6g}", ep["l"], int(collision)])
+                self._file.flush()  # a row per line as it happens: `tail -f train_log.csv`, nothing lost at a kill
         return True
 
     def flush(self) -> None:

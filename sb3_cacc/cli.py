@@ -269,7 +269,7 @@ def _default_out(cfg: Any) -> Path:
 
 def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
     from .run_config import config_to_yaml, load_train_config
-    from .run_folder import finished_steps, prepare_run_dir, read_run_config
+    from .run_folder import finished_steps, prepare_run_dir, read_run_config, resume_notes
     from .training import train
     from .utils import set_torch_threads
 
@@ -308,6 +308,8 @@ def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
                   f"changed. To train further: {PROG} train --resume {shlex.quote(str(out))} --timesteps N",
                   file=sys.stderr)
             return 0
+        for note in resume_notes(out):
+            print(f"{PROG}: {out}: {note}", file=sys.stderr)
     progress = sys.stderr.isatty() if args.progress is None else args.progress
     command = shlex.join([PROG, *argv])
     compiling = "; compile_updates: the first update compiles (~1 min)" if cfg.learner.compile_updates else ""
@@ -335,11 +337,33 @@ def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
         except ValueError:
             pass  # too short for any finished episode
     final = out / "final_eval.json"
-    print(f"done: {platoon_steps(model)} platoon steps; model: {out / 'model.zip'}", file=sys.stderr)
+    done = platoon_steps(model)
+    print(f"done: {done} platoon steps{_overshoot(cfg, model, done)}; model: {out / 'model.zip'}",
+          file=sys.stderr)
     if final.is_file():
         metrics = json.loads(final.read_text())
         print(format_table([(cfg.algo, metrics)], _describe(cfg.env.scored(), metrics["episodes"], cfg.eval_seed)))
     return 0
+
+
+def _overshoot(cfg: Any, model: Any, done: int) -> str:
+    """Why a run trained past ``--timesteps``: it moves all its platoons one step at a time and,
+    on-policy, in whole rollouts, and stops at the first such multiple at or above the request."""
+    if done <= cfg.timesteps:
+        return ""
+    from .nc.config import NC_ALGOS
+    from .sb3_algos import ON_POLICY
+
+    if cfg.algo in NC_ALGOS:
+        n, what = cfg.a2c.n_steps, "a2c.n_steps"
+    elif cfg.algo in ON_POLICY:
+        n, what = int(model.n_steps), "n_steps"
+    else:
+        n, what = 1, ""
+    unit = f"whole rollouts of {what}={n} steps x {cfg.n_platoons} platoons" if n > 1 else \
+        f"steps of all {cfg.n_platoons} platoons at once"
+    return (f" (--timesteps {cfg.timesteps} rounded up: training moves in {unit} = {n * cfg.n_platoons} platoon "
+            "steps)")
 
 
 # -- evaluate -----------------------------------------------------------------------------

@@ -23,7 +23,9 @@ Layout (every write atomic except the two append-only CSV logs)::
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import platform
 import shutil
 import time
@@ -126,10 +128,17 @@ class RunFolder:
         self.write_metadata("running", None, cfg)
 
     def write_metadata(self, status: str, model: Any, cfg: TrainConfig, error: str | None = None) -> None:
+        """``metadata.json`` with ``status``; while ``running`` it names the process (``pid``, ``host``),
+        so that a reader can tell a live run from one killed without a chance to say so (SIGKILL)."""
         path = self.path / "metadata.json"
         meta = json.loads(path.read_text()) if path.exists() else {"created": self.started}
         meta.update(status=status, algo=cfg.algo, timesteps_requested=cfg.timesteps, versions=versions(),
                     last_start=self.started, updated=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+        if status == "running":
+            meta.update(pid=os.getpid(), host=platform.node())
+        else:
+            meta.pop("pid", None)
+            meta.pop("host", None)
         if model is not None:
             meta["num_timesteps"] = platoon_steps(model)
         if error is not None:
@@ -185,6 +194,52 @@ def finished_steps(run_dir: str | Path, timesteps: int) -> int | None:
     return None
 
 
+def last_logged_step(run_dir: str | Path) -> int:
+    """The largest ``timesteps`` any log of ``run_dir`` reached (``train_log.csv``, written a row per
+    finished episode; ``eval_log.csv``, ``diagnostics.csv``); 0 without any."""
+    from .callbacks import read_csv
+
+    reached = 0
+    for name in ("train_log.csv", "eval_log.csv", "diagnostics.csv"):
+        with contextlib.suppress(OSError, ValueError, KeyError):
+            rows = read_csv(Path(run_dir) / name)
+            reached = max([reached] + [int(float(r["timesteps"])) for r in rows if r.get("timesteps")])
+    return reached
+
+
+def checkpoint_steps(run_dir: str | Path) -> int | None:
+    """The platoon steps of ``run_dir``'s last checkpoint (``checkpoints/latest.json``), ``None`` without one."""
+    try:
+        return int(json.loads((Path(run_dir) / "checkpoints" / "latest.json").read_text())["num_timesteps"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def resume_notes(run_dir: str | Path) -> list[str]:
+    """What ``--resume`` says before it continues ``run_dir``: that the last process was killed
+    (status still ``running``: SIGKILL, out of memory, power loss) and how many platoon steps it
+    trained past the last checkpoint, which are trained again; that there is no checkpoint yet
+    and the run starts again from step 0."""
+    run_dir = Path(run_dir)
+    try:
+        meta = json.loads((run_dir / "metadata.json").read_text())
+    except (OSError, ValueError):
+        meta = {}
+    at = checkpoint_steps(run_dir)
+    notes = []
+    if meta.get("status") == "running":
+        who = f" (pid {meta['pid']} on {meta.get('host', '?')})" if "pid" in meta else ""
+        reached = last_logged_step(run_dir)
+        lost = max(0, reached - (at or 0))
+        notes.append(f"the last process{who} stopped without saving (killed: SIGKILL, out of memory?); its logs "
+                     f"reach {reached} platoon steps, the last checkpoint {at or 0}: {lost} platoon steps are lost "
+                     "and trained again")
+    if at is None:
+        notes.append("no checkpoint yet (the first comes at checkpoint_freq platoon steps): the run starts again "
+                     "from step 0 in the same folder")
+    return notes
+
+
 def load_checkpoint(cfg: TrainConfig, run_dir: Path, env: Any, verbose: int = 0) -> Any:
     """The model and replay buffer of ``run_dir/checkpoints/latest.json`` (our own files: full load)."""
     latest = run_dir / "checkpoints" / "latest.json"
@@ -195,7 +250,14 @@ def load_checkpoint(cfg: TrainConfig, run_dir: Path, env: Any, verbose: int = 0)
     model = cls.load(run_dir / "checkpoints" / info["model"], env=env, verbose=verbose, device=cfg.learner.device)
     name = info.get("replay_buffer")  # none for on-policy learners
     if name and (run_dir / "checkpoints" / name).is_file():
-        load_replay_buffer(model, run_dir / "checkpoints" / name)  # the compact format, or an older full pickle
+        path = run_dir / "checkpoints" / name
+        try:
+            load_replay_buffer(model, path)  # the compact format, or an older full pickle
+        except Exception as exc:  # unpickling a damaged file can raise almost anything
+            raise RunFolderError(f"the replay buffer {path} is unreadable ({type(exc).__name__}: "
+                                 f"{' '.join(str(exc).split())[:120]}); delete it to resume with an empty buffer "
+                                 f"(refilled by learning_starts random steps), or --force to start the run "
+                                 "over") from None
     elif name and getattr(model, "replay_buffer", None) is not None:
         # A run folder copied without its buffer (e.g. an archived run): refill the buffer as a
         # fresh run does, learning_starts platoon steps of random actions, before training again.
@@ -206,4 +268,4 @@ def load_checkpoint(cfg: TrainConfig, run_dir: Path, env: Any, verbose: int = 0)
 
 
 __all__ = ["RunFolder", "RunFolderError", "RUN_ENTRIES", "read_run_config", "prepare_run_dir", "finished_steps",
-           "load_checkpoint", "first_difference", "versions"]
+           "load_checkpoint", "first_difference", "versions", "resume_notes", "checkpoint_steps", "last_logged_step"]

@@ -150,6 +150,10 @@ def train(cfg: TrainConfig, out_dir: str | Path | None = None, callbacks: list |
     :raises TrainingDivergedError: a NaN/inf appeared; the last checkpoint is left as it was.
     :raises RunFolderError: ``out_dir`` holds another run, or there is nothing to resume.
 
+    A run killed before its first checkpoint (SIGKILL: no chance to save) resumes from step 0 in
+    its folder, with its config; :func:`sb3_cacc.run_folder.resume_notes` says so, and how many
+    platoon steps a killed run loses.
+
     Resuming a run that already finished at ``cfg.timesteps`` or beyond changes no file and
     returns its ``model.zip``.
     """
@@ -177,6 +181,7 @@ def _train(cfg: TrainConfig, out_dir: str | Path | None, callbacks: list | None,
         raise ValueError("resume=True needs the run folder (out_dir)")
 
     start_steps = 0
+    from_checkpoint = False  # a resume with a checkpoint; without one (killed before it) the run starts again
     if resume and run is not None:
         if finished_steps(run.path, cfg.timesteps) is not None:  # nothing to do, nothing written
             cls: Any = algo_class(cfg.algo)  # every learner class has SB3's classmethod load
@@ -185,15 +190,18 @@ def _train(cfg: TrainConfig, out_dir: str | Path | None, callbacks: list | None,
             if stale.is_dir():
                 remove_stale_temporaries(stale)
         latest = run.checkpoints / "latest.json"
-        start_steps = json.loads(latest.read_text())["num_timesteps"] if latest.is_file() else 0
+        from_checkpoint = latest.is_file()
+        start_steps = json.loads(latest.read_text())["num_timesteps"] if from_checkpoint else 0
+        if not from_checkpoint and cfg.init_model is not None:
+            init_from = (cfg.init_model, read_metadata(cfg.init_model))
     env = make_train_env(cfg, seed=cfg.seed + start_steps)
-    model = load_checkpoint(cfg, run.path, env, verbose) if resume and run is not None else \
+    model = load_checkpoint(cfg, run.path, env, verbose) if from_checkpoint and run is not None else \
         build_model(cfg, env, verbose)
     if init_from is not None:  # fine-tuning (a resumed run has its own checkpoint)
         init_from_model(model, *init_from)
     start_steps = platoon_steps(model)
     warm = None
-    if cfg.warm_start.enabled and not resume:
+    if cfg.warm_start.enabled and not from_checkpoint:
         warm = run_warm_start(model, cfg)
         if run is not None:
             atomic_write_json(run.path / "warm_start.json", warm)
@@ -235,7 +243,7 @@ def _train(cfg: TrainConfig, out_dir: str | Path | None, callbacks: list | None,
             factor = slot_factor(model)
             # The logger is dumped by DiagnosticsLog every log_freq platoon steps (SB3's log_interval
             # counts episodes, which are 600 steps long here).
-            model.learn(total_timesteps=remaining * factor, callback=cb_list, reset_num_timesteps=not resume,
+            model.learn(total_timesteps=remaining * factor, callback=cb_list, reset_num_timesteps=not from_checkpoint,
                         log_interval=None if run is not None and cfg.log_freq else (4 if verbose else None))
     except KeyboardInterrupt:
         if bar is not None:

@@ -18,9 +18,24 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 
+def current_umask() -> int:
+    """The process's umask (Linux: read from ``/proc``; elsewhere set and restored at once)."""
+    with contextlib.suppress(OSError, ValueError):
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def _atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; on success it replaces ``path``, on error it is removed."""
+    """Yield a temporary path beside ``path``; on success it replaces ``path``, on error it is removed.
+
+    The file gets the mode ``open()`` would give a new file (``0o666`` less the umask: 0644 under
+    umask 022), not ``mkstemp``'s private 0600."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{suffix}", dir=path.parent)
@@ -30,6 +45,7 @@ def _atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
         yield tmp_path
         with open(tmp_path, "rb+") as f:
             os.fsync(f.fileno())
+        os.chmod(tmp_path, 0o666 & ~current_umask())
         os.replace(tmp_path, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -149,4 +165,4 @@ def set_torch_threads(threads: int | None = None) -> None:
 
 __all__ = ["set_torch_threads", "atomic_write_bytes", "atomic_write_text", "atomic_write_json", "atomic_write_with",
            "atomic_save_model", "atomic_save_replay_buffer", "load_replay_buffer", "remove_stale_temporaries",
-           "COMPACT_BUFFER_FORMAT"]
+           "COMPACT_BUFFER_FORMAT", "current_umask"]

@@ -452,3 +452,13 @@ def test_help_explains_every_flag_with_its_default(name, parser, capsys) -> None
         assert action.option_strings[-1] in text
     if name == "sb3_cacc train":
         assert "PLATOON STEPS" in text
+
+
+def test_done_line_explains_steps_past_the_request(tmp_path: Path, capsys) -> None:
+    """Issue 29: "done: 3008" for --timesteps 3001 said nothing of why (whole steps of all platoons)."""
+    capsys.readouterr()
+    assert run_cli("train", "--algo", "td3", "--timesteps", "101", *TINY, "--set", "eval_freq=0",
+                   "final_eval_episodes=0", "--out", tmp_path / "run", "--no-plot") == 0
+    err = capsys.readouterr().err
+    assert ("done: 102 platoon steps (--timesteps 101 rounded up: training moves in steps of all 2 platoons at "
+            "once = 2 platoon steps)") in err

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
 import signal
 import subprocess
@@ -216,3 +217,93 @@ def test_an_error_after_training_marks_the_run_failed(tmp_path: Path, monkeypatc
         train(_tiny_damarl(final_eval_episodes=2), out_dir=out)
     meta = json.loads((out / "metadata.json").read_text())
     assert meta["status"] == "failed" and meta["error"] == "RuntimeError: evaluation broke"
+
+
+# -- issue 29: a killed run, a damaged buffer, file modes, the live train log ------------------
+
+@pytest.mark.slow  # a training subprocess, killed
+def test_sigkill_before_the_first_checkpoint_resumes_from_step_0(tmp_path: Path, capsys) -> None:
+    """SIGKILL leaves no chance to save: train_log.csv has its rows already (written and flushed per
+    episode, so `tail -f` works), metadata.json names the dead process, and --resume starts the run
+    again from step 0 in its folder, saying what was lost."""
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "sb3_cacc.cli", "train", "--algo", "td3", "--timesteps", "1000000", *TINY,
+           "--set", "checkpoint_freq=100000", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=script_env(), text=True)
+    log = out / "train_log.csv"
+    deadline = time.monotonic() + 120
+    while proc.poll() is None and time.monotonic() < deadline and \
+            (not log.exists() or len(log.read_text().splitlines()) < 3):  # header + 2 episodes, while it runs
+        time.sleep(0.2)
+    assert proc.poll() is None, proc.communicate(timeout=30)
+    proc.kill()
+    proc.communicate(timeout=60)
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["status"] == "running" and meta["pid"] == proc.pid
+    assert not (out / "checkpoints" / "latest.json").exists()
+    capsys.readouterr()
+    assert main(["train", "--resume", str(out), "--timesteps", "200"]) == 0
+    err = capsys.readouterr().err
+    assert f"pid {proc.pid}" in err and "stopped without saving" in err and "are lost" in err
+    assert "the run starts again from step 0" in err and "Traceback" not in err
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["status"] == "finished" and meta["num_timesteps"] == 200 and "pid" not in meta
+
+
+def test_resume_notes_count_the_steps_a_killed_run_lost(tmp_path: Path) -> None:
+    from sb3_cacc.run_folder import resume_notes
+
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "metadata.json").write_text(json.dumps({"status": "running", "pid": 12345, "host": "h"}))
+    (run / "checkpoints" / "latest.json").write_text(json.dumps({"num_timesteps": 2000}))
+    (run / "train_log.csv").write_text("timesteps,platoon,reward,length,collision\n1200,0,-1,600,0\n3400,1,-1,600,0\n")
+    (note,) = resume_notes(run)
+    assert "pid 12345 on h" in note and "reach 3400" in note and "checkpoint 2000: 1400 platoon steps are lost" in note
+    (run / "metadata.json").write_text(json.dumps({"status": "interrupted"}))
+    assert resume_notes(run) == []
+
+
+def test_a_corrupt_replay_buffer_is_a_one_line_error(finished_run: Path, tmp_path: Path, capsys) -> None:
+    run = tmp_path / "run"
+    shutil.copytree(finished_run, run)
+    for kind, data in (("not gzip", b"garbage, not a pickle"), ("bad gzip", b"\x1f\x8b garbage")):
+        (buffer,) = (run / "checkpoints").glob("replay_buffer_*")
+        buffer.write_bytes(data)
+        capsys.readouterr()
+        assert main(["train", "--resume", str(run), "--timesteps", "400"]) == 2, kind
+        err = capsys.readouterr().err
+        lines = err.strip().splitlines()
+        assert "Traceback" not in err and len(lines) == 2, err  # the "resuming ..." line, then the error
+        assert "is unreadable" in lines[1] and "delete it" in lines[1] and "--force" in lines[1]
+
+
+@pytest.mark.parametrize("umask, mode", [(0o022, 0o644), (0o077, 0o600), (0o002, 0o664)])
+def test_atomic_writes_follow_the_umask_like_open(tmp_path: Path, umask: int, mode: int) -> None:
+    """Issue 29: mkstemp's 0600 made model.zip, config.yml, metadata.json and figures private."""
+    from sb3_cacc.utils import atomic_write_text, atomic_write_with
+
+    old = os.umask(umask)
+    try:
+        atomic_write_text(tmp_path / "a.json", "{}")
+        atomic_write_with(tmp_path / "m.zip", lambda tmp: tmp.write_bytes(b"PK"), suffix=".zip")
+        with open(tmp_path / "plain.txt", "w") as f:
+            f.write("x")
+    finally:
+        os.umask(old)
+    for name in ("a.json", "m.zip", "plain.txt"):
+        assert (tmp_path / name).stat().st_mode & 0o777 == mode, name
+
+
+def test_train_log_rows_are_on_disk_as_they_happen(tmp_path: Path, monkeypatch) -> None:
+    from sb3_cacc.callbacks import EpisodeLog
+
+    monkeypatch.setattr(EpisodeLog, "steps", property(lambda self: 100))
+    log = EpisodeLog(n_agents=2, horizon=50, path=tmp_path / "train_log.csv")
+    log._on_training_start()
+    log.locals = {"infos": [{"episode": {"r": -1.0, "l": 50}, "TimeLimit.truncated": True},
+                            {"episode": {"r": -1.0, "l": 50}}]}
+    log._on_step()
+    lines = (tmp_path / "train_log.csv").read_text().splitlines()  # before any close or checkpoint
+    assert len(lines) == 2 and lines[1].startswith("100,0,")
+    log._on_training_end()
