@@ -1,4 +1,4 @@
-"""The ``sb3_cacc`` command line: ``train``, ``evaluate``, ``compare``, ``plot``.
+"""The ``sb3_cacc`` command line: ``train``, ``evaluate``, ``compare``, ``plot``, ``tune``.
 
 ``main(argv) -> int`` is the entry point (console script ``sb3_cacc``). Exit codes: 0 success,
 1 a failed run (training diverged, an I/O error), 2 bad input (one line on stderr, no
@@ -120,7 +120,7 @@ def _progress(args: argparse.Namespace, total: int, desc: str) -> Any:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, formatter_class=_Formatter, description=(
-        "DAMARL for CACC platoons: train, evaluate, compare and plot.\n\n"
+        "DAMARL for CACC platoons: five commands, train, evaluate, compare, plot and tune (Optuna).\n\n"
         "All step counts are platoon steps (one step of one platoon, all its vehicles together),\n"
         "as the paper counts them. Run `sb3_cacc COMMAND --help` for each command's flags."),
         epilog="quick start:\n  sb3_cacc train --algo damarl --n-vehicles 3 --timesteps 20000 --out runs/demo\n"

@@ -28,5 +28,6 @@ def test_torchrl_check_env_specs_and_rollout(kwargs):
     check_env_specs(env)
     td = env.rollout(200, break_when_any_done=False)  # episodes end (collisions, horizon) and reset inside
     assert td.batch_size == (200,)
-    group = next(iter(env.group_map))
-    assert td["next", group, "info", "headway"].shape == (200, 3)
+    assert env.group_map == {"cav": ["cav_0", "cav_1", "cav_2"]}  # one group, named by the agents' prefix
+    for key in ("headway", "velocity", "acceleration", "command", "collision"):
+        assert td["next", "cav", "info", key].shape == (200, 3)

@@ -8,7 +8,10 @@ Version history:
 - v0: initial release (Chu et al.'s dynamics, catchup/slowdown, liu2024/chu2020 presets,
   MADA-MDP delays and the OVM filter as wrappers).
   Later additions that leave the default env unchanged (still v0): ``max_delay`` (the padded
-  delay layout with validity masks and feature ages) and ``delay_aware_filter`` (issue 14).
+  delay layout with validity masks and feature ages) and ``delay_aware_filter`` (issue 14);
+  issue 29: ``reset()`` infos carry every step key with a neutral value, ``filter_branch`` is an
+  int (``FILTER_BRANCH_OVM`` / ``FILTER_BRANCH_POLICY``, was ``"ovm"`` / ``"policy"``), and the
+  ``observation_spaces`` / ``action_spaces`` dicts (dynamics, observations, rewards unchanged).
 """
 
 from pettingzoo.utils.conversions import parallel_to_aec

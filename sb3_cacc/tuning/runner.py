@@ -281,6 +281,10 @@ def best_trials(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
     return sorted(front, key=lambda t: (t.values[0], -t.values[1], t.values[2], t.number))
 
 
+BEST_CONFIG = "best_config.yaml"
+"""The file name of the best trial's train config in a study's output folder."""
+
+
 def write_best_config(study: optuna.Study, space: SearchSpace, objective: Objective, out_dir: Path) -> Path | None:
     """Write ``best_config.yaml`` (a ``train --config`` file) and ``best_trial.json``; ``None`` if no best yet.
 
@@ -298,7 +302,7 @@ def write_best_config(study: optuna.Study, space: SearchSpace, objective: Object
     def config_of(trial: optuna.trial.FrozenTrial) -> Any:
         return objective.trial_config(space.values_from_params(trial.params))
 
-    path = out_dir / "best_config.yaml"
+    path = out_dir / BEST_CONFIG
     header = (f"# best trial {best[0].number} of study {study.study_name!r}: values {best[0].values}\n"
               f"# train it with: {train_command(objective.base.algo, path)}\n")
     atomic_write_text(path, header + config_to_yaml(config_of(best[0])))
