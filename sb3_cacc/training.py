@@ -276,6 +276,9 @@ def _train(cfg: TrainConfig, out_dir: str | Path | None, callbacks: list | None,
     if run is not None:
         try:
             _finish(run, model, cfg, env, episode_log)
+        except KeyboardInterrupt:  # during the final evaluation: model.zip and the checkpoint are saved
+            run.write_metadata("interrupted", model, cfg)
+            raise
         except Exception as exc:
             run.write_metadata("failed", model, cfg, error=_error_line(exc))
             raise
