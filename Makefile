@@ -7,7 +7,8 @@ install:
 	$(PY) -m pip install torch==2.13.0
 	$(PY) -m pip install -e ".[test]"
 
-# The fast subset (about a minute on 2 idle cores); test-all is everything, what CI runs.
+# The fast subset (~3.5 min on 2 busy cores, 2026-12-19; README "the tests"); test-all is everything
+# (~6 min), what CI runs.
 test:
 	$(PY) -m pytest -m "not slow"
 
