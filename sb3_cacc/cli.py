@@ -313,7 +313,9 @@ def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
     progress = sys.stderr.isatty() if args.progress is None else args.progress
     command = shlex.join([PROG, *argv])
     compiling = "; compile_updates: the first update compiles (~1 min)" if cfg.learner.compile_updates else ""
-    print(f"{'resuming' if args.resume else 'training'} {cfg.algo} for {cfg.timesteps} platoon steps "
+    extension = (" with the predictive gain action (our extension, not the paper's method)"
+                 if cfg.env.predictive_gain_action else "")
+    print(f"{'resuming' if args.resume else 'training'} {cfg.algo}{extension} for {cfg.timesteps} platoon steps "
           f"-> {out}{compiling}", file=sys.stderr)
     try:
         model = train(cfg, out, progress_bar=progress, verbose=args.verbose, resume=bool(args.resume),

@@ -270,6 +270,7 @@ class MPCController(_StateController):
         G = Gam @ T
         hess = G.T @ Qbar @ G + G.T @ Sbar @ T + T.T @ Sbar.T @ G + T.T @ Rbar @ T
         hess = 0.5 * (hess + hess.T)
+        self.prediction = (Phi, Gam, Lam, T)  # X = Phi x0 + Gamma T z + Lambda d over the horizon (tests read it)
         lin = (Qbar @ G + Sbar @ T).T  # q = 2 lin (Phi x0 + Lambda d), as x0 @ q_x + d @ q_d
         self._q_x, self._q_d = 2.0 * (lin @ Phi).T, 2.0 * (lin @ Lam).T
         n_z = T.shape[1]

@@ -59,6 +59,7 @@ LABELS = {"damarl": "DAMARL", "maddpg": "MADDPG", "maddpg_ws": "MADDPG (warm sta
           "linear": "linear CACC", "linear_tuned": "linear CACC, tuned", "predictive": "predictive CACC (teacher)",
           "predictive_tuned": "predictive CACC, tuned", "lqr": "LQR (reference)", "mpc": "MPC (reference)",
           "mpc_preview": "MPC + leader preview (reference)", "damarl_universal": "DAMARL (universal model)",
+          "damarl_gains": "DAMARL-gains (ours: predictive gain action)",
           "consenet": "ConseNet", "neurcomm": "NeurComm", "ia2c": "IA2C",
           # SB3 learners with one shared policy on DAMARL's env (sb3_cacc.wrappers.SharedPolicyVecEnv)
           "ppo": "IPPO", "a2c": "IA2C (SB3)", "sac": "ISAC", "td3": "ITD3", "ddpg": "IDDPG", "tqc": "ITQC",
@@ -120,6 +121,9 @@ def parse_args() -> argparse.Namespace:
                         "(default scripts/controller_gains.yaml)")
     p.add_argument("--eval-seed", type=int, default=100_000, help="seed of evaluation episode 0 (default 100000)")
     p.add_argument("--runs", type=Path, default=Path("runs/reproduce"), help="run folders (default runs/reproduce)")
+    p.add_argument("--eval-cache", type=Path, default=Path("runs/reproduce/evaluations"),
+                   help="where test evaluations are kept by what was evaluated, so a rebuilt page re-runs none "
+                        "(default runs/reproduce/evaluations; delete it after changing the simulator or a controller)")
     p.add_argument("--out", type=Path, default=Path("docs/results"), help="tables and figures (default docs/results)")
     p.add_argument("--recipes", type=Path, default=SCRIPTS / "recipes",
                    help="folder of {algo}.yaml recipes (default scripts/recipes; a missing file: the package defaults)")
@@ -301,18 +305,22 @@ def controller_specs(scenario: str, n: int, args: argparse.Namespace) -> list[tu
     specs.append(("lqr", LQRController(), aware, {"reference": True}))
     specs.append(("mpc", MPCController(), aware, {"reference": True}))
     if scenario == "slowdown":  # catchup's leader holds v*: the preview would change nothing
-        specs.append(("mpc_preview", MPCController(preview=True), aware, {"reference": True}))
+        # gamma chosen on training episodes (slowdown N = 5, seeds 5000+, docs/experiments.md B2): with
+        # the preview a longer discount pays (-13.18 at 0.999 against -13.63 at 0.99)
+        specs.append(("mpc_preview", MPCController(gamma=0.999, preview=True), aware,
+                      {"reference": True, "gamma": 0.999}))
     return specs
 
 
 def cached_evaluation(key: dict[str, Any], policy: Any, env: dict[str, Any],
                       args: argparse.Namespace) -> dict[str, Any]:
-    """``policy``'s metrics on the test episodes in ``env``, kept in ``--runs/evaluations`` under a hash
+    """``policy``'s metrics on the test episodes in ``env``, kept in ``--eval-cache`` under a hash
     of ``key`` (what was evaluated), ``env``, the episodes and the package version, so a page can be
     rebuilt without re-running the slow references; a changed controller, env or version evaluates afresh."""
     text = json.dumps(dict(key, env=env, version=__version__, episodes=args.episodes, eval_seed=args.eval_seed),
                       sort_keys=True, default=str)
-    path = args.runs / "evaluations" / f"{hashlib.sha1(text.encode()).hexdigest()[:16]}.json"
+    cache = getattr(args, "eval_cache", None) or args.runs / "evaluations"
+    path = cache / f"{hashlib.sha1(text.encode()).hexdigest()[:16]}.json"
     if path.exists():
         return json.loads(path.read_text())["metrics"]
     metrics = evaluate(policy, n_episodes=args.episodes, seed=args.eval_seed, n_platoons=100, **env)
@@ -483,8 +491,8 @@ def gaps_table(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
             diffs = [paired_gap(r, bar) for r in sel]
             mean, ci = float(np.mean([d[0] for d in diffs])), diffs[0][1] if len(diffs) == 1 else float(
                 np.std([d[0] for d in diffs]))
-            amp = np.mean([r["speed_amplification"] for r in sel if r["speed_amplification"] is not None] or [np.nan])
-            cells.append(f"{mean:+.2f} ± {ci:.2f} ({amp:.2f})")
+            amps = [r["speed_amplification"] for r in sel if r["speed_amplification"] is not None]
+            cells.append(f"{mean:+.2f} ± {ci:.2f} ({_fmt(float(np.mean(amps)) if amps else None)})")
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
     references = [r for r in rows if r["algo"] in REFERENCES]
     for m in dict.fromkeys(r["method"] for r in references):
@@ -512,8 +520,8 @@ def previous_table(previous: list[dict[str, Any]], args: argparse.Namespace) -> 
             collisions = sum(r["collisions"] for r in sel) / len(sel) if sel else 0
             cells.append((_cell([r["mean_reward"] for r in sel]) + (f" ({collisions:.3g} coll.)" if collisions
                                                                      else "")) if sel else "–")
-        lines.append(f"| {m} ({len({r['seed'] for r in previous if r['method'] == m})} seeds) | " + " | ".join(cells)
-                     + " |")
+        seeds = len({r["seed"] for r in previous if r["method"] == m})
+        lines.append(f"| {m} ({seeds} seed{'s' if seeds > 1 else ''}) | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -613,7 +621,7 @@ def main() -> None:
         (args.out / name).write_text(text + "\n")
     figures = []
     drawn = [r for r in rows + previous if r.get("curve")]  # the learners whose rows carry their curves
-    suffix = "-".join(dict.fromkeys(r["algo"] for r in drawn if not r.get("previous") or args.keep_figures))
+    suffix = "-".join(dict.fromkeys(r["algo"] for r in drawn if not r.get("previous")))
     for scenario in args.scenarios:
         for n in args.sizes:
             path = args.out / f"curves_{scenario}_n{n}.png"
@@ -706,6 +714,7 @@ def command_line(args: argparse.Namespace) -> str:
                      *(["--models " + " ".join(args.models)] if args.models else []),
                      *(["--previous " + " ".join(map(str, args.previous))] if args.previous else []),
                      *(["--no-train"] if args.no_train else []),
+                     *([f"--runs {args.runs}"] if args.runs != Path("runs/reproduce") else []),
                      *([f"--select {args.select}"] if args.select != "validation" else []),
                      f"--episodes {args.episodes}", f"--eval-seed {args.eval_seed}",
                      *([f"--paper-episodes {args.paper_episodes}"] if args.paper_episodes != 50 else []),

@@ -7,6 +7,8 @@
 # policy learns from the reward alone. The critics value the gains (critic_action: proposal).
 # Merged over sb3_cacc/configs/damarl.yaml; `sb3_cacc train --algo damarl --config THIS_FILE`.
 algo: damarl
+checkpoint_freq: 10000            # every 10k platoon steps, all kept: the model is chosen on validation
+checkpoint_keep: 0                # episodes among them (the pilot's curves dip and recover: P2)
 env:
   ovm_filter: false
   predictive_gain_action: true
