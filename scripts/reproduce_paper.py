@@ -214,7 +214,8 @@ def select_model(run_dir: Path, args: argparse.Namespace) -> tuple[Path, dict[st
     scores = []
     for path in candidates:
         loaded = load_model(path)
-        m = evaluate(loaded.policy, n_episodes=args.val_episodes, seed=args.val_seed, **scoring_env(loaded))
+        m = cached_evaluation({"model": hashlib.sha256(path.read_bytes()).hexdigest()}, loaded.policy,
+                              scoring_env(loaded), args, args.val_episodes, args.val_seed)
         scores.append(((m["collisions"], -m["mean_reward"]), path, m))
     _, path, m = min(scores, key=lambda x: x[0])
     return path, {"candidates": [str(p) for _, p, _ in scores], "collisions": m["collisions"],
@@ -312,18 +313,20 @@ def controller_specs(scenario: str, n: int, args: argparse.Namespace) -> list[tu
     return specs
 
 
-def cached_evaluation(key: dict[str, Any], policy: Any, env: dict[str, Any],
-                      args: argparse.Namespace) -> dict[str, Any]:
+def cached_evaluation(key: dict[str, Any], policy: Any, env: dict[str, Any], args: argparse.Namespace,
+                      episodes: int | None = None, seed: int | None = None) -> dict[str, Any]:
     """``policy``'s metrics on the test episodes in ``env``, kept in ``--eval-cache`` under a hash
     of ``key`` (what was evaluated), ``env``, the episodes and the package version, so a page can be
     rebuilt without re-running the slow references; a changed controller, env or version evaluates afresh."""
-    text = json.dumps(dict(key, env=env, version=__version__, episodes=args.episodes, eval_seed=args.eval_seed),
+    episodes = args.episodes if episodes is None else episodes
+    seed = args.eval_seed if seed is None else seed
+    text = json.dumps(dict(key, env=env, version=__version__, episodes=episodes, eval_seed=seed),
                       sort_keys=True, default=str)
     cache = getattr(args, "eval_cache", None) or args.runs / "evaluations"
     path = cache / f"{hashlib.sha1(text.encode()).hexdigest()[:16]}.json"
     if path.exists():
         return json.loads(path.read_text())["metrics"]
-    metrics = evaluate(policy, n_episodes=args.episodes, seed=args.eval_seed, n_platoons=100, **env)
+    metrics = evaluate(policy, n_episodes=episodes, seed=seed, n_platoons=100, **env)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps({"key": text, "metrics": metrics}))
