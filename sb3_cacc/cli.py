@@ -464,8 +464,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 # -- compare ------------------------------------------------------------------------------
 
-STRUCTURAL = ("delay_aware", "ovm_filter", "gain_action", "predictive_gain_action", "alpha_range", "beta_range",
-              "comm_range")
+STRUCTURAL = ("delay_aware", "ovm_filter", "gain_action", "predictive_gain_action", "predictive_gain_box",
+              "alpha_range", "beta_range", "comm_range")
 """Env settings that belong to a method (its observation/action spaces), not to the comparison."""
 
 

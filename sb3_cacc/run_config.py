@@ -93,6 +93,9 @@ class EnvSettings:
     predictive_gain_action: bool = False
     """Actions are the gains ``(k_p, k_d, k_a, k_v)`` of the delay-compensating CACC law, executed on
     the predicted state (our extension, not the paper's; no filter): docs/learner.md."""
+    predictive_gain_box: str = "generic"
+    """The gains' box of the predictive gain action: ``generic`` (linear, fixed before any tuning) or
+    ``wide`` (the classical tuner's search space, ``k_p`` and ``k_d`` log-scaled)."""
     alpha_range: tuple[float, float] = (0.0, 1.0)
     """Range of the OVM gain α the filter's action maps to."""
     beta_range: tuple[float, float] = (0.0, 1.0)
@@ -179,6 +182,7 @@ class EnvSettings:
             comm_delay=seconds(delays.get("comm")), delay_aware=bool(config.get("delay_aware", True)),
             ovm_filter=bool(config.get("ovm_filter", False)), gain_action=bool(config.get("gain_action", False)),
             predictive_gain_action=bool(config.get("predictive_gain_action", False)),
+            predictive_gain_box=str(config.get("predictive_gain_box", "generic")),
             alpha_range=tuple(config.get("alpha_range", (0.0, 1.0))),
             beta_range=tuple(config.get("beta_range", (0.0, 1.0))),
             reward_shaping=config.get("reward_shaping"), comm_range=int(config.get("comm_range", 1)),
@@ -255,6 +259,9 @@ class LearnerConfig:
     """Factor on the rewards the learner trains on (damarl/maddpg; no metric changes)."""
     actor_reg: float = 0.0
     """Weight of the L2 penalty on the actor's pre-tanh output (anti-saturation; damarl/maddpg)."""
+    normalize_targets: bool = False
+    """damarl/maddpg: divide each agent's critic error and actor objective by the running std of its TD
+    targets (per-agent target normalisation, PopArt's statistics; issue 27, docs/experiments.md P4)."""
     compile_updates: bool = False
     """damarl/maddpg: the update's TD targets and losses through ``torch.compile`` (~1.5x the gradient
     steps/s on CPU after ~30-60 s of compilation; needs a C++ compiler). The same update up to rounding."""
@@ -420,9 +427,11 @@ class TrainConfig:
 
     def _validate_sb3(self) -> None:
         lr, algo = self.learner, self.algo
-        if (lr.critic_action, lr.reward_scale, lr.actor_reg, lr.compile_updates) != ("proposal", 1.0, 0.0, False):
-            raise ValueError(f"{algo} (SB3's) has no critic_action, reward_scale, actor_reg or compile_updates: set "
-                             "learner.critic_action=proposal, reward_scale=1, actor_reg=0, compile_updates=false")
+        if (lr.critic_action, lr.reward_scale, lr.actor_reg, lr.compile_updates, lr.normalize_targets) != \
+                ("proposal", 1.0, 0.0, False, False):
+            raise ValueError(f"{algo} (SB3's) has no critic_action, reward_scale, actor_reg, compile_updates or "
+                             "normalize_targets: set learner.critic_action=proposal, reward_scale=1, actor_reg=0, "
+                             "compile_updates=false, normalize_targets=false")
         if lr.critic_learning_rate not in (None, lr.learning_rate):
             raise ValueError(f"{algo} has one learning rate for actor and critic: "
                              "set learner.critic_learning_rate=null")

@@ -284,3 +284,43 @@ def test_cli_run_writes_tensorboard_scalars_and_diagnostics(tmp_path):
     tags = set(events.Tags()["scalars"])
     assert {"train/critic_loss", "train/actor_loss", "rollout/collision_rate", "rollout/platoon_ep_rew_mean"} <= tags
     assert [e.step for e in events.Scalars("train/critic_loss")][-1] == 160, "TensorBoard steps are platoon steps"
+
+
+# -- per-agent target normalisation (issue 27) -------------------------------------------------
+
+def test_normalize_targets_balances_the_agents_scales(tmp_path):
+    """σ_i tracks each agent's TD-target std; the critic's error and the actor's Q are divided by it;
+    off by default, the loss is the plain MSE; the statistics survive save/load."""
+    from stable_baselines3.common.logger import Logger
+
+    env = make_vec_env(n_platoons=2, n_vehicles=2, delay=0.2, ovm_filter=True, seed=0)
+    plain = MATD3("AttentionPolicy", env, learning_starts=40, batch_size=8, buffer_size=1000, seed=0)
+    assert plain._target_scale(th.ones(4, 2)) is None
+    model = MATD3("AttentionPolicy", env, normalize_targets=True, learning_starts=40, batch_size=8,
+                  buffer_size=1000, seed=0)
+    g = th.Generator().manual_seed(0)
+    targets = th.randn(4096, 2, generator=g) * th.tensor([30.0, 1.0]) - th.tensor([50.0, 5.0])
+    scale = model._target_scale(targets)
+    np.testing.assert_allclose(scale.numpy(), targets.std(dim=0).numpy(), rtol=1e-2)
+    for _ in range(1500):  # the running statistics follow a change of scale
+        scale = model._target_scale(targets * 0.1)
+    np.testing.assert_allclose(scale.numpy(), (targets * 0.1).std(dim=0).numpy(), rtol=5e-2)
+
+    obs = th.as_tensor(env.reset()).reshape(2, 2, -1)
+    actions = th.zeros(2, 2, 3)
+    target = th.tensor([[-60.0, -5.0], [-40.0, -4.0]])
+    q = model.critic(obs, actions)
+    loss, _ = model._critic_loss(obs, actions, target, None, scale)
+    expected = sum((((qk - target) / scale) ** 2).mean() for qk in q)
+    assert th.allclose(loss, expected)
+    loss_plain, _ = model._critic_loss(obs, actions, target, None)
+    assert th.allclose(loss_plain, sum(((qk - target) ** 2).mean() for qk in q))
+
+    model.learn(60)
+    model.set_logger(Logger(None, []))
+    model.train(gradient_steps=4, batch_size=8)
+    values = model.logger.name_to_value
+    assert {"train/agent_0_target_std", "train/agent_1_target_std"} <= set(values)
+    model.save(tmp_path / "m.zip")
+    loaded = MATD3.load(tmp_path / "m.zip", env=env)
+    assert loaded.normalize_targets and th.equal(loaded._target_moments, model._target_moments)

@@ -68,3 +68,34 @@ def test_damarl_trains_on_the_predictive_gain_action(tmp_path, capsys):
                  "env.predictive_gain_action=true", "env.ovm_filter=false", "--no-progress", "--no-plot",
                  "--out", str(tmp_path / "bad")]) != 0
     assert "use critic_action='proposal'" in capsys.readouterr().err
+
+
+class ConstantLogGains(ConstantGains):
+    """The same gains as actions of the ``wide`` box: ``(ln k_p, ln k_d, k_a, k_v)``."""
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        a = np.array([np.log(GAINS["k_p"]), np.log(GAINS["k_d"]), GAINS["k_a"], GAINS["k_v"]], dtype=np.float32)
+        return np.tile(a, (len(obs), 1)), None
+
+
+@pytest.mark.parametrize("scenario", ["catchup", "slowdown"])
+def test_wide_box_is_the_tuners_search_space_with_log_feedback_gains(scenario):
+    """The ``wide`` box: the classical tuner's ranges (one definition), ``k_p``/``k_d`` as logarithms;
+    constant log gains are the controller with those gains, in both env views."""
+    from sb3_cacc.envs.pipeline import PREDICTIVE_GAIN_BOXES
+    from sb3_cacc.tuning.controllers import GAIN_RANGES
+
+    assert tuple(GAIN_RANGES.values()) == PREDICTIVE_GAIN_BOXES["wide"]
+    env = make_vec_env(n_platoons=1, n_vehicles=3, predictive_gain_action=True, predictive_gain_box="wide")
+    np.testing.assert_allclose(env.action_space.low, [np.log(0.02), np.log(0.05), 0.0, 0.0], rtol=1e-6)
+    np.testing.assert_allclose(env.action_space.high, [np.log(4.0), np.log(10.0), 2.0, 1.0], rtol=1e-6)
+    kw = dict(scenario=scenario, n_vehicles=4, delay_aware=True)
+    a = evaluate(PredictiveController(**GAINS), n_episodes=4, seed=0, **kw)
+    b = evaluate(ConstantLogGains(), n_episodes=4, seed=0, predictive_gain_action=True, predictive_gain_box="wide",
+                 **kw)
+    np.testing.assert_allclose(a["episode_rewards"], b["episode_rewards"], atol=1e-5)
+    pz = parallel_env(n_vehicles=3, predictive_gain_action=True, predictive_gain_box="wide")
+    assert pz.config.predictive_gain_box == "wide"
+    np.testing.assert_allclose(pz.action_space(pz.possible_agents[0]).low, env.action_space.low)
+    with pytest.raises(ValueError, match="predictive_gain_box='narrow'.*'generic', 'wide'"):
+        make_vec_env(n_platoons=1, predictive_gain_action=True, predictive_gain_box="narrow")

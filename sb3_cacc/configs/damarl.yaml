@@ -51,6 +51,7 @@ learner:
   n_steps: auto                 # action delay k + 1 = 6 at tau = 0.5 s
   reward_scale: 0.1             # rewards seen by the learner (R-bar is unchanged)
   actor_reg: 0.01               # L2 on the actor's pre-tanh output
+  normalize_targets: false      # true: per-agent TD-target normalisation (docs/learner.md)
   compile_updates: false        # true: the update through torch.compile (~1.5x on CPU, needs g++)
   policy_kwargs: {}
   device: auto

@@ -2,7 +2,7 @@
 
 Both factories take the same keywords (see :func:`sb3_cacc.envs.config.resolve_config`):
 ``scenario``, ``n_vehicles``, ``preset``, ``reward_shaping``, ``delay``, ``sensor_delay``,
-``comm_delay``, ``delay_aware``, ``ovm_filter``, ``gain_action``, ``predictive_gain_action``,
+``comm_delay``, ``delay_aware``, ``ovm_filter``, ``gain_action``, ``predictive_gain_action``, ``predictive_gain_box``,
 ``alpha_range``, ``beta_range``, ``comm_range``, ``max_delay``, ``delay_aware_filter``, ``randomize``
 (the batched env only) and any :class:`Preset` field as an override.
 """
@@ -36,7 +36,7 @@ def wrap_parallel(env: ParallelEnv, config: PlatoonConfig) -> ParallelEnv:
         elif kind == "ovm_gain":
             env = OVMGainAction(env, a["alpha_range"], a["beta_range"])
         else:
-            env = PredictiveGainAction(env)
+            env = PredictiveGainAction(env, a["box"])
     return env
 
 

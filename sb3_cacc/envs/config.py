@@ -209,6 +209,9 @@ class PlatoonConfig:
     """Action ``(k_p, k_d, k_a, k_v)``, executed as the delay-compensating CACC law's command on the
     predicted state (:class:`~sb3_cacc.envs.pipeline.PredictiveGainStage`; our extension, not the
     paper's). Excludes ``ovm_filter`` and ``gain_action``."""
+    predictive_gain_box: str = "generic"
+    """The gains' box of the predictive gain action: ``"generic"`` or ``"wide"``
+    (:data:`~sb3_cacc.envs.pipeline.PREDICTIVE_GAIN_BOXES`)."""
     alpha_range: tuple[float, float] = (0.0, 1.0)
     beta_range: tuple[float, float] = (0.0, 1.0)
     comm_range: int = 1
@@ -292,6 +295,7 @@ def resolve_config(
     ovm_filter: bool = False,
     gain_action: bool = False,
     predictive_gain_action: bool = False,
+    predictive_gain_box: str = "generic",
     alpha_range: Sequence[float] = (0.0, 1.0),
     beta_range: Sequence[float] = (0.0, 1.0),
     comm_range: int = 1,
@@ -363,6 +367,7 @@ def resolve_config(
         ovm_filter=bool(ovm_filter),
         gain_action=bool(gain_action),
         predictive_gain_action=bool(predictive_gain_action),
+        predictive_gain_box=_check_choice("predictive_gain_box", predictive_gain_box, ("generic", "wide")),
         alpha_range=check_gain_range("alpha_range", alpha_range),
         beta_range=check_gain_range("beta_range", beta_range),
         comm_range=int(comm_range),

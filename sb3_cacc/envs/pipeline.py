@@ -700,16 +700,28 @@ class OVMGainStage(Stage):
 
 
 PREDICTIVE_GAIN_NAMES = ("k_p", "k_d", "k_a", "k_v")
-PREDICTIVE_GAIN_RANGES = ((0.0, 1.0), (0.0, 2.0), (0.0, 1.0), (0.0, 0.5))
-"""The box of the predictive gain action: generic CACC gain ranges, fixed before any tuning (the
-search ranges ``scripts/tune_teacher.py`` used for the first teacher); no tuned gains go into it."""
+PREDICTIVE_GAIN_BOXES: dict[str, tuple[tuple[float, float, bool], ...]] = {
+    "generic": ((0.0, 1.0, False), (0.0, 2.0, False), (0.0, 1.0, False), (0.0, 0.5, False)),
+    "wide": ((0.02, 4.0, True), (0.05, 10.0, True), (0.0, 2.0, False), (0.0, 1.0, False)),
+}
+"""The boxes of the predictive gain action, ``(low, high, log)`` per gain; no tuned gains go into
+either. ``generic``: CACC gain ranges fixed before any tuning (the search ranges
+``scripts/tune_teacher.py`` used for the first teacher). ``wide``: the search space the classical
+bar's gains were tuned in (:data:`sb3_cacc.tuning.controllers.GAIN_RANGES`, the same ranges), with
+``k_p`` and ``k_d`` log-scaled: the action is ``(ln k_p, ln k_d, k_a, k_v)``, so a uniform action
+is a log-uniform gain, exploration noise is relative, and neither feedback gain can reach 0 (a
+``k_p`` of 0 leaves a standing gap error: docs/experiments.md, P3)."""
+
+PREDICTIVE_GAIN_RANGES = tuple((low, high) for low, high, _ in PREDICTIVE_GAIN_BOXES["generic"])
+"""The ``generic`` box's ``(low, high)`` per gain (the default)."""
 
 
 class PredictiveGainStage(Stage):
     """Action ``(k_p, k_d, k_a, k_v)`` → the delay-compensating CACC command (our extension, issue 27).
 
-    Each agent picks the gains of :func:`~sb3_cacc.envs.core.cacc_law` (clipped to
-    :data:`PREDICTIVE_GAIN_RANGES`); the stage applies the law on the state predicted for when the
+    Each agent picks the gains of :func:`~sb3_cacc.envs.core.cacc_law` (clipped to the ``box``
+    of :data:`PREDICTIVE_GAIN_BOXES`; a log-scaled gain's action is its logarithm); the stage
+    applies the law on the state predicted for when the
     command will run (:func:`~sb3_cacc.envs.core.predict_execution_state` through the action queues
     below, the leader's speed held), with the predecessor's newest queued command as its
     acceleration (the applied one without a queue; 0 behind the leader), exactly as
@@ -718,13 +730,19 @@ class PredictiveGainStage(Stage):
     controller with those gains; a policy makes the gains depend on the situation. No filter.
     """
 
-    def __init__(self, inner: Stage) -> None:
+    def __init__(self, inner: Stage, box: str = "generic") -> None:
         super().__init__(inner)
         if len(inner.action_low) != 1:
             raise ValueError("the predictive gain action needs an environment whose action is one acceleration command")
+        if box not in PREDICTIVE_GAIN_BOXES:
+            raise ValueError(f"predictive_gain_box={box!r} is not a box; allowed: "
+                             + ", ".join(map(repr, PREDICTIVE_GAIN_BOXES)))
+        self.box = box
         self._queue_stage = next((s for s in inner.stages() if isinstance(s, ActionDelayStage)), None)
-        self._low = np.array([r[0] for r in PREDICTIVE_GAIN_RANGES])
-        self._high = np.array([r[1] for r in PREDICTIVE_GAIN_RANGES])
+        ranges = PREDICTIVE_GAIN_BOXES[box]
+        self._log = np.array([log for *_, log in ranges])
+        self._low = np.array([np.log(lo) if log else lo for lo, _, log in ranges])
+        self._high = np.array([np.log(hi) if log else hi for _, hi, log in ranges])
         self._bounds = core.column_bounds(self._low, self._high)
 
     action_low = property(lambda self: self._low)
@@ -742,7 +760,9 @@ class PredictiveGainStage(Stage):
 
     def step(self, actions: np.ndarray) -> StepResult:
         p = self.base.preset
-        k_p, k_d, k_a, k_v = core.clip_columns(actions, self._bounds)
+        gains = core.clip_columns(actions, self._bounds)
+        # a log-scaled gain's action is ln(gain)
+        k_p, k_d, k_a, k_v = (np.exp(g) if log else g for g, log in zip(gains, self._log))
         h, v, v_lead, u_lead = self.law_state()
         u = core.clip_command(core.cacc_law(h, v, v_lead, u_lead, k_p, k_d, k_a, k_v, p), p)
         result = self.inner.step(u[..., None])
@@ -811,7 +831,7 @@ def stage_plan(config: Any) -> list[tuple[str, dict[str, Any]]]:
     if getattr(config, "gain_action", False):
         plan.append(("ovm_gain", dict(alpha_range=config.alpha_range, beta_range=config.beta_range)))
     if getattr(config, "predictive_gain_action", False):
-        plan.append(("predictive_gain", {}))
+        plan.append(("predictive_gain", dict(box=getattr(config, "predictive_gain_box", "generic"))))
     return plan
 
 
@@ -829,6 +849,6 @@ def build_stack(config: Any, n_platoons: int) -> Pipeline:
         elif kind == "ovm_gain":
             stage = OVMGainStage(stage, a["alpha_range"], a["beta_range"])
         else:
-            stage = PredictiveGainStage(stage)
+            stage = PredictiveGainStage(stage, a["box"])
     return Pipeline(stage, config.comm_range)
 

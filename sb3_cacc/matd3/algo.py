@@ -154,6 +154,12 @@ class MATD3(TD3):
     :param n_steps: n-step returns (1 = TD(0)); with an action delay of ``k`` steps use ``n > k``
     :param reward_scale: factor on the rewards the learner sees (not on any metric)
     :param actor_reg: weight of the penalty ``mean(x²)`` on the actor's pre-``tanh`` output
+    :param normalize_targets: per-agent target normalisation (issue 27): each agent's critic error
+        and actor objective are divided by ``σ_i``, a running estimate of the standard deviation of
+        agent ``i``'s TD targets, so that one critic's ``N`` heads (and the shared actor's ``N``
+        agents) learn on comparable scales — PopArt's statistics (van Hasselt et al. 2016) without
+        its output rescaling: the networks still output unnormalised values, the losses are
+        balanced. Off by default (the paper's plain MSE and ``-mean_i Q_i``)
     :param compile_updates: run the update's TD targets, critic loss and actor loss through
         ``torch.compile`` (inductor, with :func:`sb3_cacc.common.compiling.compile_update`'s ReLU
         pass; needs a C++ compiler). The same update up to float rounding, ~1.5x the gradient
@@ -205,6 +211,7 @@ class MATD3(TD3):
         n_steps: int = 1,
         reward_scale: float = 1.0,
         actor_reg: float = 0.0,
+        normalize_targets: bool = False,
         compile_updates: bool = False,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -229,6 +236,8 @@ class MATD3(TD3):
                              f"{reward_scale}, {actor_reg}")
         self.critic_action = critic_action
         self.reward_scale, self.actor_reg = float(reward_scale), float(actor_reg)
+        self.normalize_targets = bool(normalize_targets)
+        self._target_moments: th.Tensor | None = None  # (2, N): running mean and mean square of the TD targets
         self.compile_updates = bool(compile_updates)
         if self.compile_updates:
             require_cxx_compiler()
@@ -581,21 +590,48 @@ class MATD3(TD3):
         discount = self.gamma if discounts is None else discounts
         return self.reward_scale * rewards + (1 - dones) * discount * next_q
 
+    TARGET_STATS_RATE = 0.01
+    """Step size of the running TD-target statistics of ``normalize_targets`` (per group of gradient steps)."""
+
+    @th.no_grad()
+    def _target_scale(self, targets: th.Tensor) -> th.Tensor | None:
+        """``normalize_targets``: each agent's ``σ_i`` ``(N,)`` after updating the running mean and
+        mean square of its TD targets with ``targets`` ``(rows, N)`` (``None`` when off)."""
+        if not getattr(self, "normalize_targets", False):
+            return None
+        moments = th.stack([targets.mean(dim=0), targets.pow(2).mean(dim=0)])
+        if self._target_moments is None or self._target_moments.shape != moments.shape:
+            self._target_moments = moments
+        else:
+            self._target_moments.lerp_(moments, self.TARGET_STATS_RATE)
+        return self._current_scale()
+
+    def _current_scale(self) -> th.Tensor:
+        """``σ_i`` from the running TD-target moments; floored, so that a head whose targets barely
+        vary (an agent at equilibrium) is not blown up."""
+        assert self._target_moments is not None
+        mean, square = self._target_moments
+        return (square - mean.pow(2)).clamp_min(0.0).sqrt().clamp_min(0.01 * self.reward_scale)
+
     def _critic_loss(self, obs: th.Tensor, actions: th.Tensor, target_q: th.Tensor,
-                     present: th.Tensor | None) -> tuple[th.Tensor, th.Tensor]:
-        """The critics' TD loss (summed over the ``n_critics``) and the first critic's mean Q per agent."""
+                     present: th.Tensor | None, scale: th.Tensor | None = None) -> tuple[th.Tensor, th.Tensor]:
+        """The critics' TD loss (summed over the ``n_critics``; each agent's error divided by its
+        ``scale`` when given) and the first critic's mean Q per agent."""
         if present is not None:
             actions = actions * present[..., None]
         current_q = self.critic(obs, actions)
-        critic_loss = self._masked_mse(current_q[0], target_q, present)
-        for q in current_q[1:]:
-            critic_loss = critic_loss + self._masked_mse(q, target_q, present)
+        heads = current_q if scale is None else tuple(q / scale for q in current_q)
+        target = target_q if scale is None else target_q / scale
+        critic_loss = self._masked_mse(heads[0], target, present)
+        for q in heads[1:]:
+            critic_loss = critic_loss + self._masked_mse(q, target, present)
         return critic_loss, current_q[0].detach().mean(dim=0)
 
     def _actor_loss(self, obs: th.Tensor, actions: th.Tensor, states: th.Tensor | None,
-                    present: th.Tensor | None) -> tuple[th.Tensor, th.Tensor]:
-        """MADDPG's actor loss ``-mean_i Q_1,i(x, a_1..μ_i(o_i)..a_N)``, the others' actions from the
-        buffer (plus the teacher and ``actor_reg`` terms), and the saturated fraction per action component."""
+                    present: th.Tensor | None, scale: th.Tensor | None = None) -> tuple[th.Tensor, th.Tensor]:
+        """MADDPG's actor loss ``-mean_i Q_1,i(x, a_1..μ_i(o_i)..a_N)`` (each ``Q_1,i`` divided by its
+        ``scale`` when given), the others' actions from the buffer (plus the teacher and ``actor_reg``
+        terms), and the saturated fraction per action component."""
         if present is not None:
             actions = actions * present[..., None]
         pre = self.actor.pre_tanh(obs)
@@ -604,6 +640,8 @@ class MATD3(TD3):
         if present is not None:
             own = own * present[..., None]
         q_own = self.critic.q1_own(obs, actions, own)
+        if scale is not None:
+            q_own = q_own / scale
         if present is not None:  # the mean over present agents
             q_own = q_own * present * (present.numel() / present.sum().clamp_min(1.0))
         if self.teacher is None:
@@ -669,6 +707,7 @@ class MATD3(TD3):
         for size, group in zip(groups, self._group_batches(groups, batch_size)):
             executed = getattr(group, "executed", None)
             group_targets = self.td_targets(group)  # (size * B, N): fixed target networks, one call
+            scale = self._target_scale(group_targets)  # None unless normalize_targets
             masks = self._step_masks(group.observations, size, batch_size)
             for k in range(size):
                 self._n_updates += 1
@@ -679,7 +718,7 @@ class MATD3(TD3):
                     else executed[rows]
                 target_q = group_targets[rows]
                 present = masks[k]
-                critic_loss, q_mean = self._update_function("critic_loss")(obs, actions, target_q, present)
+                critic_loss, q_mean = self._update_function("critic_loss")(obs, actions, target_q, present, scale)
                 critic_losses.append(critic_loss.item())
                 if self.check_finite:
                     self._check_finite("the critic loss", critic_losses[-1])
@@ -696,7 +735,8 @@ class MATD3(TD3):
                         # Compiled, the critic's weights enter as constants: else the compiled backward
                         # would compute their gradients (eager, backward(inputs=...) below skips them).
                         with _frozen(critic_params) if self._compiles("actor_loss") else contextlib.nullcontext():
-                            actor_loss, saturated = self._update_function("actor_loss")(obs, actions, states, present)
+                            actor_loss, saturated = self._update_function("actor_loss")(obs, actions, states, present,
+                                                                                        scale)
                         actor_losses.append(actor_loss.item())
                         saturation.append(saturated)
                         if self.check_finite:
@@ -713,6 +753,9 @@ class MATD3(TD3):
             for d, frac in enumerate(th.stack(saturation).mean(dim=0).tolist()):
                 self.logger.record(f"train/actor_saturation_{d}", frac)
         self.logger.record("train/critic_loss", np.mean(critic_losses))
+        if self._target_moments is not None:
+            for i, sigma in enumerate(self._current_scale().tolist()):
+                self.logger.record(f"train/agent_{i}_target_std", sigma)
         for i, q in enumerate(th.stack(q_values).mean(dim=0).tolist()):
             self.logger.record(f"train/agent_{i}_q_mean", q)
 

@@ -30,6 +30,7 @@ import optuna
 
 from ..controllers import PredictiveController
 from ..envs.config import PRESETS
+from ..envs.pipeline import PREDICTIVE_GAIN_BOXES, PREDICTIVE_GAIN_NAMES
 from ..evaluation import evaluate
 from .storage import open_storage
 
@@ -39,11 +40,11 @@ TUNED_CONTROLLERS: dict[str, dict[str, Any]] = {
 }
 """Each tuned row's env (besides the setting): the observation it gets, no filter."""
 
-GAIN_RANGES: dict[str, tuple[float, float, bool]] = {
-    "k_p": (0.02, 4.0, True), "k_d": (0.05, 10.0, True), "k_a": (0.0, 2.0, False), "k_v": (0.0, 1.0, False)}
+GAIN_RANGES: dict[str, tuple[float, float, bool]] = dict(zip(PREDICTIVE_GAIN_NAMES, PREDICTIVE_GAIN_BOXES["wide"]))
 """``(low, high, log)`` of each gain: wide generic ranges. The old teacher's gains reached the upper
 end of its narrower ranges, and a first study with ``k_d <= 4`` put slowdown's best ``k_d`` at 4.0,
-so the ranges are a multiple of every optimum found (docs/experiments.md, B1)."""
+so the ranges are a multiple of every optimum found (docs/experiments.md, B1). The same box is the
+predictive gain action's ``wide`` box (one definition: :data:`~sb3_cacc.envs.pipeline.PREDICTIVE_GAIN_BOXES`)."""
 
 COLLISION_PENALTY = 1000.0
 """Subtracted from a trial's R̄ per collided tuning episode (a collision-free trial always wins)."""

@@ -127,8 +127,10 @@ class OVMGainAction(_StageWrapper):
 class PredictiveGainAction(_StageWrapper):
     """Each agent's action becomes the gains ``(k_p, k_d, k_a, k_v)`` of the delay-compensating
     CACC law, executed on the predicted state (:class:`~sb3_cacc.envs.pipeline.PredictiveGainStage`;
-    our extension). The command is what enters the delay queue."""
+    our extension). The command is what enters the delay queue. ``box``: ``"generic"`` or ``"wide"``
+    (:data:`~sb3_cacc.envs.pipeline.PREDICTIVE_GAIN_BOXES`)."""
 
-    def __init__(self, env: ParallelEnv) -> None:
+    def __init__(self, env: ParallelEnv, box: str = "generic") -> None:
         inner = self._inner_pipeline(env, "PredictiveGainAction")
-        super().__init__(env, PredictiveGainStage(inner.top), predictive_gain_action=True)
+        super().__init__(env, PredictiveGainStage(inner.top, box), predictive_gain_action=True,
+                         predictive_gain_box=box)
