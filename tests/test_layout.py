@@ -63,3 +63,22 @@ def test_no_import_runs_back_up() -> None:
                 violations.append(f"{path.relative_to(PACKAGE)} (floor {FLOORS[own]}) imports {name} "
                                   f"(floor {FLOORS[top]})")
     assert not violations, "\n".join(violations)
+
+
+def _module_level_names(path: Path) -> set[str]:
+    """The names a module assigns at its top level."""
+    names = set()
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, ast.Assign):
+            names |= {t.id for t in node.targets if isinstance(t, ast.Name)}
+        elif isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+            names.add(node.target.id)
+    return names
+
+
+def test_metadata_name_is_defined_once() -> None:
+    """``METADATA_NAME`` (the JSON entry of every sb3_cacc model zip) has one definition, the
+    others import it: the MATD3 and A2C-family zips cannot drift apart."""
+    defined = [str(p.relative_to(PACKAGE)) for p in sorted(PACKAGE.rglob("*.py")) if "METADATA_NAME" in
+               _module_level_names(p)]
+    assert defined == ["matd3/serialization.py"]

@@ -259,3 +259,59 @@ def test_same_seed_same_training_and_any_platoon_size() -> None:
     assert metrics["episodes"] == 2
     with pytest.raises(ValueError, match="cannot drive platoons of 6"):
         evaluate(ConseNet(make_vec_env(n_platoons=1, seed=0, **kwargs), **TINY_NET), n_episodes=1, **bigger)
+
+
+# -- SB3's callbacks ---------------------------------------------------------------------------
+
+def _weights(model) -> th.Tensor:
+    return th.cat([p.detach().reshape(-1) for p in model.policy.parameters()])
+
+
+@pytest.mark.parametrize("cls", CLASSES)
+def test_sb3_eval_and_checkpoint_callbacks_run(cls, tmp_path) -> None:
+    """SB3's EvalCallback and CheckpointCallback on the A2C family (they call get_env,
+    get_vec_normalize_env, predict, save, the logger and num_timesteps), evaluating on the VecEnv
+    that sb3_cacc.evaluation.evaluate builds; a deterministic evaluation leaves training alone."""
+    import warnings
+
+    from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+
+    from sb3_cacc.envs.config import metric_env_kwargs
+
+    kwargs = dict(EASY, horizon=20)
+
+    def tiny():
+        return cls(make_vec_env(n_platoons=2, seed=0, **kwargs), seed=0, **TINY_NET)
+
+    model = tiny()
+    assert model.get_vec_normalize_env() is None
+    eval_env = make_vec_env(n_platoons=1, seed=100, **metric_env_kwargs(kwargs))
+    evaluation = EvalCallback(eval_env, n_eval_episodes=2, eval_freq=5, log_path=str(tmp_path),
+                              best_model_save_path=str(tmp_path))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "not wrapped with a Monitor", no "not the same type"
+        model.learn(40, callback=[evaluation, CheckpointCallback(10, str(tmp_path / "ckpt"))])
+    assert evaluation.evaluations_timesteps == [10, 20, 30, 40]  # every 5 VecEnv steps of 2 platoons
+    assert np.isfinite(evaluation.last_mean_reward) and evaluation.best_mean_reward > -np.inf
+    assert sorted(p.name for p in (tmp_path / "ckpt").iterdir()) == ["rl_model_20_steps.zip", "rl_model_40_steps.zip"]
+    best = cls.load(tmp_path / "best_model.zip")
+    assert best.predict(eval_env.reset(), deterministic=True)[0].shape == (2, 2)
+    alone = tiny().learn(40)
+    assert th.equal(_weights(model), _weights(alone))
+
+
+def test_set_random_seed_replays_training() -> None:
+    """SB3's set_random_seed: Python, NumPy, torch, the action space and the env (from the next reset)."""
+    def run(seed):
+        model = ConseNet(make_vec_env(n_platoons=2, seed=None, **EASY), seed=0, **TINY_NET)
+        model.set_random_seed(seed)
+        return _weights(model.learn(40)), model.action_space.sample()
+
+    (w1, a1), (w2, a2), (w3, _) = run(5), run(5), run(6)
+    assert th.equal(w1, w2) and np.array_equal(a1, a2)
+    assert not th.equal(w1, w3)
+    spaces = make_vec_env(n_platoons=1, **EASY)
+    acting_only = ConseNet(None, n_agents=2, observation_space=spaces.observation_space,
+                           action_space=spaces.action_space)
+    acting_only.set_random_seed(1)  # no env: the rest is seeded
+    assert acting_only.get_vec_normalize_env() is None

@@ -39,6 +39,38 @@ def test_versioned_module():
     parallel_api_test(cacc_platoon_v0.parallel_env(preset="chu2020", n_vehicles=3), num_cycles=20)
 
 
+def test_raw_env_is_the_unwrapped_class():
+    """PettingZoo's convention: ``raw_env`` is the unwrapped ParallelEnv class, ``env()`` and
+    ``parallel_env()`` the wrapped envs; ``raw_env`` takes ``parallel_env``'s keywords (as before
+    issue 28, when it was ``parallel_env``) and warns about the wrappers it leaves out."""
+    import warnings
+
+    from sb3_cacc.wrappers import ActionDelay, OVMFilter
+
+    raw_env = cacc_platoon_v0.raw_env
+    assert raw_env is CACCParallelEnv
+    plain = dict(preset="chu2020", n_vehicles=3)  # no delay, no filter: no wrapper either way
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        raw = raw_env(**plain)
+    parallel_api_test(raw, num_cycles=20)
+    parallel = cacc_platoon_v0.parallel_env(**plain)
+    assert type(parallel) is CACCParallelEnv
+    assert_traces_equal(rollout(raw, random_actions(raw, 1), 40, seed=3),
+                        rollout(parallel, random_actions(parallel, 1), 40, seed=3))
+
+    asked = dict(n_vehicles=3, delay=0.3, ovm_filter=True)
+    wrapped = cacc_platoon_v0.parallel_env(**asked)
+    assert type(wrapped) is OVMFilter and type(wrapped.env) is ActionDelay
+    assert isinstance(wrapped.unwrapped, raw_env) and isinstance(cacc_platoon_v0.env(**asked).unwrapped, raw_env)
+    with pytest.warns(UserWarning, match=r"without wrappers: the stages action_delay, ovm_filter .* are left out"):
+        raw = raw_env(**asked)
+    assert raw.config == wrapped.unwrapped.config and raw.action_space("cav_0").shape == (1,)
+    assert raw_env(resolve_config(**asked)).config == raw.config  # from a config: no warning
+    with pytest.raises(TypeError, match="a config or keywords, not both"):
+        raw_env(resolve_config(**asked), n_vehicles=3)
+
+
 @pytest.mark.parametrize("kwargs", SETTINGS[:4], ids=IDS[:4])
 def test_multi_step_seed(kwargs):
     """Equal seeds: identical trajectories over several episodes; different seeds: different ones."""

@@ -136,14 +136,89 @@ def test_interface():
     assert vec.get_attr("n_platoons") == [3] * 12
     assert vec.get_attr("n_platoons", indices=[0, 5]) == [3, 3]
     assert vec.env_is_wrapped(VecMonitor) == [False] * 12
-    assert len(vec.env_method("seed", 1, indices=0)) == 1
+    assert vec.env_method("seed", 1) == [vec.seed(1)] * 12
     assert vec.get_images() == [None] * 12
     vec.close()
 
 
+def test_indices_select_slots_as_sb3_says():
+    """SB3's ``indices``: None = every slot, an int or ints select (negative from the end); one value
+    per selected slot. Slots are one env: a write or a method call reaches all of them, so it runs
+    once and a selection that leaves a slot out is refused instead of acting on every slot."""
+    vec = make_vec_env(n_platoons=2, seed=0, preset="chu2020", n_vehicles=2)
+    assert vec.get_attr("n_agents", indices=3) == [2]
+    assert vec.get_attr("n_agents", indices=np.int64(-1)) == [2]
+    assert vec.get_attr("n_agents", indices=range(1, 4)) == [2, 2, 2]
+    assert vec.get_attr("n_agents", indices=[]) == []
+    for bad, error in ((4, IndexError), ([0, -5], IndexError), ([0.5], TypeError), (True, TypeError)):
+        with pytest.raises(error):
+            vec.get_attr("n_agents", indices=bad)
+    with pytest.raises(AttributeError):  # SB3's has_attr relies on it
+        vec.get_attr("no_such_attribute")
+    assert not vec.has_attr("no_such_attribute") and vec.has_attr("config")
+
+    vec.set_attr("tag", "x")
+    vec.set_attr("tag", "y", indices=[3, 2, 1, 0])
+    assert vec.get_attr("tag", indices=[0, 3]) == ["y", "y"]
+    with pytest.raises(ValueError, match=r"set_attr\('tag'\) with indices=\[0\]: the 4 slots .* are one env"):
+        vec.set_attr("tag", "z", indices=[0])
+    assert vec.tag == "y"
+
+    calls = []
+    vec.count = lambda *a, **k: calls.append((a, k)) or len(calls)
+    assert vec.env_method("count", 1, key=2) == [1] * 4  # once for the VecEnv, its result per slot
+    assert calls == [((1,), {"key": 2})]
+    assert vec.env_method("count", indices=[0, 1, 2, 3, 0]) == [2] * 5
+    with pytest.raises(ValueError, match=r"env_method\('reset'\) with indices=1"):
+        vec.env_method("reset", indices=1)  # would reset both platoons, not slot 1 alone
+    assert len(calls) == 2
+
+
+def test_env_is_wrapped_answers_monitor_and_evaluate_policy_reads_the_episode_infos():
+    """The slots report ``infos["episode"]`` at every episode end as SB3's Monitor does, so
+    ``env_is_wrapped(Monitor)`` is true (what DummyVecEnv says of a Monitor-wrapped env, per slot)
+    and ``evaluate_policy`` takes those returns without its "not wrapped with a Monitor" warning."""
+    import warnings
+
+    import gymnasium as gym
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
+
+    from sb3_cacc.wrappers import SharedPolicyVecEnv, make_supersuit_vec_env
+
+    vec = make_vec_env(n_platoons=2, seed=0, preset="chu2020", n_vehicles=2, horizon=10)
+    assert vec.env_is_wrapped(Monitor) == [True] * 4
+    assert vec.env_is_wrapped(Monitor, indices=[1, 2]) == [True, True]
+    assert vec.env_is_wrapped(gym.Wrapper) == [True] * 4  # as DummyVecEnv answers for Monitor(env)
+    assert vec.env_is_wrapped(gym.wrappers.TimeLimit) == [False] * 4
+    assert vec.env_is_wrapped(VecMonitor) == [False] * 4
+    assert SharedPolicyVecEnv(vec).env_is_wrapped(Monitor) == [True] * 4
+    assert make_supersuit_vec_env(n_platoons=1, seed=0, preset="chu2020", n_vehicles=2).env_is_wrapped(Monitor) \
+        == [True] * 2
+
+    class Zero:  # SB3's predict, the zero command
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            return np.zeros((len(obs), 1), np.float32), None
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        rewards, lengths = evaluate_policy(Zero(), vec, n_eval_episodes=4, return_episode_rewards=True)
+    again = make_vec_env(n_platoons=2, seed=0, preset="chu2020", n_vehicles=2, horizon=10)
+    again.reset()
+    returns, steps, running = np.zeros(4), np.zeros(4, dtype=int), np.ones(4, dtype=bool)
+    while running.any():  # each slot's first episode, float64 rewards
+        _, _, dones, _ = again.step(np.zeros((4, 1)))
+        returns += np.where(running, again.last_info["reward"].reshape(-1), 0.0)
+        steps += running
+        running &= ~dones
+    assert sorted(lengths) == sorted(steps)
+    np.testing.assert_allclose(sorted(rewards), sorted(returns), rtol=1e-12)
+
+
 def test_sb3_wrappers_run():
-    vec = VecNormalize(VecMonitor(make_vec_env(n_platoons=2, seed=0, preset="liu2024", n_vehicles=2,
-                                               horizon=10)))
+    with pytest.warns(UserWarning, match="already wrapped with a `Monitor`"):  # true: ours are overwritten
+        monitored = VecMonitor(make_vec_env(n_platoons=2, seed=0, preset="liu2024", n_vehicles=2, horizon=10))
+    vec = VecNormalize(monitored)
     vec.reset()
     seen = 0
     for _ in range(25):

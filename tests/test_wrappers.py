@@ -363,6 +363,72 @@ def test_explicit_wrappers_match_vec_env():
                 pz[p] = o
 
 
+# -- foreign PettingZoo wrappers ------------------------------------------------------------
+
+def _clip_reward(env):
+    from pettingzoo.utils.wrappers import ClipRewardParallelV1
+
+    return ClipRewardParallelV1(env, min_reward=-1.0, max_reward=1.0)  # a BaseParallelWrapper: forwards attributes
+
+
+def _clip_actions(env):
+    import supersuit as ss
+
+    return ss.clip_actions_v0(env)  # SuperSuit's parallel wrapper (an AEC round trip)
+
+
+FOREIGN = {"pettingzoo-ClipRewardParallelV1": _clip_reward, "supersuit-clip_actions_v0": _clip_actions}
+
+
+@pytest.mark.parametrize("foreign", list(FOREIGN))
+def test_foreign_wrapper_between_ours_is_refused_not_bypassed(foreign):
+    """Our wrappers step the sb3_cacc stack below them, never ``env.step``: a foreign wrapper in
+    between would be skipped (its ``__getattr__`` hands out the stack), so that is an error."""
+    wrap = FOREIGN[foreign]
+    stacks = [lambda: ActionDelay(wrap(base_env(n=3)), delay=0.3),
+              lambda: OVMFilter(wrap(ActionDelay(base_env(n=3), delay=0.3))),
+              lambda: ObservationDelay(wrap(OVMFilter(base_env(n=3))), sensor_delay=0.1)]
+    for stack in stacks:
+        with pytest.raises(ValueError, match=r"must wrap an sb3_cacc platoon env or wrapper directly, got \w+, "
+                                             r"which is not sb3_cacc's: .* would be bypassed. Put other wrappers "
+                                             r"outside"):
+            stack()
+
+
+def test_foreign_wrapper_outside_ours_is_honoured():
+    """The right stack: the foreign wrappers outside; they see (and change) what ours return."""
+    def ours():
+        return OVMFilter(ActionDelay(base_env(n=3), delay=0.3))
+
+    for wrap in FOREIGN.values():
+        parallel_api_test(wrap(ours()), num_cycles=30)
+    clipped, plain = _clip_reward(ours()), ours()
+    a = rollout(clipped, random_actions(clipped, 4), 30, seed=5)
+    b = rollout(plain, random_actions(plain, 4), 30, seed=5)
+    rewards = [(x[2], y[2]) for x, y in zip(a, b) if x[0] == "step"]
+    assert any(min(r.values()) < -1 for _, r in rewards)  # the clip has work to do
+    for got, raw in rewards:
+        assert got == {k: float(np.clip(v, -1.0, 1.0)) for k, v in raw.items()}
+    env = _clip_actions(ours())  # out-of-bounds actions are clipped before ours see them
+    env.reset(seed=0)
+    high = env.action_space("cav_0").high
+    _, _, _, _, infos = env.step(dict.fromkeys(env.agents, high + 5.0))
+    again = ours()
+    again.reset(seed=0)
+    _, _, _, _, expected = again.step(dict.fromkeys(again.agents, high))
+    assert infos == expected
+
+
+def test_our_wrapper_with_step_overridden_is_refused():
+    class Logged(ActionDelay):
+        def step(self, actions):  # an outer sb3_cacc wrapper would never call it
+            return super().step(actions)
+
+    with pytest.raises(ValueError, match="OVMFilter cannot wrap Logged: it overrides step"):
+        OVMFilter(Logged(base_env(n=3), delay=0.3))
+    parallel_api_test(Logged(base_env(n=3), delay=0.3), num_cycles=10)  # as the outermost wrapper it runs
+
+
 # -- generic Gymnasium action delay ---------------------------------------------------
 
 @pytest.mark.parametrize("aware", [True, False])

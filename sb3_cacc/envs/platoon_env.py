@@ -9,14 +9,15 @@ the one place that translates the stack's arrays into PettingZoo's per-agent dic
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from .config import DelayConfig, PlatoonConfig
-from .pipeline import Pipeline, build_stack
+from .config import DelayConfig, PlatoonConfig, resolve_config
+from .pipeline import Pipeline, build_stack, stage_plan
 from .spaces import TokenBox, action_box
 
 
@@ -149,6 +150,17 @@ class PipelineParallelMixin:
         return f"t={int(base.t[0]):3d} gaps[m]: {gaps} | speeds[m/s]: {speeds}"
 
 
+def _config_without_wrappers(kwargs: dict[str, Any]) -> PlatoonConfig:
+    """The config of ``kwargs`` for the unwrapped env; warns if it asks for wrapper stages."""
+    config = resolve_config(**kwargs)
+    left_out = [kind for kind, _ in stage_plan(config)]
+    if left_out:
+        warnings.warn(f"CACCParallelEnv (cacc_platoon_v0.raw_env) is the platoon without wrappers: the stages "
+                      f"{', '.join(left_out)} that these keywords ask for are left out; "
+                      f"sb3_cacc.envs.parallel_env(**kwargs) applies them", UserWarning, stacklevel=3)
+    return config
+
+
 class CACCParallelEnv(PipelineParallelMixin, ParallelEnv):
     """A CACC platoon of ``N`` CAVs behind a virtual leader, as a PettingZoo parallel env.
 
@@ -160,11 +172,22 @@ class CACCParallelEnv(PipelineParallelMixin, ParallelEnv):
 
     The config's delay and filter settings are ignored here: build through
     :func:`sb3_cacc.envs.parallel_env`, or wrap with :mod:`sb3_cacc.wrappers`.
+
+    :param config: the platoon's settings; without it, ``kwargs`` (those of
+        :func:`sb3_cacc.envs.parallel_env`, see :func:`~sb3_cacc.envs.config.resolve_config`) make
+        one, so ``CACCParallelEnv(**kwargs)`` (``cacc_platoon_v0.raw_env(**kwargs)``) is
+        ``parallel_env(**kwargs)`` without its wrappers; a ``UserWarning`` names the wrappers those
+        keywords ask for and this env leaves out
+    :param render_mode: ``None`` or ``"ansi"``
     """
 
     metadata = {"name": "cacc_platoon_v0", "render_modes": ["ansi"], "is_parallelizable": True}
 
-    def __init__(self, config: PlatoonConfig, render_mode: str | None = None) -> None:
+    def __init__(self, config: PlatoonConfig | None = None, render_mode: str | None = None, **kwargs: Any) -> None:
+        if config is None:
+            config = _config_without_wrappers(kwargs)
+        elif kwargs:
+            raise TypeError(f"give a config or keywords, not both (got {', '.join(kwargs)})")
         if render_mode not in (None, "ansi"):
             raise ValueError(f"render_mode={render_mode!r} is not supported; allowed: None, 'ansi'")
         zero = (0,) * config.n_vehicles

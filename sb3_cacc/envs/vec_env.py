@@ -5,14 +5,16 @@ call of the shared stack (:mod:`sb3_cacc.envs.pipeline`), numpy throughout. It d
 ``DummyVecEnv`` does and SuperSuit's wrapper does not: ``seed()`` works,
 ``infos[k]["TimeLimit.truncated"]`` is set at the horizon, ``infos[k]["terminal_observation"]``
 on every episode end, each platoon resets on its own, and ``infos[k]["episode"]`` carries the
-agent's return and length as ``VecMonitor`` would.
+agent's return and length as ``VecMonitor`` would (so ``env_is_wrapped(Monitor)`` is true, and
+SB3's ``evaluate_policy`` reads them).
 """
 
 from __future__ import annotations
 
-from typing import Any, Iterable, Sequence
+from typing import Any, ClassVar, Sequence
 
 import numpy as np
+from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
 from .config import PlatoonConfig
@@ -22,27 +24,69 @@ from .spaces import TokenBox, action_box
 
 
 class WholeEnvAttributes:
-    """``get_attr``/``set_attr``/``env_method``/``env_is_wrapped`` for a VecEnv whose slots are not
-    separate objects: every slot answers with the VecEnv itself."""
+    """SB3's per-env calls (``get_attr``, ``set_attr``, ``env_method``, ``env_is_wrapped``) for a
+    VecEnv whose slots are not separate env objects: every slot is a view of the VecEnv itself.
+
+    ``indices`` follow SB3's ``VecEnv``: ``None`` selects every slot, an int or an iterable of ints
+    the slots named (negative ones count from the end, as on ``DummyVecEnv``'s list of envs; out of
+    range is an ``IndexError``). Since the slots share one object:
+
+    * ``get_attr`` returns the VecEnv's attribute once per selected slot;
+    * ``set_attr`` and ``env_method`` act on the whole VecEnv, once (a method is not run once per
+      slot: a ``reset`` or ``seed`` would repeat), so they accept only a selection of every slot;
+      one that leaves a slot out cannot be honoured and is a ``ValueError``. ``env_method``
+      returns the method's result once per selected slot;
+    * ``env_is_wrapped(cls)`` answers, per selected slot, what ``DummyVecEnv`` answers for an env
+      wrapped in SB3's ``Monitor`` when :attr:`monitored` is true (``issubclass(Monitor, cls)``),
+      else ``False``: nothing wraps the slots, but a monitored VecEnv reports
+      ``infos[k]["episode"]`` (``r``, ``l``) at every episode end as ``Monitor`` does, so SB3's
+      ``evaluate_policy`` reads those instead of warning.
+    """
 
     num_envs: int
+    monitored: ClassVar[bool] = False
+    """Each slot's ``infos[k]["episode"] = {"r": return, "l": length}`` at every episode end (Monitor's)."""
 
-    def _indices(self, indices: VecEnvIndices) -> Iterable[int]:
+    def _slots(self, indices: VecEnvIndices) -> list[int]:
+        """The selected slots, checked and made non-negative."""
         if indices is None:
-            return range(self.num_envs)
-        return [indices] if isinstance(indices, int) else indices
+            return list(range(self.num_envs))
+        selected = [indices] if isinstance(indices, (int, np.integer)) else list(indices)
+        slots = []
+        for i in selected:
+            if isinstance(i, bool) or not isinstance(i, (int, np.integer)):
+                raise TypeError(f"indices must be None, an int or ints, got {indices!r}")
+            if not -self.num_envs <= i < self.num_envs:
+                raise IndexError(f"index {i} is out of range for {self.num_envs} slots")
+            slots.append(int(i) % self.num_envs)
+        return slots
+
+    def _whole_env(self, what: str, indices: VecEnvIndices) -> list[int]:
+        """The selected slots of a call that acts on the whole VecEnv: every slot, or a ValueError."""
+        slots = self._slots(indices)
+        if len(set(slots)) != self.num_envs:
+            raise ValueError(f"{what} with indices={indices!r}: the {self.num_envs} slots of {type(self).__name__} "
+                             f"are one env, so this would reach every slot; use indices=None (all slots) or the "
+                             f"VecEnv's own attribute or method")
+        return slots
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        return [getattr(self, attr_name) for _ in self._indices(indices)]
+        slots = self._slots(indices)
+        value = getattr(self, attr_name)
+        return [value for _ in slots]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        self._whole_env(f"set_attr({attr_name!r})", indices)
         setattr(self, attr_name, value)
 
     def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
-        return [getattr(self, method_name)(*method_args, **method_kwargs) for _ in self._indices(indices)]
+        slots = self._whole_env(f"env_method({method_name!r})", indices)
+        result = getattr(self, method_name)(*method_args, **method_kwargs)
+        return [result for _ in slots]
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
-        return [False for _ in self._indices(indices)]
+        wrapped = self.monitored and isinstance(wrapper_class, type) and issubclass(Monitor, wrapper_class)
+        return [wrapped for _ in self._slots(indices)]
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         return [None for _ in range(self.num_envs)]
@@ -99,6 +143,8 @@ class CACCVecEnv(WholeEnvAttributes, VecEnv):
     path builds no per-vehicle Python objects. :attr:`reset_infos` holds each agent's initial
     ``headway`` and ``velocity`` of its current episode, with the other keys at their neutral values.
     """
+
+    monitored = True  # infos[k]["episode"] at every episode end (_finish_episodes): env_is_wrapped(Monitor)
 
     def __init__(self, config: PlatoonConfig, n_platoons: int = 16) -> None:
         if isinstance(n_platoons, bool) or not isinstance(n_platoons, (int, np.integer)) or n_platoons < 1:

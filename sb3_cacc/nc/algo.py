@@ -45,7 +45,8 @@ from .policies import NCPolicy, consensus_matrix, consensus_update, nstep_return
 
 PathLike = Union[str, os.PathLike, io.BufferedIOBase]
 FORMAT = 1
-METADATA_NAME = "sb3_cacc.json"
+# The JSON entry's name is sb3_cacc.matd3.serialization.METADATA_NAME, one for every learner; imported where
+# used, as this module's other helpers from there, so importing the A2C family does not import MATD3.
 WEIGHTS_NAME = "policy.pth"
 OPTIMIZER_NAME = "optimizer.pth"
 HYPERPARAMETERS = ("n_steps", "learning_rate", "gamma", "spatial_discount", "entropy_coef", "value_coef",
@@ -182,6 +183,29 @@ class NetworkedA2C:
 
     def get_env(self) -> Any:
         return self.env
+
+    def get_vec_normalize_env(self) -> Any:
+        """The ``VecNormalize`` wrapper of the training env, ``None`` without one (SB3's
+        ``BaseAlgorithm`` method: its ``EvalCallback`` and ``CheckpointCallback`` call it)."""
+        if self.env is None:
+            return None
+        from stable_baselines3.common.vec_env import unwrap_vec_normalize
+
+        return unwrap_vec_normalize(self.env)
+
+    def set_random_seed(self, seed: int | None = None) -> None:
+        """Seed Python's, NumPy's and torch's generators, the action space and the env, as SB3's
+        ``BaseAlgorithm.set_random_seed`` (``None``: nothing). The env's seed takes effect at its
+        next reset: the next ``learn`` with ``reset_num_timesteps=True``. The constructor's ``seed``
+        still seeds torch alone (so its numbers stay those of earlier versions)."""
+        if seed is None:
+            return
+        from stable_baselines3.common.utils import set_random_seed
+
+        set_random_seed(seed, using_cuda=self.device.type == "cuda")
+        self.action_space.seed(seed)
+        if self.env is not None:
+            self.env.seed(seed)
 
     def set_env(self, env: Any) -> None:
         """Train on ``env`` (same per-agent spaces; another platoon size only with shared parameters)."""
@@ -464,6 +488,8 @@ class NetworkedA2C:
 
     def save(self, path: PathLike) -> None:
         """A zip of ``sb3_cacc.json``, ``policy.pth`` and ``optimizer.pth`` (tensors only; no pickled objects)."""
+        from ..matd3.serialization import METADATA_NAME
+
         if isinstance(path, (str, os.PathLike)):
             path = pathlib.Path(path)
             if path.suffix != ".zip":
@@ -520,6 +546,8 @@ NC_CLASSES: dict[str, type[NetworkedA2C]] = {c.algo_name: c for c in (IA2C, Cons
 
 
 def _read(path: PathLike) -> tuple[dict[str, Any], dict[str, bytes], str]:
+    from ..matd3.serialization import METADATA_NAME
+
     label = str(path) if isinstance(path, (str, os.PathLike)) else "<stream>"
     if isinstance(path, (str, os.PathLike)):
         p = pathlib.Path(path)
@@ -556,7 +584,7 @@ def load_model(path: PathLike, env: Any = None, device: str = "cpu", verbose: in
     """Rebuild an IA2C / ConseNet / NeurComm zip from ``sb3_cacc.json`` and ``policy.pth``
     (``torch.load(weights_only=True)``; nothing is unpickled). ``ValueError`` for a zip that is not
     one, weights that are not plain tensors or do not fit, or an ``env`` with other spaces."""
-    from ..matd3.serialization import check_env_spaces, decode_space
+    from ..matd3.serialization import METADATA_NAME, check_env_spaces, decode_space
 
     meta, files, label = _read(path)
     if device == "auto":

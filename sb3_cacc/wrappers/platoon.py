@@ -40,12 +40,27 @@ class _StageWrapper(PipelineParallelMixin, BaseParallelWrapper):
 
     @staticmethod
     def _inner_pipeline(env: ParallelEnv, what: str) -> Pipeline:
-        pipe = getattr(env, "pipeline", None)
-        if not isinstance(pipe, Pipeline):
+        """The stack of ``env``, which must be an sb3_cacc platoon env or one of these wrappers itself.
+
+        The new stage steps the stack below it directly (``env.step`` is never called), so any
+        other wrapper in between would be bypassed; reading ``env.pipeline`` through its
+        ``__getattr__`` would hide that. Such a stack is refused: other wrappers go outside ours.
+        """
+        if not isinstance(env, PipelineParallelMixin):
+            name = type(env).__name__
+            if isinstance(getattr(env, "unwrapped", None), PipelineParallelMixin):  # a foreign wrapper over ours
+                raise ValueError(f"{what} must wrap an sb3_cacc platoon env or wrapper directly, got {name}, which is "
+                                 f"not sb3_cacc's: {what} steps the sb3_cacc stack below it, so {name} in between "
+                                 f"would be bypassed. Put other wrappers outside the sb3_cacc ones, e.g. "
+                                 f"{name}(sb3_cacc.envs.parallel_env(...))")
             raise ValueError(
                 f"{what} wraps sb3_cacc platoon envs (sb3_cacc.envs.parallel_env or its wrappers), got {env!r}"
             )
-        return pipe
+        overridden = [m for m in ("reset", "step") if getattr(type(env), m) is not getattr(PipelineParallelMixin, m)]
+        if overridden:
+            raise ValueError(f"{what} cannot wrap {type(env).__name__}: it overrides {' and '.join(overridden)}, which "
+                             f"{what} would bypass (it steps the sb3_cacc stack below it); wrap it outside instead")
+        return env.pipeline
 
 
 class ActionDelay(_StageWrapper):

@@ -35,6 +35,8 @@ class SuperSuitVecEnv(WholeEnvAttributes, VecEnv):
     :param n_agents: platoon size, read from the PettingZoo env when not given
     """
 
+    monitored = True  # infos[k]["episode"] at every episode end (step_wait): env_is_wrapped(Monitor)
+
     def __init__(self, venv: Any, n_agents: int | None = None) -> None:
         self.venv = _gym_vector_env(venv)
         par_env = self._parallel_env()
