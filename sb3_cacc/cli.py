@@ -166,6 +166,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", metavar="DIR",
                    help="continue the run in DIR from its last checkpoint (replay buffer and counters); only "
                         "--timesteps may change (default: off)")
+    t.add_argument("--resume-if-exists", action="store_true",
+                   help="make the command re-runnable (a grid cell, a requeued job): if --out holds this run, "
+                        "continue it when unfinished (interrupted or killed), do nothing when finished, start it "
+                        "over when it failed; else train as without the flag (default: off)")
     t.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar with live reward and collision rate (default: on when stderr is a terminal)")
     t.add_argument("--plot", action=argparse.BooleanOptionalAction, default=True,
@@ -269,11 +273,13 @@ def _default_out(cfg: Any) -> Path:
 
 def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
     from .run_config import config_to_yaml, load_train_config
-    from .run_folder import finished_steps, prepare_run_dir, read_run_config, resume_notes
+    from .run_folder import continuation, finished_steps, prepare_run_dir, read_run_config, resume_notes
     from .training import train
     from .utils import set_torch_threads
 
     set_torch_threads(args.threads)
+    if args.resume_if_exists and (args.resume or args.force or not args.out):
+        raise UserError("--resume-if-exists goes with --out DIR and the run's flags, not with --resume or --force")
     overrides: dict[str, Any] = {}
     for name, key in _TRAIN_SHORTCUTS.items():
         value = getattr(args, name)
@@ -299,7 +305,14 @@ def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
     if args.show_config:
         sys.stdout.write(config_to_yaml(cfg))
         return 0
-    if not args.resume and not args.force:
+    resume, force = bool(args.resume), args.force
+    if args.resume_if_exists:
+        action = continuation(out, cfg)  # refuses a folder holding another run
+        if action == "done":
+            print(f"{out} already holds this run, finished; nothing to do, no file changed", file=sys.stderr)
+            return 0
+        resume, force = action == "resume", action == "restart"
+    if not resume and not force:
         prepare_run_dir(out, cfg)  # refuse a folder holding another run before saying anything
     if args.resume:
         done = finished_steps(out, cfg.timesteps)
@@ -308,6 +321,7 @@ def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
                   f"changed. To train further: {PROG} train --resume {shlex.quote(str(out))} --timesteps N",
                   file=sys.stderr)
             return 0
+    if resume:
         for note in resume_notes(out):
             print(f"{PROG}: {out}: {note}", file=sys.stderr)
     progress = sys.stderr.isatty() if args.progress is None else args.progress
@@ -315,11 +329,11 @@ def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
     compiling = "; compile_updates: the first update compiles (~1 min)" if cfg.learner.compile_updates else ""
     extension = (" with the predictive gain action (our extension, not the paper's method)"
                  if cfg.env.predictive_gain_action else "")
-    print(f"{'resuming' if args.resume else 'training'} {cfg.algo}{extension} for {cfg.timesteps} platoon steps "
+    print(f"{'resuming' if resume else 'training'} {cfg.algo}{extension} for {cfg.timesteps} platoon steps "
           f"-> {out}{compiling}", file=sys.stderr)
     try:
-        model = train(cfg, out, progress_bar=progress, verbose=args.verbose, resume=bool(args.resume),
-                      force=args.force, command=command)
+        model = train(cfg, out, progress_bar=progress, verbose=args.verbose, resume=resume, force=force,
+                      command=command)
     except KeyboardInterrupt as exc:
         signum = getattr(exc, "signum", signal.SIGINT)
         why = "interrupted" if signum == signal.SIGINT else f"stopped by {signal.Signals(signum).name}"

@@ -97,6 +97,66 @@ def prepare_run_dir(out_dir: Path, cfg: TrainConfig, force: bool = False) -> Non
     raise RunFolderError(f"{out_dir} is not empty and holds no sb3_cacc run; choose another --out or --force")
 
 
+def continuation(out_dir: str | Path, cfg: TrainConfig) -> str:
+    """How a resumable start of ``cfg`` in ``out_dir`` goes on: what ``sb3_cacc train --resume-if-exists``
+    and ``scripts/reproduce_paper.py``'s grid cells do, so one cell's command can be run again after
+    any stop (Ctrl-C, SIGTERM, SIGKILL, an error) and never trains a finished run twice.
+
+    - ``"start"``: no folder, or an empty one;
+    - ``"done"``: this run finished at ``cfg.timesteps`` platoon steps or more: nothing to do;
+    - ``"resume"``: this run (the same config, ``timesteps`` aside), unfinished: interrupted, or killed
+      (status still ``running``, its process gone): it continues from its last checkpoint (from step 0
+      without one), as ``--resume``;
+    - ``"restart"``: this run failed (an error; started over, as ``--force``), or a start killed before
+      it wrote ``metadata.json`` left run files only.
+
+    :raises RunFolderError: the folder holds a different run or other files, or a live process on this
+        host trains it (``metadata.json``: status ``running`` with its ``pid`` and ``host``).
+    """
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise RunFolderError(f"{out_dir} exists and is not a folder")
+    if not out_dir.exists() or not any(out_dir.iterdir()):
+        return "start"
+    if not (out_dir / "config.yml").is_file():
+        if all(p.name in RUN_ENTRIES for p in out_dir.iterdir()):
+            return "restart"  # killed before config.yml: e.g. during the warm start
+        raise RunFolderError(f"{out_dir} is not empty and holds no sb3_cacc run; choose another --out or --force")
+    try:
+        old = read_run_config(out_dir).to_dict()
+    except (ValueError, OSError):
+        raise RunFolderError(f"{out_dir} holds an unreadable config.yml; choose another --out or --force") from None
+    if dict(old, timesteps=0) != dict(cfg.to_dict(), timesteps=0):
+        raise RunFolderError(f"{out_dir} already holds a different run ({first_difference(old, cfg.to_dict())}); "
+                             "choose another --out or --force")
+    try:
+        meta = json.loads((out_dir / "metadata.json").read_text())
+    except (OSError, ValueError):
+        return "restart"  # killed between config.yml and metadata.json
+    status = meta.get("status")
+    if finished_steps(out_dir, cfg.timesteps) is not None:
+        return "done"
+    if status == "failed":
+        return "restart"
+    if status == "running" and meta.get("host") == platform.node() and _alive(meta.get("pid")):
+        raise RunFolderError(f"{out_dir} is being trained by process {meta['pid']} on this host (metadata.json: "
+                             "running); wait for it, or stop it and run again")
+    return "resume"
+
+
+def _alive(pid: Any) -> bool:
+    """Whether ``pid`` is a live process other than this one."""
+    if not isinstance(pid, int) or pid <= 0 or pid == os.getpid():
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def first_difference(a: dict, b: dict, prefix: str = "") -> str:
     for key in list(a) + [k for k in b if k not in a]:
         va, vb = a.get(key), b.get(key)
@@ -267,5 +327,6 @@ def load_checkpoint(cfg: TrainConfig, run_dir: Path, env: Any, verbose: int = 0)
     return model
 
 
-__all__ = ["RunFolder", "RunFolderError", "RUN_ENTRIES", "read_run_config", "prepare_run_dir", "finished_steps",
-           "load_checkpoint", "first_difference", "versions", "resume_notes", "checkpoint_steps", "last_logged_step"]
+__all__ = ["RunFolder", "RunFolderError", "RUN_ENTRIES", "read_run_config", "prepare_run_dir", "continuation",
+           "finished_steps", "load_checkpoint", "first_difference", "versions", "resume_notes", "checkpoint_steps",
+           "last_logged_step"]

@@ -25,6 +25,14 @@ budget, wall-clock times), ``results.json``, ``table1.md``, ``table2.md``, ``cur
 best of its saved models (``best_model.zip``, the kept checkpoints, ``model.zip``) on 50
 validation episodes (seeds 1000000+, disjoint from the held-out ones); ``--select best`` takes
 ``best_model.zip`` (the periodic evaluation's choice, as SB3's ``EvalCallback`` makes it).
+
+The grid on many workers (docs/cli.md, "The paper's grid on many workers"): ``--print-commands``
+prints it as one re-runnable ``sb3_cacc train ... --out RUN --resume-if-exists`` command per cell
+(a SLURM job array, GNU parallel); ``--worker --storage PATH|URL`` trains the cells it claims from
+one Optuna study shared with any number of workers (a journal file on one machine, PostgreSQL for
+many; a killed worker's cell is resumed by another; :mod:`sb3_cacc.tuning.grid`), ``--workers K``
+starts K of them on this machine. Either way the same flags with ``--no-train`` then evaluate the
+finished cells and build the page (a cell without a finished run is left out, and named).
 """
 
 from __future__ import annotations
@@ -34,7 +42,12 @@ import csv
 import functools
 import hashlib
 import json
+import os
+import shlex
 import shutil
+import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -50,6 +63,7 @@ from sb3_cacc.optimal_control import LQRController, MPCController
 from sb3_cacc.loading import load_model
 from sb3_cacc.plotting import _figure, _save, plot_episode
 from sb3_cacc.run_config import load_train_config, read_yaml
+from sb3_cacc.run_folder import continuation
 from sb3_cacc.training import train
 from sb3_cacc.utils import set_torch_threads
 
@@ -101,7 +115,8 @@ def parse_args() -> argparse.Namespace:
                    help="rows of learners not in --algos from earlier results.json files; a learner's rows of a "
                         "setting come from the last file that has them (default: none)")
     p.add_argument("--no-train", action="store_true",
-                   help="use finished run folders only: skip (and leave out) every run that is missing or unfinished")
+                   help="use finished run folders only: skip (and leave out) every run that is missing or unfinished; "
+                        "the left-out cells are named at the end and on the page")
     p.add_argument("--select", choices=["validation", "best"], default="validation",
                    help="which saved model of a run is tested: the best on validation episodes among best_model.zip, "
                         "the kept checkpoints and model.zip (default), or best_model.zip alone")
@@ -143,12 +158,73 @@ def parse_args() -> argparse.Namespace:
                         "rows carry go to curves_{scenario}_n{N}_{their algos}.png beside the kept ones")
     p.add_argument("--ship", type=Path, default=None, metavar="DIR",
                    help="copy each setting's best model to DIR, e.g. models (default: do not)")
-    return p.parse_args()
+    g = p.add_argument_group("the grid on many workers (then the same flags with --no-train build the page)")
+    g.add_argument("--print-commands", action="store_true",
+                   help="print the grid, one `sb3_cacc train ... --out RUN --resume-if-exists` command per cell (the "
+                        "same config as this script trains; re-runnable), for a SLURM job array or GNU parallel; "
+                        "train nothing")
+    g.add_argument("--worker", action="store_true",
+                   help="train cells claimed from a study in --storage shared with any number of other workers "
+                        "(one machine or many), until no cell is left; evaluate nothing")
+    g.add_argument("--workers", type=int, default=None, metavar="K",
+                   help="start K --worker processes on this machine and wait for them")
+    g.add_argument("--storage", default=None, metavar="PATH|URL",
+                   help="the workers' study: a journal file (one machine) or a PostgreSQL URL (many; password in "
+                        "~/.pgpass or $PGPASSWORD) (default: RUNS/grid.journal)")
+    g.add_argument("--study-name", default=None,
+                   help="(default: reproduce-<hash of the grid's cells and configs>: the same flags share a study)")
+    g.add_argument("--heartbeat-interval", type=int, default=60, metavar="SEC",
+                   help="PostgreSQL: seconds between a running cell's heartbeats (default 60)")
+    g.add_argument("--grace-period", type=int, default=180, metavar="SEC",
+                   help="PostgreSQL: a cell without a heartbeat this long is failed and claimed again (default 180)")
+    g.add_argument("--max-retry", type=int, default=3,
+                   help="times a dead worker's cell is queued again (default 3; a new worker queues it once more)")
+    g.add_argument("--poll-interval", type=float, default=10.0, metavar="SEC",
+                   help="seconds between looks while other workers' cells run (default 10)")
+    args = p.parse_args()
+    modes = [f for f, on in (("--print-commands", args.print_commands), ("--worker", args.worker),
+                             ("--workers", args.workers is not None), ("--no-train", args.no_train)) if on]
+    if len(modes) > 1 and modes != ["--worker", "--workers"]:
+        p.error(f"{' and '.join(modes)} do not go together")
+    if args.workers is not None and args.workers < 1:
+        p.error("--workers must be at least 1")
+    if args.grace_period <= args.heartbeat_interval:
+        p.error("--grace-period must exceed --heartbeat-interval")
+    return args
 
 
-def run_one(algo: str, scenario: str, n: int, seed: int, args: argparse.Namespace) -> dict[str, Any] | None:
-    """Train (or reuse / resume) one run and evaluate its model; ``None`` with ``--no-train`` when
-    the run folder holds no finished run."""
+Cell = tuple[str, str, int, int]
+"""One run of the grid: ``(algo, scenario, N, seed)``."""
+
+
+def grid(args: argparse.Namespace) -> list[Cell]:
+    """The grid's cells in the order they are trained (and claimed by ``--worker``)."""
+    return [(algo, scenario, n, seed) for scenario in args.scenarios for n in args.sizes for algo in args.algos
+            for seed in args.seeds]
+
+
+def cell_key(cell: Cell) -> str:
+    """``{algo}-{scenario}-n{N}-s{seed}``: the name of the cell's run folder."""
+    algo, scenario, n, seed = cell
+    return f"{algo}-{scenario}-n{n}-s{seed}"
+
+
+def cell_dir(cell: Cell, args: argparse.Namespace) -> Path:
+    return args.runs / cell_key(cell)
+
+
+def run_status(run_dir: Path) -> str | None:
+    """``metadata.json``'s status (running / interrupted / finished / failed); ``None`` without one."""
+    try:
+        return json.loads((run_dir / "metadata.json").read_text()).get("status")
+    except (OSError, ValueError):
+        return None
+
+
+def cell_config(cell: Cell, args: argparse.Namespace) -> tuple[str, Path | None, dict[str, Any], Any]:
+    """``(learner, recipe file, overrides, TrainConfig)`` of a cell: its recipe merged over the learner's
+    package config, then the cell's setting, budget and buffer, then ``--set``."""
+    algo, scenario, n, seed = cell
     timesteps = max(int(round(args.budget * PAPER_STEPS)), 1)
     recipe = args.recipes / f"{algo}.yaml"
     recipe_file = recipe if recipe.exists() else None
@@ -161,25 +237,69 @@ def run_one(algo: str, scenario: str, n: int, seed: int, args: argparse.Namespac
     # A buffer that holds the whole run (demonstrations included): nothing is dropped, no memory wasted.
     overrides["learner.buffer_size"] = timesteps + (cfg.warm_start.steps if cfg.warm_start.enabled else 0)
     overrides.update(dict(item.split("=", 1) for item in args.overrides))
-    cfg = load_train_config(base, recipe_file, overrides)
-    run_dir = args.runs / f"{algo}-{scenario}-n{n}-s{seed}"
+    return base, recipe_file, overrides, load_train_config(base, recipe_file, overrides)
+
+
+def train_cell(cell: Cell, args: argparse.Namespace) -> float | None:
+    """Train a cell's run, resume it (interrupted or killed), or start it over (failed); ``None`` when its
+    folder already holds a finished run (trained by any route: reused, nothing trained). Writes the
+    run's ``reproduce.json`` (training seconds and platoon steps)."""
+    _, _, _, cfg = cell_config(cell, args)
+    run_dir = cell_dir(cell, args)
     record = run_dir / "reproduce.json"
-    status = json.loads((run_dir / "metadata.json").read_text()).get("status") if (run_dir / "metadata.json").exists() \
-        else None
-    if status == "finished" and not record.exists():  # trained by `sb3_cacc train` itself: its own clock
-        log = list(csv.DictReader((run_dir / "eval_log.csv").open())) if (run_dir / "eval_log.csv").exists() else []
-        timesteps = json.loads((run_dir / "metadata.json").read_text())["num_timesteps"]
-        record.write_text(json.dumps({"train_seconds": float(log[-1]["wall_time"]) if log else 0.0,
-                                      "timesteps": timesteps}))
-    if status != "finished" and args.no_train:
+    if run_status(run_dir) == "finished":
+        if not record.exists():  # trained by `sb3_cacc train` itself (--print-commands): its own clock
+            log = list(csv.DictReader((run_dir / "eval_log.csv").open())) if (run_dir / "eval_log.csv").exists() \
+                else []
+            timesteps = json.loads((run_dir / "metadata.json").read_text())["num_timesteps"]
+            record.write_text(json.dumps({"train_seconds": float(log[-1]["wall_time"]) if log else 0.0,
+                                          "timesteps": timesteps}))
         return None
-    if status != "finished" or not record.exists():
-        start = time.perf_counter()
-        train(cfg, out_dir=run_dir, resume=status in ("running", "interrupted"), force=status == "failed",
-              command="scripts/reproduce_paper.py")
-        seconds = time.perf_counter() - start
-        record.write_text(json.dumps({"train_seconds": seconds, "timesteps": timesteps}))
-    info = json.loads(record.read_text())
+    action = continuation(run_dir, cfg)  # what `sb3_cacc train --resume-if-exists` does too
+    start = time.perf_counter()
+    train(cfg, out_dir=run_dir, resume=action == "resume", force=action == "restart",
+          command="scripts/reproduce_paper.py")
+    seconds = time.perf_counter() - start
+    record.write_text(json.dumps({"train_seconds": seconds, "timesteps": cfg.timesteps}))
+    return seconds
+
+
+def _set_value(value: Any) -> str:
+    """A ``--set`` value the CLI parses back to ``value`` (strings as given, the rest as JSON, a subset of YAML)."""
+    return value if isinstance(value, str) else json.dumps(value)
+
+
+def cell_command(cell: Cell, args: argparse.Namespace) -> str:
+    """The cell as one ``sb3_cacc train`` command: the same config as :func:`train_cell` trains (its recipe
+    as ``--config``, the overrides as ``--set``), into the cell's run folder, re-runnable
+    (``--resume-if-exists``: resumes an interrupted or killed run, does nothing for a finished one)."""
+    base, recipe_file, overrides, _ = cell_config(cell, args)
+    argv = ["sb3_cacc", "train", "--algo", base, *(["--config", str(recipe_file)] if recipe_file else []),
+            "--set", *(f"{k}={_set_value(v)}" for k, v in overrides.items()),
+            *(["--threads", str(args.threads)] if args.threads else []),
+            "--out", str(cell_dir(cell, args)), "--resume-if-exists"]
+    return shlex.join(argv)
+
+
+def print_commands(args: argparse.Namespace) -> None:
+    """``--print-commands``: one command per cell on stdout (for a SLURM job array or GNU parallel)."""
+    cells = grid(args)
+    for cell in cells:
+        print(cell_command(cell, args))
+    done = sum(run_status(cell_dir(c, args)) == "finished" for c in cells)
+    print(f"# {len(cells)} cells, {done} finished already (their commands do nothing); afterwards the same "
+          "flags with --no-train build the page", file=sys.stderr)
+
+
+def run_one(algo: str, scenario: str, n: int, seed: int, args: argparse.Namespace) -> dict[str, Any] | None:
+    """Train (or reuse / resume) one run and evaluate its model; ``None`` with ``--no-train`` when
+    the run folder holds no finished run."""
+    cell = (algo, scenario, n, seed)
+    run_dir = cell_dir(cell, args)
+    if run_status(run_dir) != "finished" and args.no_train:
+        return None
+    train_cell(cell, args)
+    info = json.loads((run_dir / "reproduce.json").read_text())
     model, validation = select_model(run_dir, args)
     loaded = load_model(model)
     metrics = evaluate(loaded.policy, n_episodes=args.episodes, seed=args.eval_seed, **scoring_env(loaded))
@@ -598,18 +718,114 @@ def episode_model(best: dict[tuple[str, str, int], dict[str, Any]], algo: str, s
     return shipped if shipped.is_file() else None
 
 
+# -- the grid on many workers ---------------------------------------------------------------------------
+def grid_worker(args: argparse.Namespace) -> int:
+    """``--worker``: train the cells claimed from the grid's study (:mod:`sb3_cacc.tuning.grid`: why an
+    Optuna storage, how a cell is claimed, how a killed worker's cell comes back) until none is left.
+    Exit status 0 when every cell of the grid is done, 1 when some failed, 2 for an unusable storage."""
+    import optuna
+
+    from sb3_cacc.tuning.grid import GridError, grid_study_name, run_grid_worker
+    from sb3_cacc.tuning.storage import StorageError, open_storage, redacted_logging
+
+    cells = {cell_key(c): c for c in grid(args)}
+    configs = {key: cell_config(c, args)[3].to_dict() for key, c in cells.items()}
+    name = grid_study_name("reproduce", configs)
+    storage = args.storage or str(args.runs / "grid.journal")
+    try:
+        handle = open_storage(storage, args.heartbeat_interval, args.grace_period, args.max_retry)
+    except StorageError as e:
+        print(f"reproduce_paper.py: error: {e}", file=sys.stderr)
+        return 2
+    optuna.logging.set_verbosity(optuna.logging.WARNING)  # the worker's own lines say what happens
+    fields = {key: {"algo": a, "scenario": sc, "n": n, "seed": seed} for key, (a, sc, n, seed) in cells.items()}
+    print(f"worker {os.getpid()}: grid of {len(cells)} cells, study {args.study_name or name} on {handle.masked}",
+          file=sys.stderr, flush=True)
+    try:
+        with redacted_logging(handle.secrets):
+            report = run_grid_worker(handle, args.study_name or name, fields,
+                                     run_cell=lambda key: train_cell(cells[key], args),
+                                     is_done=lambda key: run_status(cell_dir(cells[key], args)) == "finished",
+                                     fingerprint=name, poll_interval=args.poll_interval)
+    except GridError as e:
+        print(f"reproduce_paper.py: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as e:
+        signum = getattr(e, "signum", signal.SIGINT)
+        print(f"worker {os.getpid()}: stopped by {signal.Signals(signum).name}", file=sys.stderr)
+        return 128 + signum
+    print(f"worker {os.getpid()}: trained {len(report.ran)} cell(s), found {len(report.found_done)} done; "
+          f"grid: {len(report.done)}/{len(cells)} done", file=sys.stderr)
+    if report.pending:
+        print(f"not done: {', '.join(report.pending)} (their errors are in the workers' logs; a new worker queues "
+              "them again)", file=sys.stderr)
+        return 1
+    print("grid done; build the page: the same flags with --no-train (instead of --worker / --workers)",
+          file=sys.stderr)
+    return 0
+
+
+def worker_argv(argv: list[str]) -> list[str]:
+    """The flags of each worker ``--workers K`` starts: the same, with ``--worker`` for ``--workers K``."""
+    out, skip = [], False
+    for a in argv:
+        if skip or a.startswith("--workers="):
+            skip = False
+            continue
+        skip = a == "--workers"
+        if not skip:
+            out.append(a)
+    return out + ([] if "--worker" in out else ["--worker"])
+
+
+def start_workers(k: int) -> int:
+    """``--workers K``: K worker processes of this machine on one study, each printing to this terminal.
+    SIGTERM is passed on to them, Ctrl-C reaches them from the terminal (each queues its cell again and
+    stops). The first non-zero exit status (a negative one: killed by that signal), else 0."""
+    cmd = [sys.executable, str(Path(__file__).resolve()), *worker_argv(sys.argv[1:])]
+    procs: list[subprocess.Popen] = []
+
+    def stop(signum: int, frame: Any) -> None:
+        for proc in procs:
+            proc.send_signal(signum)
+
+    old = signal.signal(signal.SIGTERM, stop)
+    try:
+        for i in range(k):
+            procs.append(subprocess.Popen(cmd))
+            print(f"worker {i}: pid {procs[-1].pid}", file=sys.stderr, flush=True)
+            time.sleep(1.0 if i < k - 1 else 0.0)  # stagger the starts (the first creates the study)
+        try:
+            codes = [proc.wait() for proc in procs]
+        except KeyboardInterrupt:  # the workers got it too: let them save and queue their cells
+            codes = [proc.wait() for proc in procs] + [128 + signal.SIGINT]
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    return next((c for c in codes if c), 0)
+
+
 def main() -> None:
     args = parse_args()
     set_torch_threads(args.threads)
+    if args.print_commands:
+        print_commands(args)
+        return
+    if args.workers is not None:
+        raise SystemExit(start_workers(args.workers))
+    if args.worker:
+        raise SystemExit(grid_worker(args))
     args.out.mkdir(parents=True, exist_ok=True)
     rows: list[dict[str, Any]] = []  # measured by this invocation on the --episodes test episodes
     previous: list[dict[str, Any]] = []  # earlier pages' rows: shown apart
+    missing: list[str] = []  # --no-train: cells without a finished run
     for scenario in args.scenarios:
         for n in args.sizes:
             for algo in args.algos:
                 for seed in args.seeds:
                     r = run_one(algo, scenario, n, seed, args)
                     if r is None:
+                        cell = (algo, scenario, n, seed)
+                        missing.append(f"{cell_key(cell)} ({run_status(cell_dir(cell, args)) or 'no run'})")
                         continue
                     rows.append(r)
                     print(f"{r['method']} {scenario} N={n} seed {seed}: R̄ {r['mean_reward']:.1f}, "
@@ -668,11 +884,15 @@ def main() -> None:
                                                        "size_transfer": transfer_rows}, indent=1))
     hours = sum(r.get("train_seconds", 0.0) for r in rows + previous) / 3600
     (args.out / "README.md").write_text(results_page(args, table1, table2, figures, rows + previous, hours, transfer,
-                                                     bars, gaps, old))
+                                                     bars, gaps, old, missing))
     if args.readme:
         update_readme(args.readme, args, table2, gaps)
     print("\n" + bars + "\n\n" + table2 + "\n\n" + gaps)
     print(f"\ntraining wall clock: {hours:.2f} h in all; figures: {', '.join(figures)}")
+    if missing:
+        print(f"\n--no-train: {len(missing)} of {len(grid(args))} cells have no finished run and are left out of the "
+              f"page (it says so): {', '.join(missing)}. Train them (this command without --no-train, --worker, "
+              "or --print-commands) and run this again.", file=sys.stderr)
 
 
 README_START, README_END = "<!-- reproduce_paper:start -->", "<!-- reproduce_paper:end -->"
@@ -729,8 +949,10 @@ def command_line(args: argparse.Namespace) -> str:
 
 
 def results_page(args: argparse.Namespace, table1: str, table2: str, figures: list[str], rows: list[dict[str, Any]],
-                 hours: float, transfer: str = "", bars: str = "", gaps: str = "", old: str = "") -> str:
-    """The generated part of the results page: command, protocol, tables, times, figures."""
+                 hours: float, transfer: str = "", bars: str = "", gaps: str = "", old: str = "",
+                 missing: list[str] | None = None) -> str:
+    """The generated part of the results page: command, protocol, tables, times, figures; ``missing``:
+    the cells of the grid left out for want of a finished run (``--no-train``)."""
     times = "\n".join(f"| {r['method']}{' (previous page)' if r.get('previous') else ''} | {r['scenario']} | "
                       f"{r['n']} | {r['seed']} | {r['timesteps']:,} | {r['train_seconds'] / 60:.1f} |"
                       for r in rows if r.get("run"))
@@ -747,12 +969,14 @@ above, on all {args.episodes} test episodes; these rows are kept for continuity,
 
 {old}
 """ if old else ""
+    left_out = (f"\n**Left out: {len(missing)} cells of the grid had no finished run** (status in brackets), so "
+                f"their rows are missing below: {', '.join(missing)}.\n" if missing else "")
     return f"""# Results (generated by scripts/reproduce_paper.py)
 
 ```bash
 {command_line(args)}
 ```
-
+{left_out}
 **Protocol.** Every row of the tables below is measured on the same {args.episodes} test episodes, seeds
 {args.eval_seed} … {last} (never used in training, tuning or model choice), τ = 0.5 s, `liu2024`,
 deterministic actions. A cell with one model or controller is R̄ ± the 95 % interval of the mean over the

@@ -80,6 +80,24 @@ def one_torch_thread():
     torch.set_num_threads(threads)
 
 
+@pytest.fixture(scope="module")
+def postgres():
+    """A throw-away PostgreSQL server for one test module (``pg_server.py``): skipped without the
+    binaries, a failure when ``CI=true``."""
+    from pg_server import PostgresUnavailable, start_server
+
+    try:
+        server = start_server()
+    except PostgresUnavailable as e:
+        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+            pytest.fail(f"CI=true but PostgreSQL is not available: {e}")
+        pytest.skip(str(e))
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
 @pytest.fixture(scope="session")
 def reference() -> list[dict[str, Any]]:
     """All recorded episodes."""

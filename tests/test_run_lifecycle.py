@@ -307,3 +307,50 @@ def test_train_log_rows_are_on_disk_as_they_happen(tmp_path: Path, monkeypatch) 
     lines = (tmp_path / "train_log.csv").read_text().splitlines()  # before any close or checkpoint
     assert len(lines) == 2 and lines[1].startswith("100,0,")
     log._on_training_end()
+
+
+def test_continuation_says_how_a_rerunnable_start_goes_on(tmp_path: Path, capsys) -> None:
+    """``train --resume-if-exists`` and reproduce_paper.py's cells: start, resume, start over, nothing to do, refuse."""
+    from sb3_cacc.run_config import config_to_yaml
+    from sb3_cacc.run_folder import RunFolderError, continuation
+
+    cfg = load_train_config("maddpg", overrides={"timesteps": 300})
+    run = tmp_path / "run"
+    assert continuation(run, cfg) == "start"
+    run.mkdir()
+    assert continuation(run, cfg) == "start"
+    (run / "warm_start.json").write_text("{}")  # a start killed before config.yml: run files only
+    assert continuation(run, cfg) == "restart"
+    (run / "config.yml").write_text(config_to_yaml(cfg))
+    assert continuation(run, cfg) == "restart"  # ... or before metadata.json
+
+    def meta(**fields) -> None:
+        (run / "metadata.json").write_text(json.dumps(fields))
+
+    meta(status="interrupted", num_timesteps=100)
+    assert continuation(run, cfg) == "resume"
+    meta(status="running", pid=2**22 + 12345, host=os.uname().nodename)  # killed: the process is gone
+    assert continuation(run, cfg) == "resume"
+    meta(status="failed")
+    assert continuation(run, cfg) == "restart"
+    meta(status="finished", num_timesteps=300)
+    (run / "model.zip").write_bytes(b"zip")
+    assert continuation(run, cfg) == "done"
+    assert continuation(run, load_train_config("maddpg", overrides={"timesteps": 600})) == "resume"  # a longer run
+    with pytest.raises(RunFolderError, match="different run"):
+        continuation(run, load_train_config("maddpg", overrides={"timesteps": 300, "seed": 1}))
+    live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        meta(status="running", pid=live.pid, host=os.uname().nodename)
+        with pytest.raises(RunFolderError, match=f"being trained by process {live.pid}"):
+            continuation(run, cfg)
+    finally:
+        live.kill()
+        live.wait()
+    (run / "notes.txt").write_text("mine")
+    (run / "config.yml").unlink()
+    with pytest.raises(RunFolderError, match="holds no sb3_cacc run"):
+        continuation(run, cfg)
+    for flags in (["--resume", str(run)], ["--out", str(run), "--force"], []):
+        assert main(["train", *flags, "--resume-if-exists"]) == 2
+        assert "--resume-if-exists goes with --out DIR" in capsys.readouterr().err

@@ -1,4 +1,4 @@
-"""Distributed tuning on a real PostgreSQL server (started by the fixture, see ``pg_server.py``).
+"""Distributed tuning on a real PostgreSQL server (started by conftest's ``postgres`` fixture, see ``pg_server.py``).
 
 Three worker processes share one study; one of them is killed with SIGKILL in the middle of a
 trial. Heartbeats are short here (1 s, grace 3 s) so the dead worker's trial is failed and
@@ -9,7 +9,6 @@ and its trials, is searched for the database password.
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -22,7 +21,6 @@ import yaml
 from conftest import TUNE_TINY_SET
 from optuna.trial import TrialState
 
-from pg_server import PostgresUnavailable, start_server
 from sb3_cacc.tuning import open_storage
 from sb3_cacc.tuning.storage import WORKER_ATTR
 
@@ -31,20 +29,6 @@ pytestmark = [pytest.mark.postgres, pytest.mark.slow]  # three worker subprocess
 SPACE = {"study": {"poll_interval": 0.5, "heartbeat_interval": 1, "grace_period": 3},
          "params": {"env.w3": {"type": "float", "low": -1.0, "high": -0.05},
                     "env.reward_scale": {"type": "float", "low": 5.0, "high": 30.0, "log": True}}}
-
-
-@pytest.fixture(scope="module")
-def postgres():
-    try:
-        server = start_server()
-    except PostgresUnavailable as e:
-        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
-            pytest.fail(f"CI=true but PostgreSQL is not available: {e}")
-        pytest.skip(str(e))
-    try:
-        yield server
-    finally:
-        server.stop()
 
 
 def worker_cmd(url: str, study: str, out: Path, space: Path, n_trials: int, timesteps: int) -> list[str]:

@@ -4,6 +4,7 @@
 - :mod:`.objective`: train a trial, score it on the preset's fixed evaluation, prune;
 - :mod:`.storage`: the default journal file, RDB servers with heartbeats, password masking;
 - :mod:`.runner`: a worker that shares a study's global budget with any number of others;
+- :mod:`.grid`: workers that share a grid of jobs (``scripts/reproduce_paper.py --worker``'s cells) through a study;
 - :mod:`.report`: trials table, best trial, importances, Optuna's plots;
 - :mod:`.command`: the ``tune`` subcommand.
 
