@@ -116,7 +116,8 @@ def build_model(cfg: TrainConfig, env: Any, verbose: int = 0) -> Any:
                policy_kwargs=policy_kwargs, seed=cfg.seed, device=lr.device, verbose=verbose,
                n_steps=resolve_n_steps(lr.n_steps, env), share_parameters=lr.share_parameters,
                critic_action=lr.critic_action, reward_scale=lr.reward_scale, actor_reg=lr.actor_reg,
-               normalize_targets=lr.normalize_targets, compile_updates=lr.compile_updates)
+               normalize_targets=lr.normalize_targets, actor_objective=lr.actor_objective,
+               compile_updates=lr.compile_updates)
 
 
 # -- saving -----------------------------------------------------------------------------------

@@ -260,8 +260,11 @@ class LearnerConfig:
     actor_reg: float = 0.0
     """Weight of the L2 penalty on the actor's pre-tanh output (anti-saturation; damarl/maddpg)."""
     normalize_targets: bool = False
-    """damarl/maddpg: divide each agent's critic error and actor objective by the running std of its TD
+    """damarl/maddpg: divide each agent's TD error in the critic loss by the running std of its TD
     targets (per-agent target normalisation, PopArt's statistics; issue 27, docs/experiments.md P4)."""
+    actor_objective: str = "own"
+    """damarl/maddpg: ``own`` (the actor ascends ``mean_i Q_i``) or ``normalized`` (``mean_i Q_i / σ_i``,
+    with ``normalize_targets``)."""
     compile_updates: bool = False
     """damarl/maddpg: the update's TD targets and losses through ``torch.compile`` (~1.5x the gradient
     steps/s on CPU after ~30-60 s of compilation; needs a C++ compiler). The same update up to rounding."""
@@ -427,11 +430,12 @@ class TrainConfig:
 
     def _validate_sb3(self) -> None:
         lr, algo = self.learner, self.algo
-        if (lr.critic_action, lr.reward_scale, lr.actor_reg, lr.compile_updates, lr.normalize_targets) != \
-                ("proposal", 1.0, 0.0, False, False):
-            raise ValueError(f"{algo} (SB3's) has no critic_action, reward_scale, actor_reg, compile_updates or "
-                             "normalize_targets: set learner.critic_action=proposal, reward_scale=1, actor_reg=0, "
-                             "compile_updates=false, normalize_targets=false")
+        if (lr.critic_action, lr.reward_scale, lr.actor_reg, lr.compile_updates, lr.normalize_targets,
+                lr.actor_objective) != ("proposal", 1.0, 0.0, False, False, "own"):
+            raise ValueError(f"{algo} (SB3's) has no critic_action, reward_scale, actor_reg, compile_updates, "
+                             "normalize_targets or actor_objective: set learner.critic_action=proposal, "
+                             "reward_scale=1, actor_reg=0, compile_updates=false, normalize_targets=false, "
+                             "actor_objective=own")
         if lr.critic_learning_rate not in (None, lr.learning_rate):
             raise ValueError(f"{algo} has one learning rate for actor and critic: "
                              "set learner.critic_learning_rate=null")

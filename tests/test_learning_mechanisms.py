@@ -321,6 +321,16 @@ def test_normalize_targets_balances_the_agents_scales(tmp_path):
     model.train(gradient_steps=4, batch_size=8)
     values = model.logger.name_to_value
     assert {"train/agent_0_target_std", "train/agent_1_target_std"} <= set(values)
+    # the actor's objective: its own Q by default, each Q over its scale with actor_objective="normalized"
+    own, _ = model._actor_loss(obs, actions, None, None)
+    weighted, _ = model._actor_loss(obs, actions, None, None, scale)
+    pi = model.actor(obs)
+    q_own = model.critic.q1_own(obs, actions, pi)
+    assert th.allclose(own, -q_own.mean()) and th.allclose(weighted, -(q_own / scale).mean())
+    with pytest.raises(ValueError, match="set normalize_targets=True"):
+        MATD3("AttentionPolicy", env, actor_objective="normalized")
+    with pytest.raises(ValueError, match="allowed: own, normalized"):
+        MATD3("AttentionPolicy", env, normalize_targets=True, actor_objective="platoon")
     model.save(tmp_path / "m.zip")
     loaded = MATD3.load(tmp_path / "m.zip", env=env)
     assert loaded.normalize_targets and th.equal(loaded._target_moments, model._target_moments)

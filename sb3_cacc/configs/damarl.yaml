@@ -51,7 +51,8 @@ learner:
   n_steps: auto                 # action delay k + 1 = 6 at tau = 0.5 s
   reward_scale: 0.1             # rewards seen by the learner (R-bar is unchanged)
   actor_reg: 0.01               # L2 on the actor's pre-tanh output
-  normalize_targets: false      # true: per-agent TD-target normalisation (docs/learner.md)
+  normalize_targets: false      # true: per-agent TD-target normalisation of the critic (docs/learner.md)
+  actor_objective: own          # own: mean_i Q_i; normalized: mean_i Q_i / sigma_i (with normalize_targets)
   compile_updates: false        # true: the update through torch.compile (~1.5x on CPU, needs g++)
   policy_kwargs: {}
   device: auto

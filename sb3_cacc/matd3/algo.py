@@ -66,6 +66,7 @@ from .executed import ExecutedCommand
 from .policies import AttentionPolicy, CentralizedCritic, MATD3Policy, MlpPolicy, MultiAgentActor
 
 CRITIC_ACTIONS = ("proposal", "executed")
+ACTOR_OBJECTIVES = ("own", "normalized")
 """What the centralized critics take as each agent's action: the policy's proposal (the paper's
 Algorithm 1 read literally) or the command the env executes (the OVM filter's ``u*``)."""
 SATURATION = 0.99
@@ -154,12 +155,14 @@ class MATD3(TD3):
     :param n_steps: n-step returns (1 = TD(0)); with an action delay of ``k`` steps use ``n > k``
     :param reward_scale: factor on the rewards the learner sees (not on any metric)
     :param actor_reg: weight of the penalty ``mean(x²)`` on the actor's pre-``tanh`` output
-    :param normalize_targets: per-agent target normalisation (issue 27): each agent's critic error
-        and actor objective are divided by ``σ_i``, a running estimate of the standard deviation of
-        agent ``i``'s TD targets, so that one critic's ``N`` heads (and the shared actor's ``N``
-        agents) learn on comparable scales — PopArt's statistics (van Hasselt et al. 2016) without
-        its output rescaling: the networks still output unnormalised values, the losses are
-        balanced. Off by default (the paper's plain MSE and ``-mean_i Q_i``)
+    :param normalize_targets: per-agent target normalisation (issue 27): each agent's TD error in
+        the critic loss is divided by ``σ_i``, a running estimate of the standard deviation of agent
+        ``i``'s TD targets, so that one critic's ``N`` heads learn on comparable scales — PopArt's
+        statistics (van Hasselt et al. 2016) without its output rescaling: the networks still output
+        unnormalised values. Off by default (the paper's plain MSE)
+    :param actor_objective: what the shared actor ascends: ``"own"`` (``mean_i Q_1,i``, each agent
+        its own value: MADDPG's, the default) or ``"normalized"`` (``mean_i Q_1,i / σ_i``, every
+        agent weighted equally whatever its scale; needs ``normalize_targets``)
     :param compile_updates: run the update's TD targets, critic loss and actor loss through
         ``torch.compile`` (inductor, with :func:`sb3_cacc.common.compiling.compile_update`'s ReLU
         pass; needs a C++ compiler). The same update up to float rounding, ~1.5x the gradient
@@ -212,6 +215,7 @@ class MATD3(TD3):
         reward_scale: float = 1.0,
         actor_reg: float = 0.0,
         normalize_targets: bool = False,
+        actor_objective: str = "own",
         compile_updates: bool = False,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -237,6 +241,12 @@ class MATD3(TD3):
         self.critic_action = critic_action
         self.reward_scale, self.actor_reg = float(reward_scale), float(actor_reg)
         self.normalize_targets = bool(normalize_targets)
+        if actor_objective not in ACTOR_OBJECTIVES:
+            raise ValueError(f"actor_objective={actor_objective!r} is not known; allowed: "
+                             + ", ".join(ACTOR_OBJECTIVES))
+        if actor_objective == "normalized" and not self.normalize_targets:
+            raise ValueError("actor_objective='normalized' divides by the TD targets' std: set normalize_targets=True")
+        self.actor_objective = actor_objective
         self._target_moments: th.Tensor | None = None  # (2, N): running mean and mean square of the TD targets
         self.compile_updates = bool(compile_updates)
         if self.compile_updates:
@@ -708,6 +718,7 @@ class MATD3(TD3):
             executed = getattr(group, "executed", None)
             group_targets = self.td_targets(group)  # (size * B, N): fixed target networks, one call
             scale = self._target_scale(group_targets)  # None unless normalize_targets
+            actor_scale = scale if getattr(self, "actor_objective", "own") == "normalized" else None
             masks = self._step_masks(group.observations, size, batch_size)
             for k in range(size):
                 self._n_updates += 1
@@ -736,7 +747,7 @@ class MATD3(TD3):
                         # would compute their gradients (eager, backward(inputs=...) below skips them).
                         with _frozen(critic_params) if self._compiles("actor_loss") else contextlib.nullcontext():
                             actor_loss, saturated = self._update_function("actor_loss")(obs, actions, states, present,
-                                                                                        scale)
+                                                                                        actor_scale)
                         actor_losses.append(actor_loss.item())
                         saturation.append(saturated)
                         if self.check_finite:
