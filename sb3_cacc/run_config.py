@@ -263,8 +263,9 @@ class LearnerConfig:
     """damarl/maddpg: divide each agent's TD error in the critic loss by the running std of its TD
     targets (per-agent target normalisation, PopArt's statistics; issue 27, docs/experiments.md P4)."""
     actor_objective: str = "own"
-    """damarl/maddpg: ``own`` (the actor ascends ``mean_i Q_i``) or ``normalized`` (``mean_i Q_i / σ_i``,
-    with ``normalize_targets``)."""
+    """damarl/maddpg: ``own`` (the actor ascends ``mean_i Q_i``, the others' actions from the buffer),
+    ``normalized`` (``mean_i Q_i / σ_i``, with ``normalize_targets``) or ``platoon`` (``mean_i Q_i``
+    with every agent's action from the actor: the centralised policy gradient, FACMAC's)."""
     compile_updates: bool = False
     """damarl/maddpg: the update's TD targets and losses through ``torch.compile`` (~1.5x the gradient
     steps/s on CPU after ~30-60 s of compilation; needs a C++ compiler). The same update up to rounding."""

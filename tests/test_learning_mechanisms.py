@@ -329,8 +329,24 @@ def test_normalize_targets_balances_the_agents_scales(tmp_path):
     assert th.allclose(own, -q_own.mean()) and th.allclose(weighted, -(q_own / scale).mean())
     with pytest.raises(ValueError, match="set normalize_targets=True"):
         MATD3("AttentionPolicy", env, actor_objective="normalized")
-    with pytest.raises(ValueError, match="allowed: own, normalized"):
-        MATD3("AttentionPolicy", env, normalize_targets=True, actor_objective="platoon")
+    with pytest.raises(ValueError, match="allowed: own, normalized, platoon"):
+        MATD3("AttentionPolicy", env, normalize_targets=True, actor_objective="selfless")
     model.save(tmp_path / "m.zip")
     loaded = MATD3.load(tmp_path / "m.zip", env=env)
     assert loaded.normalize_targets and th.equal(loaded._target_moments, model._target_moments)
+
+
+def test_platoon_objective_credits_each_action_with_every_agents_value():
+    """actor_objective="platoon": the loss is -mean_i Q_i(x, μ(o)) with all actions from the actor, so
+    agent 0's action gets a gradient from agent 1's value too (with "own" only through its own Q)."""
+    env = make_vec_env(n_platoons=2, n_vehicles=2, delay=0.2, ovm_filter=False, seed=0)
+    model = MATD3("AttentionPolicy", env, actor_objective="platoon", learning_starts=40, batch_size=8,
+                  buffer_size=1000, seed=0)
+    obs = th.as_tensor(env.reset()).reshape(2, 2, -1)
+    buffer_actions = th.full((2, 2, 1), 0.3)
+    loss, _ = model._actor_loss(obs, buffer_actions, None, None)
+    pi = model.actor(obs)
+    assert th.allclose(loss, -model.critic(obs, pi)[0].mean())  # the buffer's actions play no part
+    model.actor_objective = "own"
+    assert not th.allclose(model._actor_loss(obs, buffer_actions, None, None)[0], loss)
+    model.learn(60)  # trains end to end

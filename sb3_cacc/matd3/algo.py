@@ -66,7 +66,7 @@ from .executed import ExecutedCommand
 from .policies import AttentionPolicy, CentralizedCritic, MATD3Policy, MlpPolicy, MultiAgentActor
 
 CRITIC_ACTIONS = ("proposal", "executed")
-ACTOR_OBJECTIVES = ("own", "normalized")
+ACTOR_OBJECTIVES = ("own", "normalized", "platoon")
 """What the centralized critics take as each agent's action: the policy's proposal (the paper's
 Algorithm 1 read literally) or the command the env executes (the OVM filter's ``u*``)."""
 SATURATION = 0.99
@@ -160,9 +160,11 @@ class MATD3(TD3):
         ``i``'s TD targets, so that one critic's ``N`` heads learn on comparable scales — PopArt's
         statistics (van Hasselt et al. 2016) without its output rescaling: the networks still output
         unnormalised values. Off by default (the paper's plain MSE)
-    :param actor_objective: what the shared actor ascends: ``"own"`` (``mean_i Q_1,i``, each agent
-        its own value: MADDPG's, the default) or ``"normalized"`` (``mean_i Q_1,i / σ_i``, every
-        agent weighted equally whatever its scale; needs ``normalize_targets``)
+    :param actor_objective: what the shared actor ascends: ``"own"`` (``mean_i Q_1,i`` with the other
+        agents' actions from the buffer, each agent its own value: MADDPG's, the default),
+        ``"normalized"`` (``mean_i Q_1,i / σ_i``, every agent weighted equally whatever its scale;
+        needs ``normalize_targets``) or ``"platoon"`` (``mean_i Q_1,i`` with every agent's action
+        from the current actor: a centralised policy gradient of the platoon's value, FACMAC's)
     :param compile_updates: run the update's TD targets, critic loss and actor loss through
         ``torch.compile`` (inductor, with :func:`sb3_cacc.common.compiling.compile_update`'s ReLU
         pass; needs a C++ compiler). The same update up to float rounding, ~1.5x the gradient
@@ -640,8 +642,10 @@ class MATD3(TD3):
     def _actor_loss(self, obs: th.Tensor, actions: th.Tensor, states: th.Tensor | None,
                     present: th.Tensor | None, scale: th.Tensor | None = None) -> tuple[th.Tensor, th.Tensor]:
         """MADDPG's actor loss ``-mean_i Q_1,i(x, a_1..μ_i(o_i)..a_N)`` (each ``Q_1,i`` divided by its
-        ``scale`` when given), the others' actions from the buffer (plus the teacher and ``actor_reg``
-        terms), and the saturated fraction per action component."""
+        ``scale`` when given), the others' actions from the buffer — or, with ``actor_objective=
+        "platoon"``, the centralised policy gradient ``-mean_i Q_1,i(x, μ_1(o_1)..μ_N(o_N))`` (FACMAC,
+        Peng et al. 2021: each agent's action is credited with its effect on every agent's value) —
+        plus the teacher and ``actor_reg`` terms, and the saturated fraction per action component."""
         if present is not None:
             actions = actions * present[..., None]
         pre = self.actor.pre_tanh(obs)
@@ -649,7 +653,10 @@ class MATD3(TD3):
         own = self._critic_actions(pi, states)
         if present is not None:
             own = own * present[..., None]
-        q_own = self.critic.q1_own(obs, actions, own)
+        if getattr(self, "actor_objective", "own") == "platoon":  # every agent's action from the actor at once
+            q_own = self.critic(obs, own)[0]
+        else:
+            q_own = self.critic.q1_own(obs, actions, own)
         if scale is not None:
             q_own = q_own / scale
         if present is not None:  # the mean over present agents
@@ -681,7 +688,8 @@ class MATD3(TD3):
         the update reads."""
         nets = (self.actor, self.actor_target, self.critic, self.critic_target)
         return (tuple(map(Same, params)), tuple(p.requires_grad for p in params), tuple(m.training for m in nets),
-                Same(self._executed), self.teacher is None, self.critic_action, self.target_policy_noise,
+                Same(self._executed), self.teacher is None, self.critic_action, getattr(self, "actor_objective", "own"),
+                self.target_policy_noise,
                 self.target_noise_clip, self.gamma, self.reward_scale, self.actor_reg)
 
     def _compiles(self, name: str) -> bool:
