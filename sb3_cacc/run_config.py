@@ -94,8 +94,9 @@ class EnvSettings:
     """Actions are the gains ``(k_p, k_d, k_a, k_v)`` of the delay-compensating CACC law, executed on
     the predicted state (our extension, not the paper's; no filter): docs/learner.md."""
     predictive_gain_box: str = "generic"
-    """The gains' box of the predictive gain action: ``generic`` (linear, fixed before any tuning) or
-    ``wide`` (the classical tuner's search space, ``k_p`` and ``k_d`` log-scaled)."""
+    """The gains' box of the predictive gain action: ``generic`` (linear, fixed before any tuning),
+    ``wide`` (the classical tuner's search space, ``k_p`` and ``k_d`` log-scaled) or ``closing``
+    (``wide`` with ``k_p >= 0.2``)."""
     alpha_range: tuple[float, float] = (0.0, 1.0)
     """Range of the OVM gain α the filter's action maps to."""
     beta_range: tuple[float, float] = (0.0, 1.0)

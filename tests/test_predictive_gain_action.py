@@ -97,5 +97,8 @@ def test_wide_box_is_the_tuners_search_space_with_log_feedback_gains(scenario):
     pz = parallel_env(n_vehicles=3, predictive_gain_action=True, predictive_gain_box="wide")
     assert pz.config.predictive_gain_box == "wide"
     np.testing.assert_allclose(pz.action_space(pz.possible_agents[0]).low, env.action_space.low)
-    with pytest.raises(ValueError, match="predictive_gain_box='narrow'.*'generic', 'wide'"):
+    closing = make_vec_env(n_platoons=1, n_vehicles=3, predictive_gain_action=True, predictive_gain_box="closing")
+    np.testing.assert_allclose(closing.action_space.low[0], np.log(0.2), rtol=1e-6)  # k_p's floor closes gaps
+    np.testing.assert_allclose(closing.action_space.high, env.action_space.high)
+    with pytest.raises(ValueError, match="predictive_gain_box='narrow'.*'generic', 'wide', 'closing'"):
         make_vec_env(n_platoons=1, predictive_gain_action=True, predictive_gain_box="narrow")

@@ -210,7 +210,7 @@ class PlatoonConfig:
     predicted state (:class:`~sb3_cacc.envs.pipeline.PredictiveGainStage`; our extension, not the
     paper's). Excludes ``ovm_filter`` and ``gain_action``."""
     predictive_gain_box: str = "generic"
-    """The gains' box of the predictive gain action: ``"generic"`` or ``"wide"``
+    """The gains' box of the predictive gain action: ``"generic"``, ``"wide"`` or ``"closing"``
     (:data:`~sb3_cacc.envs.pipeline.PREDICTIVE_GAIN_BOXES`)."""
     alpha_range: tuple[float, float] = (0.0, 1.0)
     beta_range: tuple[float, float] = (0.0, 1.0)
@@ -367,7 +367,7 @@ def resolve_config(
         ovm_filter=bool(ovm_filter),
         gain_action=bool(gain_action),
         predictive_gain_action=bool(predictive_gain_action),
-        predictive_gain_box=_check_choice("predictive_gain_box", predictive_gain_box, ("generic", "wide")),
+        predictive_gain_box=_check_choice("predictive_gain_box", predictive_gain_box, ("generic", "wide", "closing")),
         alpha_range=check_gain_range("alpha_range", alpha_range),
         beta_range=check_gain_range("beta_range", beta_range),
         comm_range=int(comm_range),

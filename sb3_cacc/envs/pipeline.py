@@ -703,6 +703,7 @@ PREDICTIVE_GAIN_NAMES = ("k_p", "k_d", "k_a", "k_v")
 PREDICTIVE_GAIN_BOXES: dict[str, tuple[tuple[float, float, bool], ...]] = {
     "generic": ((0.0, 1.0, False), (0.0, 2.0, False), (0.0, 1.0, False), (0.0, 0.5, False)),
     "wide": ((0.02, 4.0, True), (0.05, 10.0, True), (0.0, 2.0, False), (0.0, 1.0, False)),
+    "closing": ((0.2, 4.0, True), (0.05, 10.0, True), (0.0, 2.0, False), (0.0, 1.0, False)),
 }
 """The boxes of the predictive gain action, ``(low, high, log)`` per gain; no tuned gains go into
 either. ``generic``: CACC gain ranges fixed before any tuning (the search ranges
@@ -710,7 +711,9 @@ either. ``generic``: CACC gain ranges fixed before any tuning (the search ranges
 bar's gains were tuned in (:data:`sb3_cacc.tuning.controllers.GAIN_RANGES`, the same ranges), with
 ``k_p`` and ``k_d`` log-scaled: the action is ``(ln k_p, ln k_d, k_a, k_v)``, so a uniform action
 is a log-uniform gain, exploration noise is relative, and neither feedback gain can reach 0 (a
-``k_p`` of 0 leaves a standing gap error: docs/experiments.md, P3)."""
+``k_p`` of 0 leaves a standing gap error: docs/experiments.md, P3). ``closing``: ``wide`` with ``k_p``
+at least 0.2 (the untuned default of :class:`~sb3_cacc.controllers.PredictiveController`), so even
+the floor closes a gap error at a useful rate (P8)."""
 
 PREDICTIVE_GAIN_RANGES = tuple((low, high) for low, high, _ in PREDICTIVE_GAIN_BOXES["generic"])
 """The ``generic`` box's ``(low, high)`` per gain (the default)."""

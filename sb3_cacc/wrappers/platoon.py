@@ -142,7 +142,7 @@ class OVMGainAction(_StageWrapper):
 class PredictiveGainAction(_StageWrapper):
     """Each agent's action becomes the gains ``(k_p, k_d, k_a, k_v)`` of the delay-compensating
     CACC law, executed on the predicted state (:class:`~sb3_cacc.envs.pipeline.PredictiveGainStage`;
-    our extension). The command is what enters the delay queue. ``box``: ``"generic"`` or ``"wide"``
+    our extension). The command is what enters the delay queue. ``box``: ``"generic"``, ``"wide"`` or ``"closing"``
     (:data:`~sb3_cacc.envs.pipeline.PREDICTIVE_GAIN_BOXES`)."""
 
     def __init__(self, env: ParallelEnv, box: str = "generic") -> None:
