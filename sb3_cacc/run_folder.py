@@ -39,7 +39,7 @@ from . import __version__
 from .model_io import algo_class, save_model
 from .run_config import TrainConfig, config_to_yaml, read_yaml
 from .steps import platoon_steps, slot_factor
-from .utils import atomic_save_replay_buffer, atomic_write_json, atomic_write_text, load_replay_buffer
+from .utils import atomic_save_replay_buffer, atomic_write_json, atomic_write_text, load_replay_buffer, process_exists
 
 RUN_ENTRIES = ("config.yml", "command.txt", "metadata.json", "model.zip", "best_model.zip", "checkpoints", "tb",
                "eval_log.csv", "train_log.csv", "diagnostics.csv", "final_eval.json", "curves.png", "warm_start.json")
@@ -146,15 +146,7 @@ def continuation(out_dir: str | Path, cfg: TrainConfig) -> str:
 
 def _alive(pid: Any) -> bool:
     """Whether ``pid`` is a live process other than this one."""
-    if not isinstance(pid, int) or pid <= 0 or pid == os.getpid():
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
+    return isinstance(pid, int) and pid > 0 and pid != os.getpid() and process_exists(pid)
 
 
 def first_difference(a: dict, b: dict, prefix: str = "") -> str:

@@ -18,6 +18,17 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 
+def process_exists(pid: int) -> bool:
+    """Whether a process ``pid`` exists on this host (signal 0; one owned by another user counts)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def current_umask() -> int:
     """The process's umask (Linux: read from ``/proc``; elsewhere set and restored at once)."""
     with contextlib.suppress(OSError, ValueError):

@@ -41,6 +41,8 @@ from optuna.storages import BaseStorage
 from optuna.storages.journal import JournalFileBackend
 from optuna.trial import FrozenTrial, TrialState
 
+from ..utils import process_exists
+
 WORKER_ATTR = "worker"
 """User attribute of every trial: ``{"host": ..., "pid": ..., "start": ...}`` of the worker running it."""
 
@@ -140,12 +142,8 @@ def _worker_alive(worker: dict[str, Any]) -> bool:
     pid = int(worker.get("pid", -1))
     if pid <= 0:
         return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
+    if not process_exists(pid):
         return False
-    except PermissionError:
-        return True
     start = worker.get("start")
     return start is None or _process_start(pid) in (None, start)
 
