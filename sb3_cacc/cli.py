@@ -184,9 +184,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     # evaluate
     e = sub.add_parser("evaluate", formatter_class=_Formatter, help="the paper's metrics for a model or controller",
-                       description="Evaluate a model or a classical controller with the paper's metrics (SPEC §10) "
-                                   "on the\nsame seeds: episode e uses seed + e. Prints the table; --json writes "
-                                   "all metrics.")
+                       description="Evaluate a model or a classical controller with the paper's metrics "
+                                   "(docs/spec.md §10) on the\nsame seeds: episode e uses seed + e. Prints the table; "
+                                   "--json writes all metrics.")
     e.add_argument("model", nargs="?", metavar="MODEL.zip", help="a saved model (safe loading, no unpickling)")
     e.add_argument("--controller", choices=tuple(CONTROLLERS),
                    help="evaluate a classical controller instead of a model (default: none)")

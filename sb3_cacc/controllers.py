@@ -19,7 +19,7 @@ import numpy as np
 from .envs import core
 from .envs.config import PRESETS, Preset
 
-OWN, PREDECESSOR = 0, 1  # token order: own, then the nearest predecessor (SPEC §6)
+OWN, PREDECESSOR = 0, 1  # token order: own, then the nearest predecessor (docs/spec.md §6)
 
 
 @dataclass
@@ -87,7 +87,7 @@ class Controller:
 
 
 class OVMController(Controller):
-    """Fixed-gain OVM: ``u = α (v°(h) - v) + β (v_lead - v)`` (SPEC §3, paper eq. 12)."""
+    """Fixed-gain OVM: ``u = α (v°(h) - v) + β (v_lead - v)`` (docs/spec.md §3, paper eq. 12)."""
 
     def __init__(self, alpha: float = 0.5, beta: float = 0.5, preset: str | Preset = "liu2024") -> None:
         super().__init__(preset)
@@ -122,8 +122,8 @@ class PredictiveController(LinearController):
     predicted at the time the new command will run (a Smith predictor).
 
     Under an action delay of ``k`` steps the command chosen at ``t`` runs at ``t + k``. The
-    delay-aware observation (SPEC §7) carries the ``k`` commands still queued for this vehicle and
-    for its predecessor, so the controller rolls the vehicle model (SPEC §2) ``k`` steps ahead
+    delay-aware observation (docs/spec.md §7) carries the ``k`` commands still queued for this vehicle and
+    for its predecessor, so the controller rolls the vehicle model (docs/spec.md §2) ``k`` steps ahead
     with them, holding the first vehicle's leader at its current speed, and applies
 
         u = k_p (ĥ - h*) + k_d (v̂_lead - v̂) + k_a û_lead + k_v (v* - v̂)

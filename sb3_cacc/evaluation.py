@@ -1,4 +1,4 @@
-"""Evaluation with the paper's metrics (SPEC §10), for controllers and trained models alike.
+"""Evaluation with the paper's metrics (docs/spec.md §10), for controllers and trained models alike.
 
 Episode ``e`` of an evaluation with ``seed=s`` is always the episode that
 ``parallel_env(...).reset(seed=s + e)`` draws, however many platoons run side by side, so two
@@ -86,7 +86,7 @@ def _run_batch(policy, env, deterministic: bool, record: bool = False,
         active = still
         if not active.any():
             break
-    # SPEC §10: every step after a collision counts -N G / C, as if the platoon were frozen.
+    # docs/spec.md §10: every step after a collision counts -N G / C, as if the platoon were frozen.
     frozen = horizon - steps
     out = {
         "steps": steps, "reward_sum": reward_sum + frozen * collision_value, "h_sum": h_sum, "v_sum": v_sum,
@@ -111,7 +111,7 @@ def evaluate(policy: Any, n_episodes: int = 50, seed: int = 0, deterministic: bo
 
     Returns the paper's metrics — ``episodes``, ``collisions`` (episodes with a collision),
     ``avg_headway`` and ``avg_velocity`` (m, m/s; over all vehicles and executed steps),
-    ``mean_reward`` (R̄ of SPEC §10) — and ``reward_std``, ``collision_rate``, ``min_headway``,
+    ``mean_reward`` (R̄ of docs/spec.md §10) — and ``reward_std``, ``collision_rate``, ``min_headway``,
     ``rms_acceleration``, ``settling_time`` (s until every gap stays within 1 m of h* and every
     speed within 0.5 m/s of v*, over the collision-free episodes that settle; ``None`` if none),
     ``settled_episodes``, ``speed_amplification`` (RMS speed error of the last vehicle over that

@@ -3,8 +3,8 @@
 They answer "how much better can any controller be?", not "what can a vehicle deploy": both are
 **centralised** (one controller for the whole platoon), see the **full state** (every gap and
 speed, the leader's speed and every queued command, read from the env's simulator, not from the
-agents' observations) and know the **linear model** of SPEC §2 with the action delay in the state.
-Their cost is the paper's reward (SPEC §5) as a quadratic: per step and vehicle
+agents' observations) and know the **linear model** of docs/spec.md §2 with the action delay in the state.
+Their cost is the paper's reward (docs/spec.md §5) as a quadratic: per step and vehicle
 ``w1 (h - h*)² + w2 (v - v*)² + w3 u²`` on the state after the step, ``u`` the executed command,
 discounted by ``gamma``. They are evaluated on the real env (command and speed clipping,
 collisions), like any other row.
@@ -40,7 +40,7 @@ from .envs.pipeline import (ActionDelayStage, ObservationDelayStage, OVMFilterSt
 
 @dataclass(frozen=True)
 class PlatoonModel:
-    """``x' = A x + B c + D d``; executed command ``E x + F c``; stage cost weights (SPEC §5)."""
+    """``x' = A x + B c + D d``; executed command ``E x + F c``; stage cost weights (docs/spec.md §5)."""
 
     A: np.ndarray
     B: np.ndarray
@@ -68,7 +68,7 @@ class PlatoonModel:
 
 
 def platoon_model(n_vehicles: int, delay_steps: int, preset: Preset) -> PlatoonModel:
-    """The platoon of SPEC §2 without clipping, in the deviation variables of the module docstring."""
+    """The platoon of docs/spec.md §2 without clipping, in the deviation variables of the module docstring."""
     n, k, dt = n_vehicles, delay_steps, preset.dt
     e, s, s0, q = 0, n, 2 * n, 2 * n + 1  # offsets of the blocks of x
     n_x = 2 * n + 1 + n * k

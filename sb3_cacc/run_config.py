@@ -73,7 +73,7 @@ class EnvSettings:
     """The environment a run trains on: the keywords of :func:`sb3_cacc.envs.make_vec_env`."""
 
     scenario: str = "catchup"
-    """``catchup`` or ``slowdown`` (SPEC §4)."""
+    """``catchup`` or ``slowdown`` (docs/spec.md §4)."""
     n_vehicles: int = 8
     """Controlled vehicles (agents) per platoon."""
     preset: str = "liu2024"
@@ -85,9 +85,9 @@ class EnvSettings:
     comm_delay: Delay = 0.0
     """V2V communication delay in seconds (neighbour tokens), scalar or per vehicle."""
     delay_aware: bool = True
-    """Put each vehicle's pending commands into its observation token (SPEC §7)."""
+    """Put each vehicle's pending commands into its observation token (docs/spec.md §7)."""
     ovm_filter: bool = False
-    """Actions are ``(α, β, û)`` through the OVM filter (SPEC §8)."""
+    """Actions are ``(α, β, û)`` through the OVM filter (docs/spec.md §8)."""
     gain_action: bool = False
     """Actions are the OVM gains ``(α, β)``, executed as ``u'(α, β)`` (Chu et al.'s control; not with ovm_filter)."""
     predictive_gain_action: bool = False
@@ -133,7 +133,7 @@ class EnvSettings:
         resolve_config(**self.env_kwargs())
 
     def scored(self) -> "EnvSettings":
-        """A copy with the preset's own reward, what R̄ (SPEC §10) is measured with: no reward
+        """A copy with the preset's own reward, what R̄ (docs/spec.md §10) is measured with: no reward
         overrides (``w1..w3``, ``reward_scale``, ``collision_reward``), no shaping, no collision
         cost-to-go (:func:`~sb3_cacc.envs.config.scoring_env_kwargs`, the one rule), and one fixed
         setting: a randomised run's base setting (its slot count ``N_max``, the configured delays, the

@@ -79,7 +79,7 @@ LABELS = {"damarl": "DAMARL", "maddpg": "MADDPG", "maddpg_ws": "MADDPG (warm sta
           "ppo": "IPPO", "a2c": "IA2C (SB3)", "sac": "ISAC", "td3": "ITD3", "ddpg": "IDDPG", "tqc": "ITQC",
           "recurrent_ppo": "IPPO-LSTM"}
 SCRIPTS = Path(__file__).resolve().parent
-# SPEC §10: the paper's numbers (τ = 0.5 s).
+# docs/spec.md §10: the paper's numbers (τ = 0.5 s).
 PAPER = {
     ("DAMARL", "catchup"): {"headway": 27.7, "velocity": 15.1, "collisions": 0, "R": {5: -16.0, 8: -36.6, 10: -43.4}},
     ("DAMARL", "slowdown"): {"headway": 21.9, "velocity": 18.8, "collisions": 3, "R": {5: -22.8, 8: -60.3, 10: -48.4}},
@@ -125,7 +125,8 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--val-seed", type=int, default=1_000_000,
                    help="seed of validation episode 0 (default 1000000, disjoint from --eval-seed's)")
     p.add_argument("--episodes", type=int, default=500,
-                   help="test episodes per model and controller (default 500; SPEC §10's protocol for our claims)")
+                   help="test episodes per model and controller (default 500; the protocol of docs/spec.md §10 "
+                        "for our claims)")
     p.add_argument("--paper-episodes", type=int, default=50,
                    help="the first this many test episodes are also reported alone, the paper's protocol (default 50)")
     p.add_argument("--models", nargs="+", default=[], metavar="DIR|ALGO=DIR|ALGO=FILE",

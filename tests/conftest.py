@@ -1,6 +1,6 @@
 """Shared fixtures and helpers of the test suite.
 
-The reference is a copy of Chu et al.'s recorded episodes (SPEC §11) kept in ``tests/data`` so a
+The reference is a copy of Chu et al.'s recorded episodes (docs/spec.md §11) kept in ``tests/data`` so a
 fresh clone tests on its own. It must exist: a missing reference is a failure, not a skip. It is
 read on first use (by :func:`pytest_generate_tests` when a collected test asks for ``episode``,
 or by the ``reference`` fixture), not when this file is imported: a missing or broken file
@@ -50,7 +50,7 @@ def script_env() -> dict[str, str]:
 
 @functools.cache
 def load_reference() -> list[dict[str, Any]]:
-    """The recorded episodes of Chu et al.'s environment (SPEC §11), one dict per episode (read once)."""
+    """The recorded episodes of Chu et al.'s environment (docs/spec.md §11), one dict per episode (read once)."""
     assert REFERENCE_FILE.is_file(), (f"reference data missing: {REFERENCE_FILE} "
                                       "(it ships with the repository in tests/data/)")
     with gzip.open(REFERENCE_FILE, "rt") as f:
@@ -63,7 +63,7 @@ def episode_id(ep: dict[str, Any]) -> str:
 
 
 def reset_options(ep: dict[str, Any]) -> dict[str, list[float]]:
-    """The ``reset(options=...)`` that replays an episode's initial state (SPEC §4)."""
+    """The ``reset(options=...)`` that replays an episode's initial state (docs/spec.md §4)."""
     return {"headways": ep["initial_headways"], "velocities": ep["initial_velocities"],
             "leader_velocities": ep["leader_velocities"]}
 

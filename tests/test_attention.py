@@ -1,4 +1,4 @@
-"""AttentionExtractor (SPEC §9): layout from the space, the absent-neighbour mask, weights."""
+"""AttentionExtractor (docs/spec.md §9): layout from the space, the absent-neighbour mask, weights."""
 
 import numpy as np
 import pytest

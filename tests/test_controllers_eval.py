@@ -1,4 +1,4 @@
-"""Classical controllers and the evaluation metrics (SPEC §3, §10)."""
+"""Classical controllers and the evaluation metrics (docs/spec.md §3, §10)."""
 
 import numpy as np
 import pytest
@@ -61,7 +61,7 @@ class _Constant:
 
 
 def test_mean_reward_freezes_after_a_collision():
-    # Full throttle into a slower leader collides; every step after it counts -N G / C (SPEC §10).
+    # Full throttle into a slower leader collides; every step after it counts -N G / C (docs/spec.md §10).
     result = evaluate(_Constant(2.0), n_episodes=3, seed=0, preset="liu2024", scenario="catchup", n_vehicles=2,
                       delay=0.0)
     p = make_vec_env(n_platoons=1, n_vehicles=2).config.preset

@@ -227,7 +227,7 @@ def test_nan_loss_stops_training_parameters_untouched():
 
 # -- learning ------------------------------------------------------------------------------------
 def mean_platoon_reward(model, env, episodes: int = 4) -> float:
-    """R̄ (SPEC §10) on a tiny task: per-step reward summed over agents, averaged over steps."""
+    """R̄ (docs/spec.md §10) on a tiny task: per-step reward summed over agents, averaged over steps."""
     obs, total, steps = env.reset(), 0.0, 0
     n = env.n_agents
     horizon = env.config.preset.horizon

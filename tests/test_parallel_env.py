@@ -1,4 +1,4 @@
-"""The PettingZoo parallel env (SPEC §1-6): API checkers, seeding, pickling, scenarios, tokens."""
+"""The PettingZoo parallel env (docs/spec.md §1-6): API checkers, seeding, pickling, scenarios, tokens."""
 
 from __future__ import annotations
 
@@ -152,7 +152,7 @@ def test_render_ansi():
     assert parallel_env(preset="chu2020", n_vehicles=2).render() is None
 
 
-# -- scenarios (SPEC §4) -------------------------------------------------------------------
+# -- scenarios (docs/spec.md §4) -------------------------------------------------------------------
 
 def base_state(env):
     b = env.unwrapped.pipeline.base
@@ -212,7 +212,7 @@ def test_partial_reset_options():
     env.reset(seed=1, options={})
 
 
-# -- episode end (SPEC §5) -----------------------------------------------------------------
+# -- episode end (docs/spec.md §5) -----------------------------------------------------------------
 
 def test_truncation_at_horizon():
     env = parallel_env(preset="chu2020", n_vehicles=3, horizon=25)
@@ -237,7 +237,7 @@ def test_collision_terminates_with_penalty_for_everyone():
     assert env.agents == []
 
 
-# -- observation tokens (SPEC §6) ---------------------------------------------------------
+# -- observation tokens (docs/spec.md §6) ---------------------------------------------------------
 
 def my_features(h, v, u, v_lead, p):
     vo = np.where(h <= p.h_s, 0.0, np.where(h >= p.h_g, p.v_max,

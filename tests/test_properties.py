@@ -1,4 +1,4 @@
-"""Property tests (hypothesis) of the platoon dynamics over random states and commands (SPEC §2-5).
+"""Property tests (hypothesis) of the platoon dynamics over random states and commands (docs/spec.md §2-5).
 
 States enter through ``reset(options=...)``, commands (also far outside the bounds) through
 ``step``; every property is checked on what the env reports, step by step.

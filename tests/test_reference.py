@@ -1,10 +1,10 @@
-"""Replays of Chu et al.'s recorded episodes (SPEC §11) through every view of the environment.
+"""Replays of Chu et al.'s recorded episodes (docs/spec.md §11) through every view of the environment.
 
 Each episode's initial state goes in through ``reset(options=...)`` and its raw commands through
 ``step``; gaps, speeds, applied accelerations, rewards and the collision step must match to
 1e-9, observations (the five features of each agent's own token) to float32 precision. Views:
 the PettingZoo env (shaping on → ``rewards_train``, off → ``rewards_eval``), the factory and
-``ActionDelay`` with delay 0 (bit for bit the undelayed env, SPEC §7), and the batched VecEnv
+``ActionDelay`` with delay 0 (bit for bit the undelayed env, docs/spec.md §7), and the batched VecEnv
 with one or several platoons (slots platoon-major).
 """
 

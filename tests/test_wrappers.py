@@ -1,10 +1,10 @@
-"""The MADA-MDP wrappers (SPEC §7-8) and the generic Gymnasium action delay.
+"""The MADA-MDP wrappers (docs/spec.md §7-8) and the generic Gymnasium action delay.
 
 - delay 0 is bit for bit the undelayed env;
 - per-vehicle action delays: the command chosen at t is applied at t + k_i, the token shows the
   k_i pending commands (oldest first, / u_max, zero padded to max k);
 - sensor / V2V delays: own features from t - d_i, what vehicle j broadcasts arrives c_j late;
-- the OVM filter against an independent re-implementation of SPEC §8 (own OVM and reward here);
+- the OVM filter against an independent re-implementation of docs/spec.md §8 (own OVM and reward here);
 - PettingZoo API, multi-step seed and pickle tests on every wrapper combination;
 - ``GymActionDelay`` through Gymnasium's and SB3's env checkers.
 """
@@ -198,14 +198,14 @@ def my_reward(h, v, u, p):
 
 
 def my_filter(h, v, vl, action, alpha_range, beta_range, p):
-    """SPEC §8 from scratch: (u*, branch, R(u') - R(û))."""
+    """docs/spec.md §8 from scratch: (u*, branch, R(u') - R(û))."""
     alpha = min(max(action[0], alpha_range[0]), alpha_range[1])
     beta = min(max(action[1], beta_range[0]), beta_range[1])
     u_hat = min(max(action[2], p.u_min), p.u_max)
     u_ovm = alpha * (my_ovm_velocity(h, p) - v) + beta * (vl - v)
     r_ovm = my_reward(*my_step(h, v, vl, vl, u_ovm, p), p)
     r_hat = my_reward(*my_step(h, v, vl, vl, u_hat, p), p)
-    # u* enters the queue clipped to [u_min, u_max] (SPEC §8; R(u') is the same either way).
+    # u* enters the queue clipped to [u_min, u_max] (docs/spec.md §8; R(u') is the same either way).
     u_ovm_clipped = min(max(u_ovm, p.u_min), p.u_max)
     return (u_ovm_clipped, "ovm", r_ovm - r_hat) if r_ovm >= r_hat else (u_hat, "policy", r_ovm - r_hat)
 

@@ -1,5 +1,5 @@
 # Default study definition of `sb3_cacc tune`: the training reward's weights and scale and the
-# OVM filter's gain ranges (SPEC §5, §8). Every trial is scored on the *paper's* reward
+# OVM filter's gain ranges (docs/spec.md §5, §8). Every trial is scored on the *paper's* reward
 # (w = (-1, -1, -0.2), C = 15) on held-out seeds, so trials are comparable whatever they train on.
 #
 # params: dotted keys of the train config (as in `sb3_cacc train --set KEY=VALUE`; `env.w1` is

@@ -1,4 +1,4 @@
-"""The DAMARL attention features extractor (SPEC §9).
+"""The DAMARL attention features extractor (docs/spec.md §9).
 
 Ground floor: this module imports nothing else of ``sb3_cacc``. It reads the token layout from
 the observation space's ``n_tokens`` / ``token_dim`` / ``presence_index`` attributes (what
@@ -17,7 +17,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, create_
 from torch import nn
 
 DEFAULT_PRESENCE_INDEX = 5
-"""Column of the presence flag when the space does not say (five features first, SPEC §6)."""
+"""Column of the presence flag when the space does not say (five features first, docs/spec.md §6)."""
 
 
 def read_token_layout(space: gym.spaces.Box, n_tokens: int | None = None,
@@ -71,7 +71,7 @@ def read_pending_layout(space: gym.spaces.Box, token_dim: int,
 
 
 class AttentionExtractor(BaseFeaturesExtractor):
-    """Ego-query multi-head attention over an agent's tokens (SPEC §9, DAMARL's actor).
+    """Ego-query multi-head attention over an agent's tokens (docs/spec.md §9, DAMARL's actor).
 
     1. every token goes through the same MLP encoder (``encoder_arch``, default 64×64);
     2. the ego token's encoding queries all tokens (ego included) with ``n_heads`` heads of total

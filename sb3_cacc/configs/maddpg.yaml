@@ -1,4 +1,4 @@
-# MADDPG baseline (SPEC §9): centralized DDPG-style critic (policy_delay 1, no target
+# MADDPG baseline (docs/spec.md §9): centralized DDPG-style critic (policy_delay 1, no target
 # smoothing), MLP actor, on the same delayed environment without the action buffer in the
 # observation and without the OVM filter, with the fixes of DAMARL's from-scratch recipe that
 # apply to it (n-step returns, reward scale, anti-saturation, collision cost-to-go). Every step

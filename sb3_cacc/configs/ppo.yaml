@@ -51,7 +51,7 @@ learner:
   n_steps: 1                     # off-policy n-step returns; PPO's rollout length is algo_kwargs.n_steps
   reward_scale: 1.0              # SB3 learners: not available
   actor_reg: 0.0                 # SB3 learners: not available
-  policy_kwargs:                 # the attention extractor over each agent's tokens (DAMARL's actor, SPEC 9)
+  policy_kwargs:                 # the attention extractor over each agent's tokens (DAMARL's actor, docs/spec.md §9)
     features_extractor_class: AttentionExtractor
     features_extractor_kwargs: {encoder_arch: [64, 64], attention_dim: 128, n_heads: 2, decoder_arch: [128]}
     share_features_extractor: false  # one extractor each for actor and critic: the value loss does not drown the policy's

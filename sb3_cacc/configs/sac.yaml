@@ -49,7 +49,7 @@ learner:
   n_steps: 1                     # n-step returns (SB3's n-step buffer, per agent slot)
   reward_scale: 1.0              # SB3 learners: not available
   actor_reg: 0.0                 # SB3 learners: not available
-  policy_kwargs:                 # the attention extractor over each agent's tokens (DAMARL's actor, SPEC 9)
+  policy_kwargs:                 # the attention extractor over each agent's tokens (DAMARL's actor, docs/spec.md §9)
     features_extractor_class: AttentionExtractor
     features_extractor_kwargs: {encoder_arch: [64, 64], attention_dim: 128, n_heads: 2, decoder_arch: [128]}
   algo_kwargs:

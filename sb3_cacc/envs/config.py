@@ -1,4 +1,4 @@
-"""Presets, scenarios and delay settings as typed dataclasses (SPEC §1, §4, §7).
+"""Presets, scenarios and delay settings as typed dataclasses (docs/spec.md §1, §4, §7).
 
 Nothing here knows about numpy state, gymnasium or torch: these objects only describe an
 environment. :func:`resolve_config` is the one place that turns user keywords into them and
@@ -19,7 +19,7 @@ DelaySpec = Union[float, Sequence[float], None]
 
 @dataclass(frozen=True)
 class Preset:
-    """Physical constants, reward weights and scenario ranges of one published setting (SPEC §4)."""
+    """Physical constants, reward weights and scenario ranges of one published setting (docs/spec.md §4)."""
 
     name: str
     dt: float = 0.1
@@ -59,7 +59,7 @@ class Preset:
     collision_cost_to_go: bool = False
     """Training only: a collision costs every agent the discounted value of staying frozen at
     ``-G / C`` per step until the horizon, ``-G/C · (1 - γ^(T - t)) / (1 - γ)``, the training
-    counterpart of how R̄ counts a collision (SPEC §10), so ending an episode early never pays."""
+    counterpart of how R̄ counts a collision (docs/spec.md §10), so ending an episode early never pays."""
     cost_to_go_discount: float = 0.99
     """γ of ``collision_cost_to_go`` (the learner's discount)."""
     catchup_gap_factor: tuple[float, float] = (3.0, 4.0)
@@ -98,11 +98,11 @@ _PRESET_FIELDS = tuple(f.name for f in dataclasses.fields(Preset) if f.name != "
 REWARD_FIELDS: tuple[str, ...] = ("w1", "w2", "w3", "reward_scale", "collision_reward", "reward_shaping",
                                   "shaping_weight", "shaping_headway", "collision_cost_to_go", "cost_to_go_discount")
 """Preset fields (and the ``reward_shaping`` keyword) that define the reward. Training may change
-them (tuning, shaping); evaluations of R̄ (SPEC §10) put the preset's own back."""
+them (tuning, shaping); evaluations of R̄ (docs/spec.md §10) put the preset's own back."""
 
 
 METRIC_ENV: dict[str, Any] = {"reward_shaping": False, "collision_cost_to_go": False}
-"""The training-only reward terms, off whenever the paper's metrics are measured (SPEC §10)."""
+"""The training-only reward terms, off whenever the paper's metrics are measured (docs/spec.md §10)."""
 
 
 def metric_env_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
@@ -113,7 +113,7 @@ def metric_env_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
 
 def scoring_env_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
     """``env_kwargs`` with the preset's own reward: every :data:`REWARD_FIELDS` entry dropped and
-    the training-only terms off, so R̄ (SPEC §10) is the paper's metric whatever reward a model
+    the training-only terms off, so R̄ (docs/spec.md §10) is the paper's metric whatever reward a model
     trained with (the one rule of ``evaluate``, the tuner and the periodic evaluation inside
     ``train``; :meth:`sb3_cacc.run_config.EnvSettings.scored` for settings objects). ``randomize``
     is dropped too: R̄ is scored on one fixed setting, a randomised run's base setting (``n_max``
@@ -139,7 +139,7 @@ def derived_max_delay(env_kwargs: dict[str, Any]) -> float | None:
 
 @dataclass(frozen=True)
 class DelayConfig:
-    """Per-vehicle delays in steps (SPEC §7): ``floor(τ / dt)`` of the seconds the user gave."""
+    """Per-vehicle delays in steps (docs/spec.md §7): ``floor(τ / dt)`` of the seconds the user gave."""
 
     action: tuple[int, ...]
     """Action (actuator/decision) delay ``k_i``: a command chosen at t runs at t + k_i."""
@@ -199,11 +199,11 @@ class PlatoonConfig:
     reward_shaping: bool = False
     delays: DelayConfig = field(default_factory=lambda: DelayConfig((), (), ()))
     delay_aware: bool = True
-    """Put each vehicle's pending commands into its token (SPEC §7)."""
+    """Put each vehicle's pending commands into its token (docs/spec.md §7)."""
     ovm_filter: bool = False
-    """Action ``(α, β, û)`` through the OVM filter (SPEC §8) instead of a bare command."""
+    """Action ``(α, β, û)`` through the OVM filter (docs/spec.md §8) instead of a bare command."""
     gain_action: bool = False
-    """Action ``(α, β)``, executed as the OVM command ``u'(α, β)`` (SPEC §3): Chu et al.'s control.
+    """Action ``(α, β)``, executed as the OVM command ``u'(α, β)`` (docs/spec.md §3): Chu et al.'s control.
     Excludes ``ovm_filter``."""
     predictive_gain_action: bool = False
     """Action ``(k_p, k_d, k_a, k_v)``, executed as the delay-compensating CACC law's command on the

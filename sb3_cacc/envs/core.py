@@ -46,14 +46,14 @@ def _numbers(p: Preset) -> Any:
 
 
 N_FEATURES = 5
-"""v_state, vdiff, vhdiff, h_state, u_state (SPEC §6)."""
+"""v_state, vdiff, vhdiff, h_state, u_state (docs/spec.md §6)."""
 FEATURE_NAMES = ("v_state", "vdiff", "vhdiff", "h_state", "u_state")
 PRESENCE_INDEX = N_FEATURES
 """Column of the presence flag in every token, right after the five features."""
 
 
 def ovm_velocity(h: np.ndarray, p: Preset, cos_dtype=None) -> np.ndarray:
-    """Optimal velocity ``v°(h)`` (SPEC §3): 0 below h_s, cosine ramp, v_max above h_g.
+    """Optimal velocity ``v°(h)`` (docs/spec.md §3): 0 below h_s, cosine ramp, v_max above h_g.
 
     ``cos_dtype=np.float32`` (the observation features) takes the cosine in single precision:
     numpy's float32 ``cos`` is vectorized, its float64 one is libm's scalar loop (~4x the time on
@@ -95,7 +95,7 @@ def clip_command(u: np.ndarray, p: Preset) -> np.ndarray:
 
 
 def ovm_acceleration(h, v, v_lead, alpha, beta, p: Preset, v_opt=None) -> np.ndarray:
-    """OVM command ``u'(α, β) = α (v°(h) - v) + β (v_lead - v)`` (SPEC §3, paper eq. 12).
+    """OVM command ``u'(α, β) = α (v°(h) - v) + β (v_lead - v)`` (docs/spec.md §3, paper eq. 12).
 
     ``v_opt``: ``ovm_velocity(h, p)``, if the caller has it.
     """
@@ -103,7 +103,7 @@ def ovm_acceleration(h, v, v_lead, alpha, beta, p: Preset, v_opt=None) -> np.nda
 
 
 def speed_update(v, command, p: Preset):
-    """``v[t+1] = clip(v + clip(c, u_min, u_max) dt, 0, v_max)`` and the applied ``u = Δv / dt`` (SPEC §2)."""
+    """``v[t+1] = clip(v + clip(c, u_min, u_max) dt, 0, v_max)`` and the applied ``u = Δv / dt`` (docs/spec.md §2)."""
     # The clip ufunc rather than np.clip: the same numbers with far less call overhead on small arrays.
     c = _numbers(p)
     v_next = _clip(v + clip_command(command, p) * c.dt, c.zero, c.v_max)
@@ -111,7 +111,7 @@ def speed_update(v, command, p: Preset):
 
 
 def gap_update(h, v, v_next, v_lead, v_lead_next, p: Preset):
-    """``h[t+1] = h + dt/2 (vl[t] + vl[t+1] - v[t] - v[t+1])`` (SPEC §2, trapezoidal rule)."""
+    """``h[t+1] = h + dt/2 (vl[t] + vl[t+1] - v[t] - v[t+1])`` (docs/spec.md §2, trapezoidal rule)."""
     return h + _numbers(p).half_dt * (v_lead + v_lead_next - v - v_next)
 
 
@@ -124,7 +124,7 @@ def step_dynamics(h, v, v_lead, v_lead_next, command, p: Preset):
 def platoon_step(h, v, v0, v0_next, command, p: Preset, v_pred=None):
     """One synchronous step of whole platoons ``(..., N)`` behind leaders at ``v0 → v0_next``.
 
-    Every vehicle updates from the same state (SPEC §2). Commands outside ``[u_min, u_max]``
+    Every vehicle updates from the same state (docs/spec.md §2). Commands outside ``[u_min, u_max]``
     are clipped and speeds to ``[0, v_max]``, so the applied acceleration can differ from the
     command. ``v_pred``: the predecessors' speeds now, ``predecessor_speeds(v, v0)``, if the
     caller has them (the last step's ``v_pred_next``). Returns ``(h_next, v_next, u_applied, v_pred_next)``.
@@ -136,7 +136,7 @@ def platoon_step(h, v, v0, v0_next, command, p: Preset, v_pred=None):
 
 
 def tracking_reward(h, v, u, p: Preset) -> np.ndarray:
-    """Per-agent reward ``(w1 (h - h*)² + w2 (v - v*)² + w3 u²) / C`` (SPEC §5, paper eq. 8)."""
+    """Per-agent reward ``(w1 (h - h*)² + w2 (v - v*)² + w3 u²) / C`` (docs/spec.md §5, paper eq. 8)."""
     c = _numbers(p)
     # Term by term, in place where it can (a product is the same either way round), summed left to right.
     r = h - c.h_star
@@ -153,7 +153,7 @@ def tracking_reward(h, v, u, p: Preset) -> np.ndarray:
 
 
 def safety_shaping(h, p: Preset) -> np.ndarray:
-    """Training-only shaping ``-weight * min(h - h_shaping, 0)²`` (SPEC §4, Chu et al.)."""
+    """Training-only shaping ``-weight * min(h - h_shaping, 0)²`` (docs/spec.md §4, Chu et al.)."""
     c = _numbers(p)
     x = np.minimum(h - c.shaping_headway, c.zero)
     x **= 2
@@ -162,7 +162,7 @@ def safety_shaping(h, p: Preset) -> np.ndarray:
 
 
 def collision_rewards(t, p: Preset) -> np.ndarray:
-    """Per-agent reward of a collision at step ``t`` (the step count after it), SPEC §5.
+    """Per-agent reward of a collision at step ``t`` (the step count after it), docs/spec.md §5.
 
     ``-G / C``; with ``collision_cost_to_go`` (training only) the discounted sum of ``-G / C`` over
     the ``T - t + 1`` steps from the collision to the horizon, as if the platoon stayed frozen.
@@ -175,7 +175,7 @@ def collision_rewards(t, p: Preset) -> np.ndarray:
 
 
 def platoon_rewards(h, v, u, p: Preset, shaping: bool, t=None, present=None):
-    """Rewards after a step and the collision flag per platoon (SPEC §5).
+    """Rewards after a step and the collision flag per platoon (docs/spec.md §5).
 
     ``h, v, u`` have shape ``(..., N)``, ``t`` the platoons' step counts after this step (only
     needed with ``collision_cost_to_go``). A collision (any gap below ``h_min``) gives every
@@ -218,7 +218,7 @@ def predecessor_speeds(v, v_lead):
 
 
 def vehicle_features(h, v, u, v_pred, p: Preset, v_opt=None) -> np.ndarray:
-    """The five features of every vehicle, shape ``(..., N, 5)`` (SPEC §6).
+    """The five features of every vehicle, shape ``(..., N, 5)`` (docs/spec.md §6).
 
     The result is a view of a feature-major ``(5, ..., N)`` array: each feature is written
     contiguously (a strided write costs twice as much), and copies of it that iterate in memory
@@ -267,7 +267,7 @@ def assemble_tokens(own_rows: np.ndarray, published_rows: np.ndarray, comm_range
 
 
 def push_pop_queue(queue: np.ndarray, steps: np.ndarray, command: np.ndarray):
-    """Advance per-vehicle FIFO action queues by one step (SPEC §7).
+    """Advance per-vehicle FIFO action queues by one step (docs/spec.md §7).
 
     ``queue`` has shape ``(..., N, K, A)`` with ``K = max(steps)``; vehicle i uses the first
     ``steps[i]`` slots (oldest first), the rest stay zero. The new ``command`` ``(..., N, A)``
@@ -289,13 +289,13 @@ def push_pop_queue(queue: np.ndarray, steps: np.ndarray, command: np.ndarray):
 
 def pending_mask(steps: np.ndarray, k_max: int) -> np.ndarray:
     """``(..., N, K)`` validity of the queue slots: slot ``j`` of vehicle ``i`` holds a pending
-    command iff ``j < steps[..., i]`` (SPEC §7; the padded layout of issue 14)."""
+    command iff ``j < steps[..., i]`` (docs/spec.md §7; the padded layout of issue 14)."""
     return np.arange(k_max) < np.asarray(steps)[..., None]
 
 
 def predict_execution_state(h, v, v_lead, queue, steps, p: Preset, predecessors: bool = True):
     """Each vehicle's ``(h, v, v_lead)`` when its next command will run, ``steps[i]`` steps from
-    now (issue 14's delay-aware OVM filter): SPEC §2 rolled ahead through the vehicle's queued
+    now (issue 14's delay-aware OVM filter): docs/spec.md §2 rolled ahead through the vehicle's queued
     commands (oldest first) and, with ``predecessors``, the predecessor's speed through *its*
     queue (the commands it broadcasts in its delay-aware token), held after its own ``k_{i-1}``
     steps; the leader's speed (vehicle 0's predecessor) is held, its commands being unknown.
@@ -314,7 +314,7 @@ def predict_execution_state(h, v, v_lead, queue, steps, p: Preset, predecessors:
 
 
 def predict_ahead(h, v, v_lead, queue, steps, lead_queue, lead_steps, p: Preset):
-    """``(h, v, v_lead)`` rolled ahead ``steps`` steps (SPEC §2) through the vehicle's queued commands
+    """``(h, v, v_lead)`` rolled ahead ``steps`` steps (docs/spec.md §2) through the vehicle's queued commands
     ``queue`` ``(..., K)`` (oldest first) and the predecessor's speed through ``lead_queue`` for its
     first ``lead_steps`` steps, held after them (``lead_steps = 0``: the leader, held throughout).
     The one prediction of the delay-aware filter, the predictive gain action and
@@ -355,13 +355,13 @@ def predecessor_values(x) -> np.ndarray:
 
 
 def one_step_reward(h, v, v_lead, command, p: Preset) -> np.ndarray:
-    """Own reward of executing ``command`` now, the predecessor's speed held constant (SPEC §8)."""
+    """Own reward of executing ``command`` now, the predecessor's speed held constant (docs/spec.md §8)."""
     h_next, v_next, u = step_dynamics(h, v, v_lead, v_lead, command, p)
     return tracking_reward(h_next, v_next, u, p)
 
 
 def ovm_filter(h, v, v_lead, alpha, beta, u_hat, p: Preset):
-    """The OVM action filter (SPEC §8, paper eq. 14).
+    """The OVM action filter (docs/spec.md §8, paper eq. 14).
 
     Returns ``(u_star, use_ovm)``: ``u* = u'(α, β)`` where ``R(u') >= R(û)``, else ``û``.
     """
@@ -371,7 +371,7 @@ def ovm_filter(h, v, v_lead, alpha, beta, u_hat, p: Preset):
 
 
 def leader_profile(scenario: str, v_init: float, p: Preset) -> np.ndarray:
-    """Leader speed ``v0[0..T]`` (SPEC §4): constant v* (catchup) or a linear slow-down to v*."""
+    """Leader speed ``v0[0..T]`` (docs/spec.md §4): constant v* (catchup) or a linear slow-down to v*."""
     return leader_profiles(scenario, np.array([v_init], dtype=np.float64), p)[0]
 
 
@@ -389,7 +389,7 @@ def leader_profiles(scenario: str, v_init: np.ndarray, p: Preset) -> np.ndarray:
 
 
 def sample_initial_state(scenario: str, n: int, rng: np.random.Generator, p: Preset):
-    """Draw ``(headways (N,), velocities (N,), leader (T+1,))`` for a scenario (SPEC §4)."""
+    """Draw ``(headways (N,), velocities (N,), leader (T+1,))`` for a scenario (docs/spec.md §4)."""
     h, v, leader = sample_initial_states(scenario, n, [rng], p)
     return h[0], v[0], leader[0]
 

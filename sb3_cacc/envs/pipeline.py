@@ -4,7 +4,7 @@ One stack serves every view: the PettingZoo env and its wrappers hold a stack wi
 the SB3 VecEnv one with ``P = n_platoons``. Each stage holds only its own state (the vehicles,
 an action queue, an observation history) and calls :mod:`sb3_cacc.envs.core` for the maths:
 
-- :class:`PlatoonBatch`: the vehicles, scenario resets, dynamics, reward, collision (SPEC §2-6);
+- :class:`PlatoonBatch`: the vehicles, scenario resets, dynamics, reward, collision (docs/spec.md §2-6);
 - :class:`ActionDelayStage`: per-vehicle FIFO action queues, pending commands in the token (§7);
 - :class:`ObservationDelayStage`: stale own features (sensor) and neighbour tokens (V2V) (§7);
 - :class:`OVMFilterStage`: action ``(α, β, û)`` → ``u*`` by the OVM filter (§8);
@@ -95,11 +95,11 @@ class Stage:
 
 
 DELAY_KINDS = ("action", "sensor", "comm")
-"""The three per-vehicle delays of SPEC §7, as named in :class:`~sb3_cacc.envs.config.DelayConfig`."""
+"""The three per-vehicle delays of docs/spec.md §7, as named in :class:`~sb3_cacc.envs.config.DelayConfig`."""
 
 
 class PlatoonBatch(Stage):
-    """``P`` platoons of ``N`` vehicles behind virtual leaders (SPEC §1-6), float64 state.
+    """``P`` platoons of ``N`` vehicles behind virtual leaders (docs/spec.md §1-6), float64 state.
 
     With ``randomize`` (issue 14) every reset draws, per platoon and from that platoon's
     generator, its size ``N_p <= N`` (vehicles ``N_p..N-1`` are absent: simulated but masked out
@@ -179,7 +179,7 @@ class PlatoonBatch(Stage):
         # predecessor speeds become views of one new array, so the reset platoons' rows are one copy.
         # (The leader profile is in no info, so it is overwritten in place: no 2.4 MB copy per reset at P = 256.)
         new = np.array((self.h, self.v, self.u, self._v_pred))
-        new[:, index] = state  # SPEC §6: the applied acceleration is 0 at reset
+        new[:, index] = state  # docs/spec.md §6: the applied acceleration is 0 at reset
         self.h, self.v, self.u, self._v_pred = new
         self._initial[:, index] = state[:2]  # the views' reset infos
         if self._v_opt is not None:  # (a new array: the old one may be referenced)
@@ -330,7 +330,7 @@ class PlatoonBatch(Stage):
 
 
 class ActionDelayStage(Stage):
-    """Per-vehicle action delay ``k_i`` (SPEC §7, the MADA-MDP transition of paper eq. 2).
+    """Per-vehicle action delay ``k_i`` (docs/spec.md §7, the MADA-MDP transition of paper eq. 2).
 
     A FIFO queue per vehicle, zero commands at reset; each step the new command enters and the
     oldest runs. When ``aware``, the ``max(k)`` pending commands (oldest first, ``/ u_max``,
@@ -412,7 +412,7 @@ class ActionDelayStage(Stage):
 
 
 class ObservationDelayStage(Stage):
-    """Sensor delay ``d_i`` and communication delay ``c_i`` (SPEC §7).
+    """Sensor delay ``d_i`` and communication delay ``c_i`` (docs/spec.md §7).
 
     Vehicle i sees its own five features from ``t - d_i`` (its other columns, e.g. the pending
     commands it issued itself, are current); what vehicle j broadcasts reaches its neighbours
@@ -519,7 +519,7 @@ class ObservationDelayStage(Stage):
 
 
 class OVMFilterStage(Stage):
-    """The OVM action filter (SPEC §8, paper eq. 14): action ``(α, β, û)`` → command ``u*``.
+    """The OVM action filter (docs/spec.md §8, paper eq. 14): action ``(α, β, û)`` → command ``u*``.
 
     ``α, β`` are clipped to their ranges and ``û`` to ``[u_min, u_max]``; the filter runs on the
     current (true) state and ``u*``, clipped to ``[u_min, u_max]``, goes down the stack (into the
@@ -572,7 +572,7 @@ class OVMFilterStage(Stage):
         # The state the last step predicted for now, unless a reset came in between (the prediction's cost).
         h, v, v_lead = self.filter_state() if self._next is None else self._next
         u_star, use_ovm = core.ovm_filter(h, v, v_lead, alpha, beta, u_hat, p)
-        # SPEC §8: u* enters the queue clipped (execution clips anyway; the pending features stay in ±1).
+        # docs/spec.md §8: u* enters the queue clipped (execution clips anyway; the pending features stay in ±1).
         u_star = core.clip_command(u_star, p)
         result = self.inner.step(u_star[..., None])
         result.info["command"] = u_star
@@ -667,7 +667,7 @@ class TokenAssembler:
 
 
 class OVMGainStage(Stage):
-    """Action ``(α, β)`` → the OVM command ``u'(α, β)`` (SPEC §3; Chu et al.'s control, where a
+    """Action ``(α, β)`` → the OVM command ``u'(α, β)`` (docs/spec.md §3; Chu et al.'s control, where a
     policy picks the OVM gains). ``α, β`` are clipped to their ranges; the command is computed on
     the current (true) state, clipped to ``[u_min, u_max]`` and goes down the stack (into the delay
     queue, if any), like the filter's ``u*``.
@@ -774,7 +774,7 @@ class PredictiveGainStage(Stage):
 
 
 class Pipeline:
-    """The outermost stage plus token assembly: what the env views call (SPEC §6)."""
+    """The outermost stage plus token assembly: what the env views call (docs/spec.md §6)."""
 
     def __init__(self, top: Stage, comm_range: int = 1) -> None:
         self.top, self.comm_range = top, comm_range
@@ -792,7 +792,7 @@ class Pipeline:
         return core.FEATURE_NAMES + ("present",) + self.top.extra_columns
 
     def reset(self, mask: np.ndarray | None = None, options: dict[str, Any] | None = None) -> None:
-        """Reset the platoons in ``mask`` (all by default); ``options`` as in SPEC §4."""
+        """Reset the platoons in ``mask`` (all by default); ``options`` as in docs/spec.md §4."""
         mask = self._all if mask is None else mask
         self.top.reset(mask, options)
         if self.base.varying_size:  # the episode's size draw: absent vehicles' tokens become zero tokens

@@ -1,4 +1,4 @@
-"""The PettingZoo parallel view of one platoon (SPEC §1-6).
+"""The PettingZoo parallel view of one platoon (docs/spec.md §1-6).
 
 :class:`CACCParallelEnv` is the undelayed environment; delays and the OVM filter are added by
 the wrappers in :mod:`sb3_cacc.wrappers`, which put a stage on the same batched stack
@@ -164,7 +164,7 @@ def _config_without_wrappers(kwargs: dict[str, Any]) -> PlatoonConfig:
 class CACCParallelEnv(PipelineParallelMixin, ParallelEnv):
     """A CACC platoon of ``N`` CAVs behind a virtual leader, as a PettingZoo parallel env.
 
-    Dynamics SPEC §2, reward §5 (paper eq. 8), observation tokens §6. Action per agent: the
+    Dynamics docs/spec.md §2, reward §5 (paper eq. 8), observation tokens §6. Action per agent: the
     acceleration command (m/s², ``Box(u_min, u_max, (1,))``, clipped as in §2). Observation per
     agent: a flat vector of ``1 + 2 * comm_range`` equal-width tokens — own, predecessors
     (nearest first), followers — each ``[v_state, vdiff, vhdiff, h_state, u_state, present,

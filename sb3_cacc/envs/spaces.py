@@ -1,5 +1,5 @@
 """Spaces that carry the token layout, so a features extractor can split observations without
-magic numbers (SPEC §6)."""
+magic numbers (docs/spec.md §6)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from gymnasium import spaces
 from .core import PRESENCE_INDEX
 
 PENDING_PREFIX = "pending_"
-"""Column names ``pending_0 … pending_{K-1}``: the queued commands, oldest first (SPEC §7)."""
+"""Column names ``pending_0 … pending_{K-1}``: the queued commands, oldest first (docs/spec.md §7)."""
 MASK_PREFIX = "mask_pending_"
 """Column names ``mask_pending_j``: 1 where ``pending_j`` holds a queued command (padded layout)."""
 

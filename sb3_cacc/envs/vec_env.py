@@ -133,7 +133,7 @@ class _InfoPool:
 
 
 class CACCVecEnv(WholeEnvAttributes, VecEnv):
-    """``n_platoons`` CACC platoons with the delays and filter of ``config`` (SPEC §2-8).
+    """``n_platoons`` CACC platoons with the delays and filter of ``config`` (docs/spec.md §2-8).
 
     Besides the SB3 interface it exposes ``n_agents`` (vehicles per platoon), ``n_platoons``,
     ``config`` and ``last_info``: the arrays of the last step, shape ``(P, N)`` (``headway``,

@@ -1,4 +1,4 @@
-"""Multi-agent TD3 with centralized critics (DAMARL's learner, SPEC §9) and MADDPG."""
+"""Multi-agent TD3 with centralized critics (DAMARL's learner, docs/spec.md §9) and MADDPG."""
 
 from .algo import MADDPG, MATD3, platoon_size
 from .buffers import PlatoonReplayBuffer

@@ -1,4 +1,4 @@
-"""DAMARL's learner: multi-agent TD3 with centralized critics (SPEC §9), and MADDPG.
+"""DAMARL's learner: multi-agent TD3 with centralized critics (docs/spec.md §9), and MADDPG.
 
 MATD3 (Ackermann et al. 2019, "Reducing Overestimation Bias in Multi-Agent Domains Using
 Double Centralized Critics", arXiv:1910.01465) is MADDPG (Lowe et al. 2017, arXiv:1706.02275)
@@ -122,7 +122,7 @@ def platoon_size(env: VecEnv | None, n_agents: int | None = None) -> tuple[int, 
 
 
 class MATD3(TD3):
-    """Multi-agent TD3 with decentralized actors and centralized twin critics (DAMARL, SPEC §9).
+    """Multi-agent TD3 with decentralized actors and centralized twin critics (DAMARL, docs/spec.md §9).
 
     Takes any VecEnv whose slots are agents grouped by platoon (slot ``p * N + i`` is agent ``i``
     of platoon ``p``): :func:`sb3_cacc.envs.make_vec_env`, or a PettingZoo env vectorized with

@@ -1,4 +1,4 @@
-"""A replay buffer of whole platoon transitions (SPEC §9, centralized critics), with n-step returns.
+"""A replay buffer of whole platoon transitions (docs/spec.md §9, centralized critics), with n-step returns.
 
 SB3's :class:`~stable_baselines3.common.buffers.ReplayBuffer` samples a random env slot per
 row; a centralized critic needs every agent of one platoon at one time step together. This
@@ -19,7 +19,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
 STATE_DIM = 3
-"""The OVM filter's inputs per vehicle: gap ``h``, speed ``v``, predecessor speed ``v_lead`` (SPEC §8)."""
+"""The OVM filter's inputs per vehicle: gap ``h``, speed ``v``, predecessor speed ``v_lead`` (docs/spec.md §8)."""
 
 
 class PlatoonSamples(NamedTuple):

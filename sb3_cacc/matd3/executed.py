@@ -1,4 +1,4 @@
-"""The executed command as a differentiable function of the policy's action (SPEC §8).
+"""The executed command as a differentiable function of the policy's action (docs/spec.md §8).
 
 The critic of the executed command (``MATD3(critic_action="executed")``) values the command
 that enters the delay queue, ``u*``, not the proposal ``(α, β, û)``; the actor's gradient must

@@ -1,4 +1,4 @@
-"""Networks of multi-agent TD3: decentralized actors, centralized twin critics (SPEC §9).
+"""Networks of multi-agent TD3: decentralized actors, centralized twin critics (docs/spec.md §9).
 
 Shapes: the learner works on whole platoons, ``obs (B, N, D)``, ``actions (B, N, A)``. With
 ``share_parameters=True`` (the default, the paper's "shared policy") one actor acts for every
@@ -135,7 +135,7 @@ class MultiAgentActor(BasePolicy):
 
 
 class CentralizedCritic(BaseModel):
-    """Twin centralized critics ``Q_k,i(x, a_1..a_N)``, one value per agent (SPEC §9).
+    """Twin centralized critics ``Q_k,i(x, a_1..a_N)``, one value per agent (docs/spec.md §9).
 
     ``x`` is the concatenation of the ``N`` agents' observations. ``forward(obs, actions)``
     returns ``n_critics`` tensors of shape ``(B, N)``. ``action_dim`` is the width of each

@@ -1,4 +1,4 @@
-"""Chu et al.'s networked advantage actor-critic family on the batched CACC VecEnv (SPEC §9):
+"""Chu et al.'s networked advantage actor-critic family on the batched CACC VecEnv (docs/spec.md §9):
 IA2C, ConseNet and NeurComm (Chu, Chinchali, Katti: "Multi-agent reinforcement learning for
 networked system control", ICLR 2020).
 

@@ -18,7 +18,7 @@ STORAGE_ENV = "SB3_CACC_TUNE_STORAGE"
 DESCRIPTION = """\
 Tune reward weights, filter gain ranges and (optionally) learner hyperparameters with Optuna.
 Every trial trains with its sampled settings and is scored on the preset's published reward
-(R̄ of SPEC §10) on held-out seeds, collisions as a constraint (or, with --multi-objective,
+(R̄ of docs/spec.md §10) on held-out seeds, collisions as a constraint (or, with --multi-objective,
 safety / tracking / comfort as a Pareto front). Run the same command in several processes or
 on several machines against one --storage to share the study; --n-trials is the study's budget.
 """

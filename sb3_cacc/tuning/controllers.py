@@ -13,7 +13,7 @@ Two tuned rows (docs/results, issue 26):
 - ``linear_tuned``: the same formula on the delay-unaware observation (no queued commands, so no
   prediction: the linear CACC law plus the ``k_v`` term), no filter.
 
-The objective of a trial is R̄ (SPEC §10) on the tuning episodes minus 1000 per collision.
+The objective of a trial is R̄ (docs/spec.md §10) on the tuning episodes minus 1000 per collision.
 Studies live in any storage :func:`~sb3_cacc.tuning.storage.open_storage` opens (a journal file
 by default, PostgreSQL for many workers); several processes running the same call share one study
 and its budget (:class:`optuna.study.MaxTrialsCallback`). TPE with a fixed seed: one worker gives

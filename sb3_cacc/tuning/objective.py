@@ -3,10 +3,10 @@
 The score never depends on what is tuned. A trial trains with its sampled reward weights,
 scale, filter gain ranges and learner hyperparameters, then is evaluated with
 :func:`sb3_cacc.evaluation.evaluate` on held-out seeds, in the same environment **with the
-preset's published reward** (``liu2024``: w = (-1, -1, -0.2), C = 15 — SPEC §5), so trials that
+preset's published reward** (``liu2024``: w = (-1, -1, -0.2), C = 15 — docs/spec.md §5), so trials that
 changed the weights are compared on one scale:
 
-- single objective: maximize R̄ (SPEC §10) subject to ``collisions <= max_collisions``
+- single objective: maximize R̄ (docs/spec.md §10) subject to ``collisions <= max_collisions``
   (an Optuna constraint, ``trial.set_constraint``; infeasible trials never become "best");
 - ``multi_objective``: minimize collisions (safety), maximize R̄ without its comfort term
   (tracking), minimize the RMS acceleration (comfort) — a Pareto front.

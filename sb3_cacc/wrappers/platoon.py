@@ -1,4 +1,4 @@
-"""PettingZoo parallel wrappers for the MADA-MDP delays and the OVM filter (SPEC §7-8).
+"""PettingZoo parallel wrappers for the MADA-MDP delays and the OVM filter (docs/spec.md §7-8).
 
 Each wrapper puts one stage of :mod:`sb3_cacc.envs.pipeline` on top of the wrapped env's
 stack; the batched VecEnv builds the very same stack, so both views share one implementation.
@@ -64,7 +64,7 @@ class _StageWrapper(PipelineParallelMixin, BaseParallelWrapper):
 
 
 class ActionDelay(_StageWrapper):
-    """Per-vehicle action delay ``k_i = floor(τ_i / dt)`` with a FIFO queue (SPEC §7, paper eq. 2).
+    """Per-vehicle action delay ``k_i = floor(τ_i / dt)`` with a FIFO queue (docs/spec.md §7, paper eq. 2).
 
     :param env: an sb3_cacc platoon env
     :param delay: seconds, one number or one per vehicle
@@ -86,7 +86,7 @@ class ActionDelay(_StageWrapper):
 
 class ObservationDelay(_StageWrapper):
     """Sensor delay (own features from ``t - d_i``) and V2V delay (a vehicle's broadcast reaches
-    its neighbours ``c_i`` steps late), SPEC §7.
+    its neighbours ``c_i`` steps late), docs/spec.md §7.
 
     :param sensor_delay: seconds, one number or one per vehicle
     :param comm_delay: seconds, one number or one per (sending) vehicle
@@ -107,7 +107,7 @@ class ObservationDelay(_StageWrapper):
 
 
 class OVMFilter(_StageWrapper):
-    """The OVM action filter (SPEC §8, paper eq. 14): each agent's action becomes ``(α, β, û)``.
+    """The OVM action filter (docs/spec.md §8, paper eq. 14): each agent's action becomes ``(α, β, û)``.
 
     ``u* = u'(α, β)`` when its one-step reward is at least that of ``û``, else ``û``; ``u*`` is
     what enters the delay queue. ``infos[agent]["command"]`` is ``u*`` and
@@ -127,7 +127,7 @@ class OVMFilter(_StageWrapper):
 
 
 class OVMGainAction(_StageWrapper):
-    """Each agent's action becomes the OVM gains ``(α, β)``, executed as ``u'(α, β)`` (SPEC §3;
+    """Each agent's action becomes the OVM gains ``(α, β)``, executed as ``u'(α, β)`` (docs/spec.md §3;
     Chu et al.'s control). The command is what enters the delay queue."""
 
     def __init__(self, env: ParallelEnv, alpha_range: Sequence[float] = (0.0, 1.0),
