@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import configparser
 import re
+from pathlib import Path
 
 import yaml
 from conftest import REPO
@@ -54,3 +55,79 @@ def test_readme_documents_render_mode_and_when_eval_files_exist() -> None:
     assert "`best_model.zip` appear with the first periodic evaluation" in README
     ippo = README[README.index("from stable_baselines3 import PPO"):]
     assert ".save(" in ippo[: ippo.index("```")]  # the IPPO snippet keeps what it trained
+
+
+# -- docs/spec.md: the specification the code cites --------------------------------------------
+
+SPEC = (REPO / "docs" / "spec.md").read_text()
+TEXT_SUFFIXES = {".py", ".yaml", ".yml", ".md", ".cfg", ".toml", ".txt", ".cff", ".sh"}
+CODE_DIRS = ("sb3_cacc", "tests", "scripts", "tuning")
+THIS = Path(__file__).resolve()
+SECTION_CITATION = re.compile(r"§(\d+(?:\.\d+)*)(?:\s*[-–]\s*(\d+))?")
+"""``§7``, ``§7.3``, a range ``§1-6``; a list ``§1, §4, §7`` is three matches."""
+NOT_NAMING_THE_FILE = {"## The paper's numbers (SPEC §10)"}
+"""Lines allowed to cite ``SPEC §N`` without naming docs/spec.md: the results page's heading in
+scripts/reproduce_paper.py's template, which docs/results/README.md (its output) repeats."""
+
+
+def _text_files(*roots: str) -> list[Path]:
+    files = []
+    for root in roots:
+        path = REPO / root
+        if path.is_file():
+            files.append(path)
+            continue
+        files += [p for p in sorted(path.rglob("*")) if p.is_file() and (p.suffix in TEXT_SUFFIXES or p.name == "run")
+                  and "__pycache__" not in p.parts]
+    return files
+
+
+def _spec_sections() -> set[str]:
+    """``"7"``, ``"7.3"``, ...: the numbers of the spec's ``##``-``####`` headings."""
+    return set(re.findall(r"^#{2,4} (\d+(?:\.\d+)*)\.?\s", SPEC, flags=re.MULTILINE))
+
+
+def _cited(text: str) -> set[str]:
+    out = set()
+    for m in SECTION_CITATION.finditer(text):
+        start, end = m.group(1), m.group(2)
+        out |= {str(k) for k in range(int(start), int(end) + 1)} if end else {start}
+    return out
+
+
+def test_spec_has_the_numbered_sections() -> None:
+    sections = _spec_sections()
+    assert {str(k) for k in range(1, 12)} <= sections
+    assert SPEC.startswith("# sb3_cacc — technical specification\n")
+
+
+def test_every_section_the_code_and_docs_cite_is_in_the_spec() -> None:
+    sections = _spec_sections()
+    missing = {}
+    for path in _text_files(*CODE_DIRS, "docs", "README.md"):
+        if path.suffix == ".png":
+            continue
+        cited = _cited(path.read_text(encoding="utf-8"))
+        if cited - sections:
+            missing[str(path.relative_to(REPO))] = sorted(cited - sections)
+    assert not missing, f"sections cited but not in docs/spec.md: {missing}"
+
+
+def test_code_citations_name_the_spec_file() -> None:
+    bare = [f"{path.relative_to(REPO)}:{n}: {line.strip()}"
+            for path in _text_files(*CODE_DIRS) if path != THIS
+            for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1)
+            if re.search(r"\bSPEC\s*§|\bSPEC \d", line) and line.strip() not in NOT_NAMING_THE_FILE]
+    assert not bare, "cite docs/spec.md §N, not SPEC §N:\n" + "\n".join(bare)
+    assert "docs/spec.md §" in (REPO / "sb3_cacc" / "envs" / "core.py").read_text()
+
+
+def test_nothing_reads_or_cites_the_workplace_shared_folder() -> None:
+    # A clone has no ../shared: the spec, the paper's numbers and the reference data live in the repository.
+    roots = (*CODE_DIRS, "docs", ".ci", "README.md", "Makefile", "setup.cfg", "pyproject.toml", "CHANGELOG.md",
+             "CITATION.cff", "models/README.md")
+    pattern = re.compile(r"\.\./shared\b|/work/shared\b|\.\.\\shared\b")
+    hits = [f"{path.relative_to(REPO)}:{n}" for path in _text_files(*(r for r in roots if (REPO / r).exists()))
+            if path != THIS for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1)
+            if pattern.search(line)]
+    assert not hits, f"references to the workplace's shared folder: {hits}"
