@@ -13,14 +13,14 @@ masks took 2.3 ms of the 4.1 ms compiled actor-loss forward. The pass makes the 
 ``y`` itself, which the next layer's weight gradient keeps anyway: ``grad * sign(y)`` (``y >= 0``,
 so ``sign(y)`` is 1 where ``y > 0`` and 0 where ``y == 0``, the same as the ``where`` for every
 finite gradient). Same-process A/B, batch 32 platoon rows: 1.168x the platoon steps/s of the
-compiled update without the pass (docs/learner.md).
+compiled update without the pass (docs/notebook/learner-history.md).
 
 The pass has a :meth:`~ReLUBackwardFromOutput.uuid`, so inductor's caches key on it: a graph
 compiled without it is never reused for one with it, and the other way round.
 
 :class:`GuardSkippingUpdate` wraps a compiled update so that, inside :func:`skipping_guards`,
 a call like one already run with Dynamo's guards skips their evaluation (~170 µs a call; 1.155x
-the platoon steps/s at batch 32 platoon rows in a same-process A/B, docs/learner.md).
+the platoon steps/s at batch 32 platoon rows in a same-process A/B, docs/notebook/learner-history.md).
 """
 
 from __future__ import annotations
