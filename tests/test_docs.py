@@ -131,3 +131,49 @@ def test_nothing_reads_or_cites_the_workplace_shared_folder() -> None:
             if path != THIS for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1)
             if pattern.search(line)]
     assert not hits, f"references to the workplace's shared folder: {hits}"
+
+
+# -- the docs index and the links between reference pages ---------------------------------------
+
+LINKED_PAGES = ("README.md", "docs/README.md", "docs/spec.md", "docs/learner.md", "docs/cli.md", "docs/architecture.md",
+                "docs/benchmarks.md", "docs/notebook/learner-history.md")
+
+
+def _anchors(markdown: str) -> set[str]:
+    """GitHub's heading anchors: lower case, punctuation dropped, spaces to hyphens, ``-1`` … for repeats."""
+    out: set[str] = set()
+    seen: dict[str, int] = {}
+    fenced = False
+    for line in markdown.splitlines():
+        if line.startswith("```"):
+            fenced = not fenced
+        m = None if fenced else re.match(r"#{1,6} (.*)$", line)
+        if m:
+            slug = re.sub(r"[^\w\- ]", "", m.group(1).strip().lower()).replace(" ", "-")
+            out.add(f"{slug}-{seen[slug]}" if slug in seen else slug)
+            seen[slug] = seen.get(slug, 0) + 1
+    return out
+
+
+def test_links_of_the_reference_pages_resolve() -> None:
+    broken = []
+    for page in LINKED_PAGES:
+        path = REPO / page
+        for target in re.findall(r"\]\(([^)\s]+)\)", path.read_text()):
+            if re.match(r"[a-z]+://", target):
+                continue
+            file, _, anchor = target.partition("#")
+            dest = (path.parent / file).resolve() if file else path
+            if not dest.exists() or (anchor and dest.suffix == ".md" and anchor not in _anchors(dest.read_text())):
+                broken.append(f"{page}: {target}")
+    assert not broken, f"broken links: {broken}"
+
+
+def test_docs_index_lists_reference_and_notebooks() -> None:
+    index = (REPO / "docs" / "README.md").read_text()
+    reference, notebooks = index.split("## Reference")[1].split("## Notebooks")
+    for page in ("spec.md", "architecture.md", "learner.md", "cli.md", "benchmarks.md", "../README.md#the-environment"):
+        assert f"]({page})" in reference, page
+    for page in ("experiments.md", "results/README.md", "notebook/learner-history.md"):
+        assert f"]({page})" in notebooks, page
+    assert "docs/README.md" in README and "docs/spec.md" in README  # reachable from the front door
