@@ -203,7 +203,7 @@ def safe_load_sb3(path: Path, meta: dict[str, Any]) -> SafeSB3Model:
     """Rebuild the SB3 policy of a zip from its ``sb3_cacc.json`` (class alias + keywords) and load
     ``policy.pth`` with ``torch.load(weights_only=True)``; ValueError (one line) otherwise."""
 
-    from .matd3.serialization import _decode, decode_space, load_weights
+    from .matd3.serialization import WEIGHTS_NAME, _decode, decode_space, load_weights
 
     cls: Any = sb3_class(CLASS_NAMES[meta["algo"]])  # an SB3 algorithm class (policy_aliases)
     policy_class = cls.policy_aliases.get(meta.get("policy"))
@@ -217,9 +217,9 @@ def safe_load_sb3(path: Path, meta: dict[str, Any]) -> SafeSB3Model:
     policy = policy_class(decode_space(meta["observation_space"]), decode_space(meta["action_space"]),
                           lambda _: 0.0, **kwargs)
     with zipfile.ZipFile(path) as zf:
-        if "policy.pth" not in zf.namelist():
-            raise ValueError(f"{path} is not a valid sb3_cacc model zip: missing policy.pth")
-        weights = zf.read("policy.pth")
+        if WEIGHTS_NAME not in zf.namelist():
+            raise ValueError(f"{path} is not a valid sb3_cacc model zip: missing {WEIGHTS_NAME}")
+        weights = zf.read(WEIGHTS_NAME)
     load_weights(policy, weights, str(path))
     return SafeSB3Model(policy, meta)
 

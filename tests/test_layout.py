@@ -6,6 +6,8 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+import pytest
+
 import sb3_cacc
 
 PACKAGE = Path(sb3_cacc.__file__).parent
@@ -76,9 +78,10 @@ def _module_level_names(path: Path) -> set[str]:
     return names
 
 
-def test_metadata_name_is_defined_once() -> None:
-    """``METADATA_NAME`` (the JSON entry of every sb3_cacc model zip) has one definition, the
-    others import it: the MATD3 and A2C-family zips cannot drift apart."""
-    defined = [str(p.relative_to(PACKAGE)) for p in sorted(PACKAGE.rglob("*.py")) if "METADATA_NAME" in
-               _module_level_names(p)]
+@pytest.mark.parametrize("name", ["METADATA_NAME", "WEIGHTS_NAME"])
+def test_zip_entry_names_are_defined_once(name: str) -> None:
+    """``METADATA_NAME`` and ``WEIGHTS_NAME`` (the JSON and weights entries of every sb3_cacc model
+    zip) have one definition each, the others import it: the MATD3, SB3 and A2C-family zips cannot
+    drift apart."""
+    defined = [str(p.relative_to(PACKAGE)) for p in sorted(PACKAGE.rglob("*.py")) if name in _module_level_names(p)]
     assert defined == ["matd3/serialization.py"]

@@ -35,6 +35,7 @@ PathLike = Union[str, os.PathLike, io.BufferedIOBase]
 FORMAT = 1
 METADATA_NAME = "sb3_cacc.json"
 WEIGHTS_NAME = "policy.pth"
+"""The policy's weights in every sb3_cacc model zip (SB3's own name for them; the A2C family writes the same)."""
 MAX_METADATA_BYTES = 1 << 20
 MATD3_CLASSES = ("MATD3", "MADDPG")
 """The ``algo`` entries this module's safe loader rebuilds (the others: :mod:`sb3_cacc.model_io`)."""

@@ -45,9 +45,8 @@ from .policies import NCPolicy, consensus_matrix, consensus_update, nstep_return
 
 PathLike = Union[str, os.PathLike, io.BufferedIOBase]
 FORMAT = 1
-# The JSON entry's name is sb3_cacc.matd3.serialization.METADATA_NAME, one for every learner; imported where
-# used, as this module's other helpers from there, so importing the A2C family does not import MATD3.
-WEIGHTS_NAME = "policy.pth"
+# The zip entries' names, sb3_cacc.matd3.serialization.METADATA_NAME and WEIGHTS_NAME, are one for every learner;
+# imported where used, as this module's other helpers from there, so importing the A2C family does not import MATD3.
 OPTIMIZER_NAME = "optimizer.pth"
 HYPERPARAMETERS = ("n_steps", "learning_rate", "gamma", "spatial_discount", "entropy_coef", "value_coef",
                    "max_grad_norm", "reward_norm", "reward_clip", "rms_alpha", "rms_eps", "n_fc", "n_lstm",
@@ -488,7 +487,7 @@ class NetworkedA2C:
 
     def save(self, path: PathLike) -> None:
         """A zip of ``sb3_cacc.json``, ``policy.pth`` and ``optimizer.pth`` (tensors only; no pickled objects)."""
-        from ..matd3.serialization import METADATA_NAME
+        from ..matd3.serialization import METADATA_NAME, WEIGHTS_NAME
 
         if isinstance(path, (str, os.PathLike)):
             path = pathlib.Path(path)
@@ -546,7 +545,7 @@ NC_CLASSES: dict[str, type[NetworkedA2C]] = {c.algo_name: c for c in (IA2C, Cons
 
 
 def _read(path: PathLike) -> tuple[dict[str, Any], dict[str, bytes], str]:
-    from ..matd3.serialization import METADATA_NAME
+    from ..matd3.serialization import METADATA_NAME, WEIGHTS_NAME
 
     label = str(path) if isinstance(path, (str, os.PathLike)) else "<stream>"
     if isinstance(path, (str, os.PathLike)):
@@ -584,7 +583,7 @@ def load_model(path: PathLike, env: Any = None, device: str = "cpu", verbose: in
     """Rebuild an IA2C / ConseNet / NeurComm zip from ``sb3_cacc.json`` and ``policy.pth``
     (``torch.load(weights_only=True)``; nothing is unpickled). ``ValueError`` for a zip that is not
     one, weights that are not plain tensors or do not fit, or an ``env`` with other spaces."""
-    from ..matd3.serialization import METADATA_NAME, check_env_spaces, decode_space
+    from ..matd3.serialization import METADATA_NAME, WEIGHTS_NAME, check_env_spaces, decode_space
 
     meta, files, label = _read(path)
     if device == "auto":
