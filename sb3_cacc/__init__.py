@@ -11,7 +11,9 @@ _LAZY = {"MATD3": "sb3_cacc.matd3", "MADDPG": "sb3_cacc.matd3",
 
 
 def __getattr__(name: str):
-    """``from sb3_cacc import MATD3, MADDPG, ConseNet`` without importing torch for env-only users."""
+    """``from sb3_cacc import MATD3, MADDPG, ConseNet`` imports the learner on first use, so that
+    ``import sb3_cacc`` itself stays light (no torch, no SB3). :mod:`sb3_cacc.envs` does import SB3,
+    hence torch: the batched env is an SB3 ``VecEnv``."""
     if name in _LAZY:
         import importlib
 

@@ -1,9 +1,13 @@
 """No import runs back up: each module of the package imports only its own floor or lower ones
-(docs/architecture.md). Checked on the source (every import statement, lazy ones included)."""
+(docs/architecture.md), and no two subpackages import each other, directly or round a longer
+circle, not even within a floor. Checked on the source (every import statement, lazy ones inside
+functions included)."""
 
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -31,8 +35,7 @@ def _top(module: str) -> str | None:
 
 def _imports(path: Path) -> set[str]:
     """Absolute names of the sb3_cacc modules ``path`` imports."""
-    module = ".".join(("sb3_cacc", *path.relative_to(PACKAGE).with_suffix("").parts))
-    package = module if path.name == "__init__.py" else module.rsplit(".", 1)[0]
+    package = ".".join(("sb3_cacc", *path.relative_to(PACKAGE).parts[:-1]))  # what a relative import starts from
     out = set()
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.Import):
@@ -67,6 +70,53 @@ def test_no_import_runs_back_up() -> None:
     assert not violations, "\n".join(violations)
 
 
+def _subpackage_graph() -> dict[str, dict[str, str]]:
+    """``{a: {b: file}}``: top-level module ``a`` imports ``b`` (in ``file``, the first one that does)."""
+    graph: dict[str, dict[str, str]] = {}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        own = path.relative_to(PACKAGE).parts[0].removesuffix(".py")
+        for name in sorted(_imports(path)):
+            top = _top(name)
+            if own != "__init__" and top is not None and top != own:
+                graph.setdefault(own, {}).setdefault(top, str(path.relative_to(PACKAGE)))
+    return graph
+
+
+def _find_circle(graph: dict[str, dict[str, str]]) -> list[str] | None:
+    """One circle ``[a, b, ..., a]`` of ``graph``, or ``None`` (depth-first search)."""
+    done: set[str] = set()
+
+    def visit(node: str, path: list[str]) -> list[str] | None:
+        if node in path:
+            return path[path.index(node):] + [node]
+        if node in done:
+            return None
+        for nxt in sorted(graph.get(node, {})):
+            circle = visit(nxt, path + [node])
+            if circle:
+                return circle
+        done.add(node)
+        return None
+
+    for start in sorted(graph):
+        circle = visit(start, [])
+        if circle:
+            return circle
+    return None
+
+
+def test_find_circle() -> None:
+    assert _find_circle({"a": {"b": ""}, "b": {"c": ""}}) is None
+    assert _find_circle({"a": {"b": ""}, "b": {"c": ""}, "c": {"a": ""}}) == ["a", "b", "c", "a"]
+
+
+def test_no_import_circle_between_subpackages() -> None:
+    graph = _subpackage_graph()
+    circle = _find_circle(graph)
+    assert circle is None, "import circle: " + " -> ".join(
+        f"{a} ({graph[a][b]})" for a, b in zip(circle, circle[1:])) + f" -> {circle[-1]}"
+
+
 def _module_level_names(path: Path) -> set[str]:
     """The names a module assigns at its top level."""
     names = set()
@@ -85,3 +135,11 @@ def test_zip_entry_names_are_defined_once(name: str) -> None:
     drift apart."""
     defined = [str(p.relative_to(PACKAGE)) for p in sorted(PACKAGE.rglob("*.py")) if name in _module_level_names(p)]
     assert defined == ["matd3/serialization.py"]
+
+
+def test_the_package_root_imports_no_torch() -> None:
+    """``import sb3_cacc`` (``__version__``, the lazy learner names) loads neither torch nor SB3;
+    :mod:`sb3_cacc.envs` does (its batched env is an SB3 ``VecEnv``), so no lighter promise is made."""
+    code = "import sys, sb3_cacc; print(sorted(m for m in ('torch', 'stable_baselines3') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=PACKAGE.parent)
+    assert out.stdout.strip() == "[]"

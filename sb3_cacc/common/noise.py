@@ -2,8 +2,7 @@
 
 :class:`~sb3_cacc.MATD3`/``MADDPG`` without an ``action_noise`` and a ``TrainConfig``'s
 ``learner.noise_type``/``noise_std`` both build their noise with :func:`exploration_noise`.
-Ground floor: SB3 is imported inside the function, so the config layer can import this module
-without torch.
+Ground floor: the module imports only numpy (SB3 inside the function).
 """
 
 from __future__ import annotations

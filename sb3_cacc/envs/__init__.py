@@ -14,6 +14,7 @@ from typing import Any
 from pettingzoo import ParallelEnv
 
 from .config import PRESETS, SCENARIOS, DelayConfig, PlatoonConfig, Preset, Randomization, resolve_config
+from .parallel_wrappers import ActionDelay, ObservationDelay, OVMFilter, OVMGainAction, PredictiveGainAction
 from .pipeline import stage_plan
 from .platoon_env import FILTER_BRANCH_NAMES, FILTER_BRANCH_OVM, FILTER_BRANCH_POLICY, CACCParallelEnv, agent_names
 from .spaces import TokenBox, token_layout
@@ -23,9 +24,6 @@ from .vec_env import CACCVecEnv
 def wrap_parallel(env: ParallelEnv, config: PlatoonConfig) -> ParallelEnv:
     """Apply the delay and filter wrappers a config asks for, in the canonical order
     (:func:`sb3_cacc.envs.pipeline.stage_plan`, the same as the batched stack's)."""
-    # The wrappers import this package (they are PettingZoo views of its stages): imported here.
-    from ..wrappers import ActionDelay, ObservationDelay, OVMFilter, OVMGainAction, PredictiveGainAction
-
     for kind, a in stage_plan(config):
         if kind == "action_delay":
             env = ActionDelay(env, delay_aware=a["aware"], steps=a["steps"], max_steps=a["max_steps"])

@@ -7,7 +7,7 @@ networked system control", ICLR 2020).
 - :mod:`.algo`: the n-step update rule (:class:`NetworkedA2C`) and the three learners;
 - :mod:`.config`: the ``a2c`` section of a run config (no torch).
 
-Imports are lazy so that ``sb3_cacc.run_config`` can read :mod:`.config` without torch.
+Imports are lazy so that ``sb3_cacc.run_config`` can read :mod:`.config` without importing the learners.
 """
 
 _LAZY = {"NetworkedA2C": "algo", "IA2C": "algo", "ConseNet": "algo", "NeurComm": "algo", "NC_CLASSES": "algo",

@@ -1,5 +1,5 @@
 """Settings of the networked A2C family (``ia2c``, ``consenet``, ``neurcomm``): the ``a2c`` section
-of a run config. Plain dataclass, no torch, so :mod:`sb3_cacc.run_config` can import it cheaply."""
+of a run config. Plain dataclass, no torch: :mod:`sb3_cacc.run_config` imports it without the learners."""
 
 from __future__ import annotations
 

@@ -2,6 +2,8 @@
 
 Each wrapper puts one stage of :mod:`sb3_cacc.envs.pipeline` on top of the wrapped env's
 stack; the batched VecEnv builds the very same stack, so both views share one implementation.
+They live beside the env, which applies them (:func:`sb3_cacc.envs.wrap_parallel`), and are
+exported as :mod:`sb3_cacc.wrappers` (``from sb3_cacc.wrappers import ActionDelay``).
 The canonical order (what the factories build) is
 ``OVMFilter(ObservationDelay(ActionDelay(env)))``: the filtered command enters the queue.
 """
@@ -15,9 +17,9 @@ import numpy as np
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
-from ..envs.config import DelayConfig, DelaySpec, check_gain_range, delay_steps
-from ..envs.platoon_env import PipelineParallelMixin
-from ..envs.pipeline import (
+from .config import DelayConfig, DelaySpec, check_gain_range, delay_steps
+from .platoon_env import PipelineParallelMixin
+from .pipeline import (
     ActionDelayStage,
     ObservationDelayStage,
     OVMFilterStage,
