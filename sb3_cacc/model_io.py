@@ -28,7 +28,7 @@ from .matd3.serialization import FORMAT, METADATA_NAME, encode_space
 from .nc.config import NC_ALGOS, NC_CLASS_NAMES
 from .run_config import ALGOS, TrainConfig
 from .sb3_algos import SB3_ALGOS, is_sb3
-from .steps import platoon_steps, slot_factor
+from .steps import platoon_steps, resolve_n_steps, slot_factor
 from .utils import atomic_write_with
 
 LEARNER_CLASSES: dict[str, str] = {"damarl": "MATD3", "maddpg": "MADDPG",
@@ -67,13 +67,6 @@ def algo_class(algo: str) -> type:
 
 
 # -- building ---------------------------------------------------------------------------------
-
-def resolve_n_steps(n_steps: int | str, env: Any) -> int:
-    """``learner.n_steps``: ``auto`` is the env's largest action delay in steps + 1 (randomised
-    draws included), so the TD target of an action reaches past its execution; an integer is used
-    as it is."""
-    return int(env.config.max_action_steps) + 1 if n_steps == "auto" else int(n_steps)
-
 
 def _schedule(rate: float | None, kind: str) -> Any:
     """A learning rate for SB3: the float, or ``rate · progress_remaining`` (``linear``)."""

@@ -33,8 +33,10 @@ VecEnv's ``step``, gradient steps per rollout).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import difflib
+import inspect
 import math
 import types
 import typing
@@ -45,11 +47,12 @@ from typing import Any, Union
 
 import yaml
 
-from .common.noise import DEFAULT_NOISE_STD, DEFAULT_NOISE_TYPE, NOISE_TYPES
+from .common.noise import DEFAULT_NOISE_TYPE, NOISE_TYPES
 from .controllers import CONTROLLERS, make_controller
 from .envs.config import (PRESETS, RANDOMIZE_KEYS, REWARD_FIELDS, SCENARIOS, Preset, derived_max_delay,
                           heterogeneous_setting, resolve_config)
-from .matd3.algo import CRITIC_ACTIONS
+from .matd3.algo import CRITIC_ACTIONS, MATD3
+from .matd3.policies import AttentionPolicy
 from .nc.config import NC_ALGOS, A2CConfig
 from .sb3_algos import ON_POLICY, SB3_ALGOS, check_algo_kwargs, is_sb3, resolve_policy_kwargs
 
@@ -209,65 +212,80 @@ def _randomize_seconds(randomize: dict[str, Any] | None, dt: float) -> dict[str,
     return out
 
 
+_MATD3_DEFAULTS: dict[str, Any] = {name: p.default for name, p in inspect.signature(MATD3.__init__).parameters.items()
+                                   if p.default is not inspect.Parameter.empty}
+
+
+def _learner_default(name: str) -> Any:
+    """:class:`~sb3_cacc.MATD3`'s default of its argument ``name``: the one source of the learner
+    defaults. ``sb3_cacc/configs/damarl.yaml`` lists the same values (``tests/test_defaults.py``)."""
+    return _MATD3_DEFAULTS[name]
+
+
 @dataclass
 class LearnerConfig:
     """Hyperparameters of the learner (TD3-family fields; SB3 learners also take ``algo_kwargs``).
-    Step counts are platoon steps."""
+    Step counts are platoon steps. The defaults are :class:`~sb3_cacc.MATD3`'s (read from its
+    signature): the damarl learner, which ``sb3_cacc/configs/damarl.yaml`` spells out; every
+    shipped config lists the fields its learner uses."""
 
-    policy: str = "MlpPolicy"
-    """Policy class name (``MlpPolicy`` for td3; the MATD3 policy for damarl/maddpg)."""
-    learning_rate: float = 5e-4
-    """Actor learning rate (paper: 5e-4). For ``td3`` the one rate of both networks."""
-    critic_learning_rate: Union[float, None] = 2.5e-4
-    """Critic learning rate (paper: 2.5e-4); ``None`` = ``learning_rate``. ``td3`` needs ``None``."""
+    policy: str = "AttentionPolicy"
+    """Policy class name (DAMARL's ``AttentionPolicy``; ``MlpPolicy`` for maddpg and td3)."""
+    learning_rate: float = _learner_default("learning_rate")
+    """The actor's learning rate (paper: 5e-4). For the SB3 learners the one rate of all networks."""
+    critic_learning_rate: Union[float, None] = _learner_default("critic_learning_rate")
+    """The critics' learning rate (paper: 2.5e-4); ``None`` = ``learning_rate``. The SB3 learners need ``None``."""
     lr_schedule: str = "constant"
     """``constant``, or ``linear``: both learning rates fall linearly to 0 over the run (SB3 zoo's ``lin_``)."""
-    buffer_size: int = 200_000
+    buffer_size: int = _learner_default("buffer_size")
     """Replay buffer capacity in platoon steps (each holds every agent's transition)."""
-    learning_starts: int = 10_000
+    learning_starts: int = _learner_default("learning_starts")
     """Platoon steps of uniform random actions before learning starts."""
-    batch_size: int = 256
+    batch_size: int = _learner_default("batch_size")
     """Minibatch size (transitions; for the multi-agent learners, platoon transitions)."""
-    gamma: float = 0.99
+    gamma: float = _learner_default("gamma")
     """Discount factor (paper: 0.99)."""
-    tau: float = 0.005
+    tau: float = _learner_default("tau")
     """Polyak coefficient of the target networks."""
     noise_type: str = DEFAULT_NOISE_TYPE
-    """Exploration noise: ``normal``, ``ornstein-uhlenbeck`` or ``none`` (:mod:`sb3_cacc.common.noise`)."""
-    noise_std: float = DEFAULT_NOISE_STD
+    """Exploration noise: ``normal``, ``ornstein-uhlenbeck`` or ``none`` (:mod:`sb3_cacc.common.noise`).
+    damarl/maddpg given no noise (``none``, or ``noise_std: 0``) explore with MATD3's default Gaussian
+    noise of std 0.1 (its ``action_noise=None``; kept for unchanged results, issue 28)."""
+    noise_std: float = _learner_default("exploration_noise")
     """Exploration noise std as a fraction of each action's half-range."""
-    policy_delay: int = 2
+    policy_delay: int = _learner_default("policy_delay")
     """Critic updates per actor update (TD3; 1 for DDPG-style)."""
-    target_policy_noise: float = 0.2
+    target_policy_noise: float = _learner_default("target_policy_noise")
     """Std of the target policy smoothing noise (TD3; 0 disables it)."""
-    target_noise_clip: float = 0.5
+    target_noise_clip: float = _learner_default("target_noise_clip")
     """Clip of the target policy smoothing noise."""
-    train_freq: int = 1
+    train_freq: int = _learner_default("train_freq")
     """Update the model every ``train_freq`` calls of the VecEnv's ``step`` (SB3's meaning)."""
-    gradient_steps: int = 1
+    gradient_steps: int = _learner_default("gradient_steps")
     """Gradient steps per update (SB3's meaning; -1 = as many as steps collected)."""
-    net_arch: Union[list[int], dict[str, list[int]], None] = field(default_factory=lambda: [400, 300])
+    net_arch: Union[list[int], dict[str, list[int]], None] = field(
+        default_factory=lambda: copy.deepcopy(AttentionPolicy.default_net_arch))
     """Hidden layers: one list for actor and critics, or ``{pi: [...], qf: [...]}``; for damarl
     ``pi`` is the head after the attention extractor. ``None`` = the policy's default."""
-    share_parameters: bool = True
+    share_parameters: bool = _learner_default("share_parameters")
     """One actor for every agent (the shared policy); false = one set per agent (multi-agent only)."""
-    critic_action: str = "proposal"
+    critic_action: str = _learner_default("critic_action")
     """What the centralized critics value (damarl/maddpg): ``proposal`` (the policy's action) or
     ``executed`` (the command the env executes, through a differentiable OVM filter)."""
-    n_steps: Union[int, str] = 1
+    n_steps: Union[int, str] = _learner_default("n_steps")
     """n-step returns; ``auto`` = the largest action delay in steps + 1 (1 without a delay)."""
-    reward_scale: float = 1.0
-    """Factor on the rewards the learner trains on (damarl/maddpg; no metric changes)."""
-    actor_reg: float = 0.0
-    """Weight of the L2 penalty on the actor's pre-tanh output (anti-saturation; damarl/maddpg)."""
-    normalize_targets: bool = False
+    reward_scale: float = _learner_default("reward_scale")
+    """Factor on the rewards the learner trains on (damarl/maddpg; no metric changes; paper: 1)."""
+    actor_reg: float = _learner_default("actor_reg")
+    """Weight of the L2 penalty on the actor's pre-tanh output (anti-saturation; damarl/maddpg; paper: 0)."""
+    normalize_targets: bool = _learner_default("normalize_targets")
     """damarl/maddpg: divide each agent's TD error in the critic loss by the running std of its TD
     targets (per-agent target normalisation, PopArt's statistics; issue 27, docs/experiments.md P4)."""
-    actor_objective: str = "own"
+    actor_objective: str = _learner_default("actor_objective")
     """damarl/maddpg: ``own`` (the actor ascends ``mean_i Q_i``, the others' actions from the buffer),
     ``normalized`` (``mean_i Q_i / σ_i``, with ``normalize_targets``) or ``platoon`` (``mean_i Q_i``
     with every agent's action from the actor: the centralised policy gradient, FACMAC's)."""
-    compile_updates: bool = False
+    compile_updates: bool = _learner_default("compile_updates")
     """damarl/maddpg: the update's TD targets and losses through ``torch.compile`` (~1.5x the gradient
     steps/s on CPU after ~30-60 s of compilation; needs a C++ compiler). The same update up to rounding."""
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
@@ -277,7 +295,7 @@ class LearnerConfig:
     algo_kwargs: dict[str, Any] = field(default_factory=dict)
     """SB3 learners only: more keywords of the algorithm's constructor, checked against its
     signature (``n_steps``, ``n_epochs``, ``gae_lambda``, ``clip_range``, ``ent_coef``, ...)."""
-    device: str = "auto"
+    device: str = _learner_default("device")
     """Torch device: ``auto``, ``cpu``, ``cuda``."""
 
 
@@ -467,12 +485,28 @@ _SHORTHAND = frozenset(PRESET_FIELDS) - {f.name for f in dataclasses.fields(EnvS
 
 # -- loading -----------------------------------------------------------------------------
 
+def _shipped_config(name: str) -> Path:
+    """``sb3_cacc/configs/{name}.yaml`` in the installed package."""
+    # one name per joinpath: Python 3.10's Traversable.joinpath takes one
+    return Path(str(resources.files("sb3_cacc").joinpath("configs").joinpath(f"{name}.yaml")))
+
+
 def default_config_path(algo: str) -> Path:
     """The shipped default YAML of ``algo`` (``sb3_cacc/configs/{algo}.yaml``)."""
     if algo not in ALGOS:
         raise ValueError(f"algo={algo!r} is not known; allowed values: {', '.join(ALGOS)}")
-    # one name per joinpath: Python 3.10's Traversable.joinpath takes one
-    return Path(str(resources.files("sb3_cacc").joinpath("configs").joinpath(f"{algo}.yaml")))
+    return _shipped_config(algo)
+
+
+def config_file_path(config_file: str | Path) -> Path:
+    """The file of ``--config``: a path (relative to the working directory), or else the name of a
+    config shipped in ``sb3_cacc/configs/`` (``damarl_paper`` or ``damarl_paper.yaml``: the paper's
+    hyperparameters), so that it works wherever the package is installed. A path that exists wins."""
+    path = Path(config_file)
+    if path.is_file() or len(path.parts) != 1:
+        return path
+    shipped = _shipped_config(path.name.removesuffix(".yaml"))
+    return shipped if shipped.is_file() else path
 
 
 def read_yaml(path: str | Path) -> dict[str, Any]:
@@ -499,7 +533,8 @@ def load_train_config(algo: str, config_file: str | Path | None = None,
 
     :param algo: a name of :data:`ALGOS`; picks ``sb3_cacc/configs/{algo}.yaml``.
     :param config_file: optional YAML with any subset of the keys (nested like ``config.yml``);
-        an ``algo`` key in it must agree with ``algo``.
+        an ``algo`` key in it must agree with ``algo``. A path, or the name of a shipped config
+        (:func:`config_file_path`: ``damarl_paper``).
     :param overrides: dotted keys to values (see the module docstring), e.g.
         ``{"env.n_vehicles": "3", "learner.batch_size": 64, "env.overrides.w3": "-0.5"}``;
         string values are parsed as YAML.
@@ -508,7 +543,7 @@ def load_train_config(algo: str, config_file: str | Path | None = None,
     """
     data = read_yaml(default_config_path(algo))
     if config_file is not None:
-        user = read_yaml(config_file)
+        user = read_yaml(config_file_path(config_file))
         if "algo" in user and user["algo"] != algo:
             raise ValueError(f"{config_file} is a config for algo={user['algo']!r}, not {algo!r}")
         _check_keys(user, "")

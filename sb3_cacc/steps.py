@@ -45,6 +45,17 @@ def slot_factor(learner: Any, env: Any = None) -> int:
     return int(factor)
 
 
+def resolve_n_steps(n_steps: int | str, env: Any) -> int:
+    """The n-step return horizon ``n_steps`` asks for on ``env``: ``"auto"`` is the env's largest
+    action delay in steps + 1 (``env.config.max_action_steps + 1``, randomised draws included), so
+    the TD target of an action reaches past its execution; 1 for an env that does not tell its delay
+    (no ``config``). An integer is used as it is."""
+    if n_steps != "auto":
+        return int(n_steps)
+    steps = getattr(getattr(env, "config", None), "max_action_steps", None)
+    return 1 if steps is None else int(steps) + 1
+
+
 def platoon_steps(model: Any) -> int:
     """``model.num_timesteps`` in platoon steps."""
     return int(model.num_timesteps) // slot_factor(model)
@@ -99,4 +110,4 @@ class PlatoonProgressBarCallback(PlatoonStepCallback):
             self.bar.close()
 
 
-__all__ = ["slot_factor", "platoon_steps", "PlatoonStepCallback", "PlatoonProgressBarCallback"]
+__all__ = ["slot_factor", "resolve_n_steps", "platoon_steps", "PlatoonStepCallback", "PlatoonProgressBarCallback"]

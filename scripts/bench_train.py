@@ -91,10 +91,16 @@ def make_td3(warmup: int):
     return model
 
 
+PAPER_UPDATE = dict(critic_action="proposal", n_steps=1, reward_scale=1.0, actor_reg=0.0, buffer_size=1_000_000,
+                    learning_rate=5e-4, critic_learning_rate=2.5e-4)
+"""The paper's update rule (sb3_cacc/configs/damarl_paper.yaml; MATD3's defaults before issue 28), which the
+MATD3 rows time against TD3, as they always have."""
+
+
 def make_matd3(warmup: int, n_platoons: int, n_vehicles: int, batch_size: int, **kwargs):
     env = make_vec_env(n_platoons=n_platoons, seed=0, n_vehicles=n_vehicles, delay=0.5, ovm_filter=True)
     model = MATD3("AttentionPolicy", env, batch_size=batch_size, learning_starts=warmup, train_freq=1,
-                  gradient_steps=-1, seed=0, device="cpu", **kwargs)
+                  gradient_steps=-1, seed=0, device="cpu", **{**PAPER_UPDATE, **kwargs})
     model.learn(warmup + 10 * n_platoons)
     return model
 

@@ -28,6 +28,11 @@ TINY_MLP = dict(net_arch=[16])
 TINY_ATTENTION = dict(net_arch=dict(pi=[], qf=[16]),
                       features_extractor_kwargs=dict(encoder_arch=[8], attention_dim=8, n_heads=2, decoder_arch=[8]))
 TINY_ENV = dict(n_platoons=2, n_vehicles=3, horizon=30, ovm_filter=True)
+PAPER_RULE = dict(learning_rate=5e-4, critic_learning_rate=2.5e-4, gradient_steps=-1, critic_action="proposal",
+                  n_steps=1, reward_scale=1.0, actor_reg=0.0)
+"""MATD3's keywords of the paper's update rule (``sb3_cacc/configs/damarl_paper.yaml``; the class
+defaults before issue 28, which the mechanics tests were written against). The class defaults are
+the damarl config's from-scratch recipe (``tests/test_defaults.py``)."""
 
 # `--set` overrides of a tiny tuning trial (test_tuning, test_tuning_postgres).
 TUNE_TINY_SET = {"env.horizon": "50", "learner.learning_starts": "100", "learner.net_arch": "[16]", "n_platoons": "4",

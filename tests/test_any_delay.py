@@ -12,6 +12,7 @@ import pytest
 import torch as th
 import yaml
 
+from conftest import PAPER_RULE
 from sb3_cacc import MATD3
 from sb3_cacc.cli import main
 from sb3_cacc.common.torch_layers import AttentionExtractor, read_pending_layout
@@ -350,11 +351,10 @@ def test_a_model_trained_on_fixed_settings_still_loads_and_evaluates():
 def any_delay_model(tmp_path_factory) -> Path:
     env = make_vec_env(2, seed=0, n_vehicles=3, ovm_filter=True, max_delay=0.6,
                        randomize=dict(delay=[0.0, 0.6], scenarios=["catchup", "slowdown"]), horizon=50)
-    model = MATD3("AttentionPolicy", env, learning_starts=30, batch_size=16, buffer_size=1000, gradient_steps=1,
-                  seed=0, device="cpu", policy_kwargs=dict(net_arch=dict(pi=[], qf=[16]),
-                                                           features_extractor_kwargs=dict(encoder_arch=[8],
-                                                                                          attention_dim=8,
-                                                                                          decoder_arch=[8])))
+    model = MATD3("AttentionPolicy", env, learning_starts=30, batch_size=16, buffer_size=1000,
+                  **{**PAPER_RULE, "gradient_steps": 1}, seed=0, device="cpu",
+                  policy_kwargs=dict(net_arch=dict(pi=[], qf=[16]), features_extractor_kwargs=dict(
+                      encoder_arch=[8], attention_dim=8, decoder_arch=[8])))
     model.learn(60)
     path = tmp_path_factory.mktemp("any_delay") / "model.zip"
     model.save(path)

@@ -11,6 +11,7 @@ import pytest
 import torch as th
 from gymnasium import spaces
 
+from conftest import PAPER_RULE
 from sb3_cacc import MATD3
 from sb3_cacc.envs import core, make_vec_env, resolve_config
 from sb3_cacc.matd3.buffers import PlatoonReplayBuffer
@@ -294,10 +295,10 @@ def test_normalize_targets_balances_the_agents_scales(tmp_path):
     from stable_baselines3.common.logger import Logger
 
     env = make_vec_env(n_platoons=2, n_vehicles=2, delay=0.2, ovm_filter=True, seed=0)
-    plain = MATD3("AttentionPolicy", env, learning_starts=40, batch_size=8, buffer_size=1000, seed=0)
+    plain = MATD3("AttentionPolicy", env, learning_starts=40, batch_size=8, buffer_size=1000, seed=0, **PAPER_RULE)
     assert plain._target_scale(th.ones(4, 2)) is None
     model = MATD3("AttentionPolicy", env, normalize_targets=True, learning_starts=40, batch_size=8,
-                  buffer_size=1000, seed=0)
+                  buffer_size=1000, seed=0, **PAPER_RULE)
     g = th.Generator().manual_seed(0)
     targets = th.randn(4096, 2, generator=g) * th.tensor([30.0, 1.0]) - th.tensor([50.0, 5.0])
     scale = model._target_scale(targets)
@@ -341,7 +342,7 @@ def test_platoon_objective_credits_each_action_with_every_agents_value():
     agent 0's action gets a gradient from agent 1's value too (with "own" only through its own Q)."""
     env = make_vec_env(n_platoons=2, n_vehicles=2, delay=0.2, ovm_filter=False, seed=0)
     model = MATD3("AttentionPolicy", env, actor_objective="platoon", learning_starts=40, batch_size=8,
-                  buffer_size=1000, seed=0)
+                  buffer_size=1000, seed=0, **PAPER_RULE)
     obs = th.as_tensor(env.reset()).reshape(2, 2, -1)
     buffer_actions = th.full((2, 2, 1), 0.3)
     loss, _ = model._actor_loss(obs, buffer_actions, None, None)

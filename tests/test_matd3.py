@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import torch as th
-from conftest import TINY_ATTENTION, TINY_ENV, TINY_MLP
+from conftest import PAPER_RULE, TINY_ATTENTION, TINY_ENV, TINY_MLP
 from gymnasium import spaces
 from stable_baselines3 import TD3
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
@@ -19,7 +19,8 @@ from sb3_cacc.wrappers import make_supersuit_vec_env
 def tiny_model(cls=MATD3, policy="MlpPolicy", env=None, **kwargs):
     env = env if env is not None else make_vec_env(seed=0, **TINY_ENV)
     kwargs.setdefault("policy_kwargs", TINY_ATTENTION if policy == "AttentionPolicy" else TINY_MLP)
-    return cls(policy, env, learning_starts=40, batch_size=16, seed=0, device="cpu", **kwargs)
+    return cls(policy, env, **{**PAPER_RULE, "learning_starts": 40, "batch_size": 16, "seed": 0, "device": "cpu",
+                               **kwargs})
 
 
 # -- the buffer ---------------------------------------------------------------------------------

@@ -10,6 +10,7 @@ import pytest
 import torch as th
 from stable_baselines3.common.utils import polyak_update
 
+from conftest import PAPER_RULE
 from sb3_cacc import MATD3
 from sb3_cacc.common.torch_layers import AttentionExtractor
 from sb3_cacc.envs import make_vec_env
@@ -72,7 +73,7 @@ def test_attention_matches_the_direct_implementation():
 def test_q1_own_matches_the_direct_implementation(net_arch, n_critics):
     env = make_vec_env(seed=0, **ENV)
     policy_kwargs = {"n_critics": n_critics, **({} if net_arch is None else {"net_arch": net_arch})}
-    model = MATD3("AttentionPolicy", env, policy_kwargs=policy_kwargs, seed=0, device="cpu")
+    model = MATD3("AttentionPolicy", env, policy_kwargs=policy_kwargs, seed=0, device="cpu", **PAPER_RULE)
     critic, n = model.critic, env.n_agents
     gen = th.Generator().manual_seed(0)
     obs = th.randn(16, n, env.observation_space.shape[0], generator=gen)
@@ -97,7 +98,7 @@ def test_q1_own_matches_the_direct_implementation(net_arch, n_critics):
 
 def test_actor_backward_with_inputs_gives_the_full_backward_gradients():
     env = make_vec_env(seed=0, **ENV)
-    model = MATD3("AttentionPolicy", env, seed=0, device="cpu")
+    model = MATD3("AttentionPolicy", env, seed=0, device="cpu", **PAPER_RULE)
     obs = _obs(env).reshape(env.n_platoons, env.n_agents, -1)
     actions = th.rand(env.n_platoons, env.n_agents, 3) * 2 - 1
     params = list(model.actor.parameters())
@@ -110,7 +111,7 @@ def test_actor_backward_with_inputs_gives_the_full_backward_gradients():
 
 def test_foreach_polyak_is_sb3_polyak_update():
     env = make_vec_env(seed=0, **ENV)
-    model = MATD3("AttentionPolicy", env, seed=0, device="cpu")
+    model = MATD3("AttentionPolicy", env, seed=0, device="cpu", **PAPER_RULE)
     for p in model.critic.parameters():
         p.data.add_(1.0)
     sb3 = copy.deepcopy(model.critic_target)
@@ -123,19 +124,19 @@ def test_foreach_polyak_is_sb3_polyak_update():
 
 
 def test_target_groups_split_at_target_updates():
-    model = MATD3("AttentionPolicy", make_vec_env(seed=0, **ENV), seed=0, device="cpu")
+    model = MATD3("AttentionPolicy", make_vec_env(seed=0, **ENV), seed=0, device="cpu", **PAPER_RULE)
     assert model._target_groups(5) == [2, 2, 1]
     model._n_updates = 1
     assert model._target_groups(5) == [1, 2, 2]
     model.policy_delay = 3
     assert model._target_groups(7) == [2, 3, 2]
-    maddpg = MADDPG(env=make_vec_env(seed=0, **ENV), seed=0, device="cpu")
+    maddpg = MADDPG(env=make_vec_env(seed=0, **ENV), seed=0, device="cpu", **PAPER_RULE)
     assert maddpg._target_groups(3) == [1, 1, 1]
 
 
 def test_training_counts_updates_and_targets_follow():
     model = MATD3("AttentionPolicy", make_vec_env(seed=0, **ENV), learning_starts=20, batch_size=8, seed=0,
-                  device="cpu")
+                  device="cpu", **PAPER_RULE)
     model.learn(40)
     before = [p.clone() for p in model.critic_target.parameters()]
     n = model._n_updates
@@ -146,7 +147,7 @@ def test_training_counts_updates_and_targets_follow():
 
 def test_adam_is_fused_by_default_and_user_options_win(tmp_path):
     env = make_vec_env(seed=0, **ENV)
-    model = MATD3("AttentionPolicy", env, seed=0, device="cpu")
+    model = MATD3("AttentionPolicy", env, seed=0, device="cpu", **PAPER_RULE)
     assert model.actor.optimizer.defaults["fused"] and model.critic.optimizer.defaults["fused"]
     assert "fused" not in model.policy.optimizer_kwargs  # a default of the build, not a saved setting
     model.save(tmp_path / "m.zip")
@@ -158,7 +159,7 @@ def test_adam_is_fused_by_default_and_user_options_win(tmp_path):
     assert np.array_equal(resumed.predict(obs, deterministic=True)[0], expected)
     resumed.learn(resumed.learning_starts + 20)  # trains after the optimizer state is restored
     own = MATD3("AttentionPolicy", env, policy_kwargs=dict(optimizer_kwargs=dict(foreach=False)), seed=0,
-                device="cpu")
+                device="cpu", **PAPER_RULE)
     assert not own.critic.optimizer.defaults["fused"] and own.critic.optimizer.defaults["foreach"] is False
     sgd = AttentionPolicy(env.observation_space, env.action_space, lambda _: 1e-3, n_agents=3,
                           optimizer_class=th.optim.SGD)
@@ -177,7 +178,8 @@ def test_attention_fold_holds_for_other_decoders(decoder_arch):
 
 def test_rollout_actions_are_the_policy_predictions_and_noise_is_drawn_per_slot():
     env = make_vec_env(seed=0, **ENV)
-    model = MATD3("AttentionPolicy", env, learning_starts=0, exploration_noise=0.3, seed=0, device="cpu")
+    model = MATD3("AttentionPolicy", env, learning_starts=0, exploration_noise=0.3, seed=0, device="cpu",
+                  **PAPER_RULE)
     model.learn(2 * env.n_platoons)
     from sb3_cacc.matd3.algo import SlotGaussianNoise
 

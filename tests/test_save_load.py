@@ -9,7 +9,7 @@ import zipfile
 import numpy as np
 import pytest
 import torch as th
-from conftest import TINY_ATTENTION, TINY_ENV, TINY_MLP
+from conftest import PAPER_RULE, TINY_ATTENTION, TINY_ENV, TINY_MLP
 
 from sb3_cacc import MADDPG, MATD3
 from sb3_cacc.envs import make_vec_env
@@ -28,7 +28,7 @@ def trained(cls, policy, share, env=None, steps=80):
     env = env if env is not None else make_vec_env(seed=0, **TINY_ENV)
     kwargs = TINY_ATTENTION if policy == "AttentionPolicy" else TINY_MLP
     model = cls(policy, env, learning_starts=40, batch_size=16, share_parameters=share, policy_kwargs=kwargs,
-                seed=0, device="cpu")
+                seed=0, device="cpu", **PAPER_RULE)
     return model.learn(steps)
 
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch as th
 
+from conftest import PAPER_RULE
 from sb3_cacc import MADDPG, MATD3
 from sb3_cacc.controllers import LinearController, PredictiveController, make_controller
 from sb3_cacc.envs import make_vec_env
@@ -59,7 +60,7 @@ def test_make_controller_knows_predictive():
 
 def _damarl(env, **kwargs):
     return MATD3("AttentionPolicy", env, learning_starts=0, batch_size=32, seed=0, device="cpu",
-                 policy_kwargs=TINY_ATTENTION, **kwargs)
+                 policy_kwargs=TINY_ATTENTION, **{**PAPER_RULE, **kwargs})
 
 
 @pytest.mark.slow  # a full warm start
@@ -98,7 +99,7 @@ def test_teacher_regularised_learning_runs_and_is_not_saved(tmp_path):
 def test_maddpg_warm_start_without_pending_actions():
     env = make_vec_env(n_platoons=2, n_vehicles=3, scenario="slowdown", horizon=40, delay_aware=False, seed=0)
     model = MADDPG("MlpPolicy", env, learning_starts=0, batch_size=16, seed=0, device="cpu",
-                   policy_kwargs=dict(net_arch=[16]))
+                   policy_kwargs=dict(net_arch=[16]), **PAPER_RULE)
     stats = warm_start(model, LinearController(), steps=80, actor_steps=50, critic_steps=5, seed=0)
     assert np.isfinite(stats["bc_loss"])
 

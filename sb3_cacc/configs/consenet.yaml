@@ -4,8 +4,8 @@
 # The paper's comparison setting: liu2024 preset, tau = 0.5 s, delay-unaware observation, and
 # Chu et al.'s discrete OVM-gain action (alpha, beta) in {0, 0.5}^2, executed as u'(alpha, beta).
 # For the continuous acceleration action: env.gain_action=false a2c.action_type=continuous.
-# Every step count is in platoon steps. The learner / warm_start sections are not used by
-# this family (their defaults are filled in).
+# Every step count is in platoon steps. The learner (below) / warm_start sections are not used by
+# this family (warm_start's defaults are filled in).
 algo: consenet
 timesteps: 1000000        # platoon steps (paper: 1M)
 seed: 0
@@ -31,6 +31,18 @@ env:
   comm_range: 1           # neighbours on each side: tokens, fingerprints, messages, consensus
   overrides:              # Preset fields: w1, w2, w3, reward_scale, horizon, ...
     collision_cost_to_go: true  # training only: a crash costs the frozen platoon's penalty to the horizon
+learner:                  # not used by this family: the values its run folders' config.yml has held since
+  policy: MlpPolicy       # before issue 28 (the LearnerConfig defaults then), so --resume-if-exists and
+  learning_rate: 5.0e-4   # scripts/reproduce_paper.py still recognise those runs
+  critic_learning_rate: 2.5e-4
+  learning_starts: 10000
+  batch_size: 256
+  gradient_steps: 1
+  net_arch: [400, 300]
+  critic_action: proposal
+  n_steps: 1
+  reward_scale: 1.0
+  actor_reg: 0.0
 a2c:
   n_steps: 60             # VecEnv steps per update (Chu: 60)
   learning_rate: 5.0e-4   # RMSprop (Chu)

@@ -16,18 +16,22 @@ Extension points, declared and documented on the class (the warm start of
 and :meth:`teacher_actions` (a controller as actor regulariser), :attr:`freeze_actor` (critic-only
 updates), :attr:`platoon_shape`, :meth:`silent_logger` and :meth:`store_platoon_transition`.
 
-Learning from scratch needs four options beyond the paper's update rule (docs/learner.md has
-the evidence): the critic of the *executed* command (``critic_action="executed"``: the OVM
-filter's output ``u*``, with the actor's gradient through a differentiable copy of the filter,
-:class:`~sb3_cacc.matd3.executed.ExecutedCommand`), ``n_steps``-step returns (an action
-delay of ``k`` steps needs ``n > k`` before the reward of an action reaches its own TD target),
-``reward_scale`` on the learner's rewards, and ``actor_reg``, an L2 penalty on the actor's
-pre-``tanh`` output that keeps it out of the saturated corners of the action box.
+Defaults: the learner of ``sb3_cacc train --algo damarl`` (``sb3_cacc/configs/damarl.yaml``,
+whose ``learner`` section holds the same values; :class:`MADDPG`'s those of ``maddpg.yaml``), the
+paper's update rule with the from-scratch options below; the paper's own hyperparameters are
+``sb3_cacc/configs/damarl_paper.yaml``. Learning from scratch needs four options beyond the paper's
+update rule (docs/learner.md has the evidence): the critic of the *executed* command
+(``critic_action="executed"``: the OVM filter's output ``u*``, with the actor's gradient
+through a differentiable copy of the filter, :class:`~sb3_cacc.matd3.executed.ExecutedCommand`),
+``n_steps``-step returns (an action delay of ``k`` steps needs ``n > k`` before the reward of an
+action reaches its own TD target), ``reward_scale`` on the learner's rewards, and ``actor_reg``, an
+L2 penalty on the actor's pre-``tanh`` output that keeps it out of the saturated corners of the
+action box.
 
 Counting: ``num_timesteps``, ``total_timesteps`` and ``learning_starts`` count *platoon
 steps* (one step of one platoon, the paper's "environment steps"); ``buffer_size`` counts
-platoon transitions; ``train_freq`` counts ``VecEnv.step`` calls as in SB3; the default
-``gradient_steps=-1`` gives one gradient step per platoon step.
+platoon transitions; ``train_freq`` counts ``VecEnv.step`` calls and ``gradient_steps`` is per
+update, as in SB3 (``gradient_steps=-1``: one gradient step per platoon step collected).
 """
 
 from __future__ import annotations
@@ -61,6 +65,7 @@ from ..common.compiling import GuardSkippingUpdate, Same, require_cxx_compiler, 
 from ..common.guards import require_finite
 from ..common.noise import DEFAULT_NOISE_STD, DEFAULT_NOISE_TYPE, exploration_noise
 from ..common.optim import adam_step, polyak_update_, zero_grad
+from ..steps import resolve_n_steps
 from .buffers import PlatoonReplayBuffer
 from .executed import ExecutedCommand
 from .policies import AttentionPolicy, CentralizedCritic, MATD3Policy, MlpPolicy, MultiAgentActor
@@ -128,19 +133,31 @@ class MATD3(TD3):
     of platoon ``p``): :func:`sb3_cacc.envs.make_vec_env`, or a PettingZoo env vectorized with
     SuperSuit through :class:`sb3_cacc.matd3.SuperSuitVecEnv`. Rewards are per agent.
 
+    The defaults are the learner of ``sb3_cacc train --algo damarl`` (``sb3_cacc/configs/damarl.yaml``;
+    ``tests/test_defaults.py`` compares them key by key); the paper's values are given where they differ
+    (all of them: ``sb3_cacc/configs/damarl_paper.yaml``).
+
     :param policy: ``"AttentionPolicy"`` (DAMARL's actor), ``"MlpPolicy"`` or a policy class
     :param env: the agent-slot VecEnv
-    :param learning_rate: actor learning rate, float or schedule (paper: 5e-4)
-    :param critic_learning_rate: critics' learning rate, float or schedule (paper: 2.5e-4)
-    :param buffer_size: replay capacity in platoon transitions
-    :param learning_starts: platoon steps of uniform random actions before learning
-    :param batch_size: platoon transitions per gradient step
+    :param learning_rate: the **actor's** learning rate, float or schedule (SB3's name; paper: 5e-4)
+    :param critic_learning_rate: the **critics'** learning rate, float or schedule (paper: 2.5e-4).
+        These are the two names of the two rates, here and in a config's ``learner`` section
+    :param buffer_size: replay capacity in platoon transitions (paper: not given; 1M before issue 28)
+    :param learning_starts: platoon steps of uniform random actions before learning (SB3's 100 before
+        issue 28)
+    :param batch_size: platoon transitions per gradient step (256 before issue 28)
     :param tau: Polyak coefficient of the target networks
     :param gamma: discount (paper: 0.99)
     :param train_freq: update every ``train_freq`` VecEnv steps (SB3 semantics)
-    :param gradient_steps: gradient steps per update; -1 (default): one per platoon step collected
-    :param action_noise: exploration noise (on actions scaled to [-1, 1]); ``None`` builds
-        Gaussian noise of std ``exploration_noise``
+    :param gradient_steps: gradient steps per update (SB3 semantics); -1: one per platoon step
+        collected (before issue 28). The default 3 is per VecEnv step: 3 per 16 platoon steps on the
+        damarl config's 16 platoons
+    :param action_noise: exploration noise (on actions scaled to [-1, 1]). **Unlike SB3**, ``None``
+        (the default) does not mean "no noise": it builds Gaussian noise of std ``exploration_noise``
+        (the damarl config's ``noise_type: normal, noise_std: 0.1``); ``exploration_noise=0`` turns
+        exploration noise off. Kept so because ``sb3_cacc train`` passes ``None`` here for
+        ``learner.noise_type: none``: making ``None`` mean "no noise" would change what those runs
+        train (today they get the 0.1 Gaussian default)
     :param exploration_noise: std of the default Gaussian exploration noise; 0 turns it off
     :param policy_delay: critic updates per actor and target update (TD3)
     :param target_policy_noise: std of the target policy smoothing noise (TD3); 0 turns it off
@@ -149,12 +166,16 @@ class MATD3(TD3):
     :param n_agents: platoon size, when the env has no ``n_agents`` attribute
     :param check_finite: stop with :class:`~sb3_cacc.common.guards.TrainingDivergedError` (a
         ``FloatingPointError``) on NaN/inf observations, rewards or losses
-    :param critic_action: ``"proposal"`` (the critics see the policy's action) or ``"executed"``
-        (they see the executed command ``u*/u_max``; the actor's gradient flows through the
-        filter). ``"executed"`` needs an env with ``config`` and ``last_info`` (``make_vec_env``)
-    :param n_steps: n-step returns (1 = TD(0)); with an action delay of ``k`` steps use ``n > k``
-    :param reward_scale: factor on the rewards the learner sees (not on any metric)
-    :param actor_reg: weight of the penalty ``mean(x²)`` on the actor's pre-``tanh`` output
+    :param critic_action: ``"executed"`` (default: the critics see the executed command ``u*/u_max``;
+        the actor's gradient flows through the filter) or ``"proposal"`` (they see the policy's
+        action: the paper's Algorithm 1 read literally). ``"executed"`` needs an env with ``config``
+        and ``last_info`` (``make_vec_env``; with the OVM filter, its ``pipeline`` too): on other
+        VecEnvs pass ``critic_action="proposal"``
+    :param n_steps: n-step returns (1 = TD(0), the paper's); with an action delay of ``k`` steps use
+        ``n > k``. ``"auto"`` (default): the env's largest action delay in steps + 1
+        (:func:`sb3_cacc.steps.resolve_n_steps`; 1 for an env without ``config``)
+    :param reward_scale: factor on the rewards the learner sees (not on any metric; paper: 1)
+    :param actor_reg: weight of the penalty ``mean(x²)`` on the actor's pre-``tanh`` output (paper: 0)
     :param normalize_targets: per-agent target normalisation (issue 27): each agent's TD error in
         the critic loss is divided by ``σ_i``, a running estimate of the standard deviation of agent
         ``i``'s TD targets, so that one critic's ``N`` heads learn on comparable scales — PopArt's
@@ -192,15 +213,15 @@ class MATD3(TD3):
         self,
         policy: str | type[MATD3Policy],
         env: GymEnv | str | None,
-        learning_rate: float | Schedule = 5e-4,
-        critic_learning_rate: float | Schedule = 2.5e-4,
-        buffer_size: int = 1_000_000,
-        learning_starts: int = 100,
-        batch_size: int = 256,
+        learning_rate: float | Schedule = 1e-4,
+        critic_learning_rate: float | Schedule = 5e-4,
+        buffer_size: int = 200_000,
+        learning_starts: int = 5_000,
+        batch_size: int = 128,
         tau: float = 0.005,
         gamma: float = 0.99,
         train_freq: int | tuple[int, str] = 1,
-        gradient_steps: int = -1,
+        gradient_steps: int = 3,
         action_noise: ActionNoise | None = None,
         exploration_noise: float = DEFAULT_NOISE_STD,
         replay_buffer_class: type[ReplayBuffer] | None = None,
@@ -212,10 +233,10 @@ class MATD3(TD3):
         share_parameters: bool = True,
         n_agents: int | None = None,
         check_finite: bool = True,
-        critic_action: str = "proposal",
-        n_steps: int = 1,
-        reward_scale: float = 1.0,
-        actor_reg: float = 0.0,
+        critic_action: str = "executed",
+        n_steps: int | str = "auto",
+        reward_scale: float = 0.1,
+        actor_reg: float = 0.01,
         normalize_targets: bool = False,
         actor_objective: str = "own",
         compile_updates: bool = False,
@@ -227,6 +248,9 @@ class MATD3(TD3):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
+        if n_steps != "auto" and isinstance(n_steps, str):
+            raise ValueError(f"n_steps must be an integer >= 1 or 'auto', got {n_steps!r}")
+        n_steps = resolve_n_steps(n_steps, env)
         super().__init__(policy, env, learning_rate, buffer_size, learning_starts, batch_size, tau, gamma,  # type: ignore[arg-type]  # noqa: E501 (SB3 types the policy as TD3Policy and env as required)
                          train_freq, gradient_steps, action_noise=action_noise, n_steps=int(n_steps),
                          replay_buffer_class=replay_buffer_class, replay_buffer_kwargs=replay_buffer_kwargs,
@@ -802,17 +826,66 @@ class MATD3(TD3):
 class MADDPG(MATD3):
     """MADDPG (Lowe et al. 2017), the paper's baseline, as a configuration of :class:`MATD3`.
 
-    One centralized critic per agent (DDPG-style, no clipped double Q), no target policy
-    smoothing, no policy delay, an MLP actor. Same arguments as :class:`MATD3`.
+    One centralized critic per agent (DDPG-style, no clipped double Q: ``policy_kwargs`` gets
+    ``n_critics=1``), no target policy smoothing, no policy delay, an MLP actor. The arguments are
+    :class:`MATD3`'s (as SB3's DDPG lists TD3's); the defaults are the learner of ``sb3_cacc train
+    --algo maddpg`` (``sb3_cacc/configs/maddpg.yaml``): ``policy="MlpPolicy"``, ``policy_delay=1``,
+    ``target_policy_noise=0``, ``gradient_steps=2`` (per VecEnv step of the config's 8 platoons) and
+    ``critic_action="proposal"`` (its env has no filter: the clipped proposal is executed).
     """
 
-    def __init__(self, policy: str | type[MATD3Policy] = "MlpPolicy", env: GymEnv | str | None = None,
-                 policy_delay: int = 1, target_policy_noise: float = 0.0, target_noise_clip: float = 0.0,
-                 policy_kwargs: dict[str, Any] | None = None, _init_setup_model: bool = True, **kwargs: Any) -> None:
-        policy_kwargs = {"n_critics": 1, **(policy_kwargs or {})}
-        super().__init__(policy, env, policy_delay=policy_delay, target_policy_noise=target_policy_noise,
-                         target_noise_clip=target_noise_clip, policy_kwargs=policy_kwargs,
-                         _init_setup_model=False, **kwargs)
+    def __init__(
+        self,
+        policy: str | type[MATD3Policy] = "MlpPolicy",
+        env: GymEnv | str | None = None,
+        learning_rate: float | Schedule = 1e-4,
+        critic_learning_rate: float | Schedule = 5e-4,
+        buffer_size: int = 200_000,
+        learning_starts: int = 5_000,
+        batch_size: int = 128,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 2,
+        action_noise: ActionNoise | None = None,
+        exploration_noise: float = DEFAULT_NOISE_STD,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        policy_delay: int = 1,
+        target_policy_noise: float = 0.0,
+        target_noise_clip: float = 0.5,
+        share_parameters: bool = True,
+        n_agents: int | None = None,
+        check_finite: bool = True,
+        critic_action: str = "proposal",
+        n_steps: int | str = "auto",
+        reward_scale: float = 0.1,
+        actor_reg: float = 0.01,
+        normalize_targets: bool = False,
+        actor_objective: str = "own",
+        compile_updates: bool = False,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        super().__init__(
+            policy, env, learning_rate=learning_rate, critic_learning_rate=critic_learning_rate,
+            buffer_size=buffer_size, learning_starts=learning_starts, batch_size=batch_size, tau=tau, gamma=gamma,
+            train_freq=train_freq, gradient_steps=gradient_steps, action_noise=action_noise,
+            exploration_noise=exploration_noise, replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs, optimize_memory_usage=optimize_memory_usage,
+            policy_delay=policy_delay, target_policy_noise=target_policy_noise, target_noise_clip=target_noise_clip,
+            share_parameters=share_parameters, n_agents=n_agents, check_finite=check_finite,
+            critic_action=critic_action, n_steps=n_steps, reward_scale=reward_scale, actor_reg=actor_reg,
+            normalize_targets=normalize_targets, actor_objective=actor_objective, compile_updates=compile_updates,
+            stats_window_size=stats_window_size, tensorboard_log=tensorboard_log,
+            policy_kwargs={"n_critics": 1, **(policy_kwargs or {})}, verbose=verbose, seed=seed, device=device,
+            _init_setup_model=False)
         if _init_setup_model:
             self._setup_model()
 
