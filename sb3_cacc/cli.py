@@ -145,7 +145,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "tqc, recurrent_ppo = that SB3 / sb3-contrib algorithm with one policy for every agent "
                         "(tqc, recurrent_ppo need sb3-contrib); ia2c, consenet, neurcomm = Chu et al.'s networked "
                         "A2C (settings: a2c.*) (default: damarl)")
-    t.add_argument("--config", metavar="FILE", help="YAML with any subset of the config keys (default: none)")
+    t.add_argument("--config", metavar="FILE",
+                   help="YAML with any subset of the config keys, or the name of a shipped one (damarl_paper: "
+                        "the paper's hyperparameters) (default: none)")
     t.add_argument("--set", dest="set", action="append", nargs="+", default=[], metavar="KEY=VALUE",
                    help="override config keys: learner.batch_size=64 env.n_vehicles=3 env.overrides.w3=-0.5 "
                         "(env.w3 also works); see --show-config (default: none)")
