@@ -104,7 +104,9 @@ def build_model(cfg: TrainConfig, env: Any, verbose: int = 0) -> Any:
                critic_learning_rate=_schedule(lr.critic_learning_rate, lr.lr_schedule),
                buffer_size=lr.buffer_size * factor, learning_starts=lr.learning_starts * factor,
                batch_size=lr.batch_size, tau=lr.tau, gamma=lr.gamma, train_freq=lr.train_freq,
-               gradient_steps=lr.gradient_steps, action_noise=_action_noise(cfg, env), policy_delay=lr.policy_delay,
+               gradient_steps=lr.gradient_steps, action_noise=_action_noise(cfg, env),
+               # no noise configured (none, or std 0) is no noise, not the class's default Gaussian
+               exploration_noise=0.0 if lr.noise_type == "none" else lr.noise_std, policy_delay=lr.policy_delay,
                target_policy_noise=lr.target_policy_noise, target_noise_clip=lr.target_noise_clip,
                policy_kwargs=policy_kwargs, seed=cfg.seed, device=lr.device, verbose=verbose,
                n_steps=resolve_n_steps(lr.n_steps, env), share_parameters=lr.share_parameters,

@@ -249,8 +249,8 @@ class LearnerConfig:
     """Polyak coefficient of the target networks."""
     noise_type: str = DEFAULT_NOISE_TYPE
     """Exploration noise: ``normal``, ``ornstein-uhlenbeck`` or ``none`` (:mod:`sb3_cacc.common.noise`).
-    damarl/maddpg given no noise (``none``, or ``noise_std: 0``) explore with MATD3's default Gaussian
-    noise of std 0.1 (its ``action_noise=None``; kept for unchanged results, issue 28)."""
+    ``none`` (or ``noise_std: 0``) explores with no noise for every learner (for damarl/maddpg it
+    did not before 2026-12-24: MATD3's default Gaussian noise of std 0.1 replaced it, CHANGELOG)."""
     noise_std: float = _learner_default("exploration_noise")
     """Exploration noise std as a fraction of each action's half-range."""
     policy_delay: int = _learner_default("policy_delay")

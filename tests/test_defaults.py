@@ -117,3 +117,17 @@ def test_the_paper_config_trains(tmp_path: Path) -> None:
     assert (saved["critic_action"], saved["n_steps"], saved["gradient_steps"]) == ("proposal", 1, -1)
     model = MATD3.load(out / "model.zip", device="cpu")
     assert model.num_timesteps >= 160 and model._n_updates > 0
+
+
+@pytest.mark.parametrize("algo", ["damarl", "maddpg"])
+@pytest.mark.parametrize("noise", [{"learner.noise_type": "none"}, {"learner.noise_std": 0.0}])
+def test_no_noise_config_is_no_noise(algo: str, noise: dict[str, Any]) -> None:
+    """``noise_type: none`` / ``noise_std: 0`` explore without noise (it got the class's default
+    Gaussian before); the shipped config keeps its Gaussian noise."""
+    from sb3_cacc.model_io import build_model
+
+    overrides = {"env.n_vehicles": 3, "n_platoons": 2}
+    cfg = load_train_config(algo, overrides={**overrides, **noise})
+    assert build_model(cfg, make_train_env(cfg)).action_noise is None
+    shipped = load_train_config(algo, overrides=overrides)
+    assert isinstance(build_model(shipped, make_train_env(shipped)).action_noise, NormalActionNoise)

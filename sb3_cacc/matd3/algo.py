@@ -155,9 +155,7 @@ class MATD3(TD3):
     :param action_noise: exploration noise (on actions scaled to [-1, 1]). **Unlike SB3**, ``None``
         (the default) does not mean "no noise": it builds Gaussian noise of std ``exploration_noise``
         (the damarl config's ``noise_type: normal, noise_std: 0.1``); ``exploration_noise=0`` turns
-        exploration noise off. Kept so because ``sb3_cacc train`` passes ``None`` here for
-        ``learner.noise_type: none``: making ``None`` mean "no noise" would change what those runs
-        train (today they get the 0.1 Gaussian default)
+        exploration noise off (what ``sb3_cacc train`` passes for ``learner.noise_type: none``)
     :param exploration_noise: std of the default Gaussian exploration noise; 0 turns it off
     :param policy_delay: critic updates per actor and target update (TD3)
     :param target_policy_noise: std of the target policy smoothing noise (TD3); 0 turns it off
