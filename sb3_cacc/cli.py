@@ -20,7 +20,8 @@ from typing import Any, Sequence
 from . import __version__
 from .controllers import CONTROLLERS
 from .envs.config import PRESETS, SCENARIOS
-from .run_config import ALGOS, EnvSettings, check_seed, evaluation_settings, parse_assignments, parse_value
+from .registry import ALGOS, DEFAULT_ALGO, learner
+from .run_config import EnvSettings, check_seed, evaluation_settings, parse_assignments, parse_value
 
 PROG = "sb3_cacc"
 
@@ -302,7 +303,7 @@ def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
             cfg.timesteps = args.timesteps
             cfg.validate()
     else:
-        cfg = load_train_config(args.algo or "damarl", args.config, overrides)
+        cfg = load_train_config(args.algo or DEFAULT_ALGO, args.config, overrides)
         out = Path(args.out) if args.out else _default_out(cfg)
     if args.show_config:
         sys.stdout.write(config_to_yaml(cfg))
@@ -369,12 +370,10 @@ def _overshoot(cfg: Any, model: Any, done: int) -> str:
     on-policy, in whole rollouts, and stops at the first such multiple at or above the request."""
     if done <= cfg.timesteps:
         return ""
-    from .nc.config import NC_ALGOS
-    from .sb3_algos import ON_POLICY
-
-    if cfg.algo in NC_ALGOS:
+    spec = learner(cfg.algo)
+    if spec.family == "nc":
         n, what = cfg.a2c.n_steps, "a2c.n_steps"
-    elif cfg.algo in ON_POLICY:
+    elif spec.on_policy:
         n, what = int(model.n_steps), "n_steps"
     else:
         n, what = 1, ""

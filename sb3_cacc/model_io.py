@@ -1,8 +1,8 @@
 """Model files: the one module that builds learners from a config, saves them with their
 ``sb3_cacc.json`` description and loads them back (safely or trusted).
 
-* **Names.** :data:`LEARNER_CLASSES` maps every ``--algo`` name (:data:`~sb3_cacc.run_config.ALGOS`)
-  to the class that trains it; a model's metadata stores that class name (``algo``), and
+* **Names.** The learners are :mod:`sb3_cacc.registry`'s; :data:`LEARNER_CLASSES` (``--algo`` name
+  -> class name) is read from it. A model's metadata stores the class name (``algo``), and
   :func:`algo_class` takes either.
 * **Building.** :func:`build_model` turns a :class:`~sb3_cacc.run_config.TrainConfig` into a
   fresh learner on its VecEnv; step counts are converted once, by :func:`sb3_cacc.steps.slot_factor`.
@@ -25,45 +25,27 @@ from . import __version__
 from .callbacks import check_parameters
 from .common.noise import exploration_noise
 from .matd3.serialization import FORMAT, METADATA_NAME, encode_space
-from .nc.config import NC_ALGOS, NC_CLASS_NAMES
-from .run_config import ALGOS, TrainConfig
-from .sb3_algos import SB3_ALGOS, is_sb3
+from .registry import LEARNERS, class_names, learner, learner_of
+from .run_config import TrainConfig
 from .steps import platoon_steps, resolve_n_steps, slot_factor
 from .utils import atomic_write_with
 
-LEARNER_CLASSES: dict[str, str] = {"damarl": "MATD3", "maddpg": "MADDPG",
-                                   **{algo: cls for algo, (_, cls) in SB3_ALGOS.items()},
-                                   **{algo: NC_CLASS_NAMES[algo] for algo in NC_ALGOS}}
+LEARNER_CLASSES: dict[str, str] = {name: spec.class_name for name, spec in LEARNERS.items()}
 """``--algo`` name -> the class that trains it, as a model's metadata names it (``algo``)."""
-MODEL_CLASSES: tuple[str, ...] = tuple(dict.fromkeys(LEARNER_CLASSES.values()))
+MODEL_CLASSES: tuple[str, ...] = class_names()
 """The ``algo`` entry of a model's metadata: the class that saved it."""
-_ALGO_OF_CLASS = {cls: algo for algo, cls in LEARNER_CLASSES.items()}
 
 
 # -- names ------------------------------------------------------------------------------------
 
 def algo_name(algo: str) -> str:
     """The ``--algo`` name of ``algo`` (itself, or a class name of a model's metadata)."""
-    name = _ALGO_OF_CLASS.get(algo, algo)
-    if name not in LEARNER_CLASSES:
-        raise ValueError(f"algo={algo!r} is not known; allowed values: {', '.join(ALGOS)}")
-    return name
+    return learner_of(algo).name
 
 
 def algo_class(algo: str) -> type:
     """The learner class of ``algo``: an ``--algo`` name or a class name (``MATD3``, ``PPO``, ``ConseNet``, ...)."""
-    name = algo_name(algo)
-    if name in NC_CLASS_NAMES:
-        from .nc.algo import NC_CLASSES as classes  # keyed by class name
-
-        return classes[NC_CLASS_NAMES[name]]
-    if is_sb3(name):
-        from .sb3_algos import sb3_class
-
-        return sb3_class(name)
-    from .matd3 import MADDPG, MATD3
-
-    return MATD3 if name == "damarl" else MADDPG
+    return learner_of(algo).load_class()
 
 
 # -- building ---------------------------------------------------------------------------------
@@ -84,14 +66,15 @@ def _action_noise(cfg: TrainConfig, env: Any) -> Any:
 def build_model(cfg: TrainConfig, env: Any, verbose: int = 0) -> Any:
     """A fresh learner for ``cfg`` on ``env`` (:func:`sb3_cacc.training.make_train_env`); replay
     capacity and ``learning_starts`` are converted from platoon steps to the learner's unit."""
-    cls = algo_class(cfg.algo)
-    if cfg.algo in NC_CLASS_NAMES:  # the networked A2C family has its own config section
+    spec = learner(cfg.algo)
+    cls = spec.load_class()
+    if spec.family == "nc":  # the networked A2C family has its own config section
         from .nc.algo import build_from_config
 
         return build_from_config(cfg, env, verbose)
     lr = cfg.learner
     factor = slot_factor(cls, env)
-    if is_sb3(cfg.algo):
+    if spec.family == "sb3":
         from .sb3_algos import constructor_kwargs
 
         kwargs = constructor_kwargs(cfg.algo, lr, factor, _schedule(lr.learning_rate, lr.lr_schedule),
@@ -139,7 +122,7 @@ def save_model(model: Any, path: str | Path, cfg: TrainConfig, env: Any) -> None
     """``model.save`` plus the sb3_cacc JSON (``sb3_cacc.json`` in the zip), atomically; refuses
     (:class:`~sb3_cacc.common.guards.TrainingDivergedError`) a model with NaN/inf parameters."""
     check_parameters(model)
-    meta = model_metadata(model, cfg, env) if is_sb3(cfg.algo) else None
+    meta = model_metadata(model, cfg, env) if learner(cfg.algo).family == "sb3" else None
 
     def write(tmp: Path) -> None:
         model.save(tmp)
@@ -181,16 +164,16 @@ def load_saved(path: str | Path, meta: dict[str, Any] | None = None, trust_pickl
     family (never unpickling), or by SB3's full ``load`` with ``trust_pickle`` (files you trust)."""
     path = Path(path)
     meta = read_metadata(path) if meta is None else meta
-    name = algo_name(meta["algo"])
+    spec = learner_of(meta["algo"])
     try:
         if trust_pickle:
-            cls: Any = algo_class(name)  # every learner class has SB3's classmethod load
+            cls: Any = spec.load_class()  # every learner class has SB3's classmethod load
             return cls.load(path, device="cpu")
-        if is_sb3(name):
+        if spec.family == "sb3":
             from .sb3_algos import safe_load_sb3
 
             return safe_load_sb3(path, meta)
-        if name in NC_CLASS_NAMES:
+        if spec.family == "nc":
             from .nc.algo import load_model as load_nc
 
             return load_nc(path)

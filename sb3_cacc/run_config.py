@@ -53,17 +53,9 @@ from .envs.config import (PRESETS, RANDOMIZE_KEYS, REWARD_FIELDS, SCENARIOS, Pre
                           heterogeneous_setting, resolve_config)
 from .matd3.algo import CRITIC_ACTIONS, MATD3
 from .matd3.policies import AttentionPolicy
-from .nc.config import NC_ALGOS, A2CConfig
-from .sb3_algos import ON_POLICY, SB3_ALGOS, check_algo_kwargs, is_sb3, resolve_policy_kwargs
-
-ALGOS: tuple[str, ...] = ("damarl", "maddpg", "td3", *(a for a in SB3_ALGOS if a != "td3")) + NC_ALGOS
-"""``damarl`` = MATD3 + attention policy + delay-aware observations + OVM filter;
-``maddpg`` = MADDPG (centralized DDPG critic, MLP actor) on the delayed env without the action
-buffer or the filter; ``td3``, ``ppo``, ``a2c``, ``sac``, ``ddpg``, ``tqc``, ``recurrent_ppo`` =
-that SB3 / sb3-contrib algorithm with one policy for every agent slot
-(:class:`~sb3_cacc.wrappers.SharedPolicyVecEnv`, :mod:`sb3_cacc.sb3_algos`); ``ia2c``,
-``consenet``, ``neurcomm`` = Chu et al.'s networked A2C family (:mod:`sb3_cacc.nc`, settings in
-the ``a2c`` section, which is not SB3's ``a2c`` algorithm)."""
+from .nc.config import A2CConfig
+from .registry import ALGOS, DEFAULT_ALGO, learner, names, or_list
+from .sb3_algos import check_algo_kwargs, resolve_policy_kwargs
 
 LR_SCHEDULES: tuple[str, ...] = ("constant", "linear")
 PRESET_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Preset) if f.name != "name")
@@ -333,9 +325,9 @@ class WarmStartConfig:
 class TrainConfig:
     """One training run, completely: what ``config.yml`` of a run folder holds."""
 
-    algo: str = "damarl"
-    """``damarl``, ``maddpg`` or an SB3 learner: ``td3``, ``ppo``, ``a2c``, ``sac``, ``ddpg``,
-    ``tqc``, ``recurrent_ppo`` (see :data:`ALGOS`)."""
+    algo: str = DEFAULT_ALGO
+    """``damarl``, ``maddpg``, an SB3 learner (``td3``, ``ppo``, ``a2c``, ``sac``, ``ddpg``, ``tqc``,
+    ``recurrent_ppo``) or one of the networked A2C family (see :data:`ALGOS`, :mod:`sb3_cacc.registry`)."""
     env: EnvSettings = field(default_factory=EnvSettings)
     """The training environment."""
     learner: LearnerConfig = field(default_factory=LearnerConfig)
@@ -384,8 +376,7 @@ class TrainConfig:
 
     def validate(self) -> None:
         """Raise ValueError with a one-line message for any invalid setting."""
-        if self.algo not in ALGOS:
-            raise ValueError(f"algo={self.algo!r} is not known; allowed values: {', '.join(ALGOS)}")
+        spec = learner(self.algo)  # a one-line ValueError for an unknown name
         self.env.validate()
         check_seed(self.seed, "seed (--seed)")
         check_seed(self.eval_seed, "eval_seed")
@@ -423,12 +414,12 @@ class TrainConfig:
         if not lr.reward_scale > 0 or lr.actor_reg < 0:
             raise ValueError(f"need learner.reward_scale > 0 and learner.actor_reg >= 0, got {lr.reward_scale}, "
                              f"{lr.actor_reg}")
-        if is_sb3(self.algo):
+        if spec.family == "sb3":
             self._validate_sb3()
         elif lr.algo_kwargs:
             raise ValueError(f"learner.algo_kwargs is for the SB3 learners; {self.algo} takes its settings as "
                              "learner fields")
-        if self.algo in NC_ALGOS:
+        if spec.family == "nc":
             self.a2c.validate(self)
         ws = self.warm_start
         if self.init_model is not None and ws.enabled:
@@ -438,9 +429,9 @@ class TrainConfig:
             if ws.controller not in CONTROLLERS:
                 raise ValueError(f"warm_start.controller={ws.controller!r} is not known; allowed values: "
                                  f"{', '.join(CONTROLLERS)} (or null for no warm start)")
-            if is_sb3(self.algo):
-                raise ValueError("warm_start needs a multi-agent learner: use algo damarl or maddpg, or "
-                                 "set warm_start.controller=null")
+            if not spec.warm_start:
+                raise ValueError(f"warm_start needs a multi-agent learner: use algo {or_list(names(warm_start=True))}, "
+                                 "or set warm_start.controller=null")
             check_warm_start_budget(ws.steps, ws.actor_steps, ws.critic_steps, ws.noise_std, ws.learning_rate,
                                     ws.q_weight)
             try:
@@ -461,7 +452,7 @@ class TrainConfig:
                              "set learner.critic_learning_rate=null")
         if not lr.share_parameters:
             raise ValueError(f"{algo} always shares one policy across agents: learner.share_parameters must be true")
-        if algo in ON_POLICY and lr.n_steps != 1:
+        if learner(algo).on_policy and lr.n_steps != 1:
             raise ValueError(f"learner.n_steps (n-step returns) is for off-policy learners; {algo}'s rollout length "
                              "is learner.algo_kwargs.n_steps (set learner.n_steps=1)")
         check_algo_kwargs(algo, lr.algo_kwargs)
@@ -493,9 +484,7 @@ def _shipped_config(name: str) -> Path:
 
 def default_config_path(algo: str) -> Path:
     """The shipped default YAML of ``algo`` (``sb3_cacc/configs/{algo}.yaml``)."""
-    if algo not in ALGOS:
-        raise ValueError(f"algo={algo!r} is not known; allowed values: {', '.join(ALGOS)}")
-    return _shipped_config(algo)
+    return _shipped_config(learner(algo).config)
 
 
 def config_file_path(config_file: str | Path) -> Path:

@@ -1,8 +1,8 @@
 """Every Stable-Baselines3 (and sb3-contrib) algorithm with a continuous action space, as a
 parameter-shared independent learner on :class:`~sb3_cacc.wrappers.SharedPolicyVecEnv`.
 
-This module is the one table of those algorithms (:data:`SB3_ALGOS`: the ``--algo`` name, the
-package and the class) and what the config, training and loading layers need to know of them:
+Which algorithms they are is the registry's (:mod:`sb3_cacc.registry`, family ``sb3``); this module
+is what the config, training and loading layers need to know of them besides:
 
 * :func:`sb3_class` imports the class (a one-line error when sb3-contrib is missing);
 * :func:`constructor_kwargs` turns a :class:`~sb3_cacc.run_config.LearnerConfig` into the
@@ -18,7 +18,6 @@ Nothing here knows about platoons: step conversion lives in the wrapper.
 
 from __future__ import annotations
 
-import importlib
 import inspect
 import zipfile
 from pathlib import Path
@@ -26,18 +25,14 @@ from typing import Any
 
 import numpy as np
 
-SB3_ALGOS: dict[str, tuple[str, str]] = {
-    "ppo": ("stable_baselines3", "PPO"),
-    "a2c": ("stable_baselines3", "A2C"),
-    "sac": ("stable_baselines3", "SAC"),
-    "td3": ("stable_baselines3", "TD3"),
-    "ddpg": ("stable_baselines3", "DDPG"),
-    "tqc": ("sb3_contrib", "TQC"),
-    "recurrent_ppo": ("sb3_contrib", "RecurrentPPO"),
-}
-"""``--algo`` name -> (package, class). ``sb3_contrib`` ones need the ``contrib`` extra."""
+from .registry import LEARNERS, learner, names
 
-ON_POLICY: frozenset[str] = frozenset({"ppo", "a2c", "recurrent_ppo"})
+SB3_ALGOS: dict[str, tuple[str, str]] = {name: (LEARNERS[name].module, LEARNERS[name].class_name)
+                                          for name in names("sb3")}
+"""``--algo`` name -> (package, class), read from :data:`sb3_cacc.registry.LEARNERS` (family ``sb3``).
+``sb3_contrib`` ones need the ``contrib`` extra."""
+
+ON_POLICY: frozenset[str] = frozenset(names("sb3", on_policy=True))
 """Learners without a replay buffer (rollouts of ``algo_kwargs.n_steps`` steps per agent slot)."""
 
 CLASS_NAMES: dict[str, str] = {cls: algo for algo, (_, cls) in SB3_ALGOS.items()}
@@ -56,18 +51,13 @@ ON_POLICY_FIELDS = ("batch_size", "gamma")
 
 
 def is_sb3(algo: str) -> bool:
+    """Whether ``algo`` (an ``--algo`` name) is one of this module's learners (registry family ``sb3``)."""
     return algo in SB3_ALGOS
 
 
 def sb3_class(algo: str) -> type:
     """The class of ``algo`` (an ``--algo`` name); ValueError with one line when it cannot be imported."""
-    package, name = SB3_ALGOS[algo]
-    try:
-        module = importlib.import_module(package)
-    except ImportError:
-        raise ValueError(f"algo {algo} needs sb3-contrib: pip install 'sb3_cacc[contrib]' "
-                         "(or pip install sb3-contrib)") from None
-    return getattr(module, name)
+    return learner(algo).load_class()
 
 
 def signature_names(cls: type) -> set[str]:
@@ -94,7 +84,7 @@ def check_algo_kwargs(algo: str, algo_kwargs: dict[str, Any]) -> None:
 def learner_fields(algo: str) -> tuple[str, ...]:
     """The LearnerConfig fields that reach ``algo``'s constructor (besides ``learning_rate``)."""
     names = signature_names(sb3_class(algo))
-    fields = ON_POLICY_FIELDS if algo in ON_POLICY else OFF_POLICY_FIELDS
+    fields = ON_POLICY_FIELDS if learner(algo).on_policy else OFF_POLICY_FIELDS
     return tuple(f for f in fields if f in names) + (("action_noise",) if "action_noise" in names else ())
 
 

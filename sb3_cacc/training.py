@@ -29,7 +29,7 @@ from .model_io import algo_class, build_model, init_from_model, read_metadata, s
 from .run_config import TrainConfig, config_to_yaml
 from .run_folder import (RunFolder, RunFolderError, finished_steps, first_difference, load_checkpoint,
                          prepare_run_dir, read_run_config)
-from .sb3_algos import is_sb3
+from .registry import learner, names, or_list
 from .steps import platoon_steps, slot_factor
 from .utils import atomic_write_json, atomic_write_text, remove_stale_temporaries
 
@@ -57,10 +57,12 @@ def make_train_env(cfg: TrainConfig, seed: int | None = None) -> Any:
     """The training VecEnv: ``make_vec_env(n_platoons=cfg.n_platoons, seed=..., **train_env_kwargs(cfg))``,
     inside :class:`~sb3_cacc.wrappers.SharedPolicyVecEnv` for the SB3 learners."""
     env = make_vec_env(n_platoons=cfg.n_platoons, seed=cfg.seed if seed is None else seed, **train_env_kwargs(cfg))
-    if env.config.varying_size and cfg.algo not in ("damarl", "maddpg"):
+    spec = learner(cfg.algo)
+    if env.config.varying_size and not spec.masks_absent_agents:
         raise ValueError(f"env.randomize.n_vehicles (platoons smaller than their slots) needs a learner that masks "
-                         f"absent agents: damarl or maddpg, not {cfg.algo}; fix the size for {cfg.algo}")
-    if is_sb3(cfg.algo):
+                         f"absent agents: {or_list(names(masks_absent_agents=True))}, not {cfg.algo}; fix the size "
+                         f"for {cfg.algo}")
+    if spec.family == "sb3":
         from .wrappers import SharedPolicyVecEnv
 
         return SharedPolicyVecEnv(env)

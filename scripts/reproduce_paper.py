@@ -62,22 +62,19 @@ from sb3_cacc.evaluation import evaluate, record_episode
 from sb3_cacc.optimal_control import LQRController, MPCController
 from sb3_cacc.loading import load_model
 from sb3_cacc.plotting import _figure, _save, plot_episode
+from sb3_cacc.registry import LEARNERS
 from sb3_cacc.run_config import load_train_config, read_yaml
 from sb3_cacc.run_folder import continuation
 from sb3_cacc.training import train
 from sb3_cacc.utils import set_torch_threads
 
 PAPER_STEPS = 1_000_000
-LABELS = {"damarl": "DAMARL", "maddpg": "MADDPG", "maddpg_ws": "MADDPG (warm start)",
-          "damarl_ws": "DAMARL (warm start)", "ovm": "OVM (α=β=0.5)",
+LABELS = {**{name: spec.label for name, spec in LEARNERS.items()},  # every --algo (sb3_cacc.registry)
+          "maddpg_ws": "MADDPG (warm start)", "damarl_ws": "DAMARL (warm start)", "ovm": "OVM (α=β=0.5)",
           "linear": "linear CACC", "linear_tuned": "linear CACC, tuned", "predictive": "predictive CACC (teacher)",
           "predictive_tuned": "predictive CACC, tuned", "lqr": "LQR (reference)", "mpc": "MPC (reference)",
           "mpc_preview": "MPC + leader preview (reference)", "damarl_universal": "DAMARL (universal model)",
-          "damarl_gains": "DAMARL-gains (ours: predictive gain action)",
-          "consenet": "ConseNet", "neurcomm": "NeurComm", "ia2c": "IA2C",
-          # SB3 learners with one shared policy on DAMARL's env (sb3_cacc.wrappers.SharedPolicyVecEnv)
-          "ppo": "IPPO", "a2c": "IA2C (SB3)", "sac": "ISAC", "td3": "ITD3", "ddpg": "IDDPG", "tqc": "ITQC",
-          "recurrent_ppo": "IPPO-LSTM"}
+          "damarl_gains": "DAMARL-gains (ours: predictive gain action)"}
 SCRIPTS = Path(__file__).resolve().parent
 # docs/spec.md §10: the paper's numbers (τ = 0.5 s).
 PAPER = {

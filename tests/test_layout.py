@@ -16,7 +16,7 @@ import sb3_cacc
 
 PACKAGE = Path(sb3_cacc.__file__).parent
 FLOORS = {
-    "common": 0, "steps": 0, "utils": 0,
+    "common": 0, "steps": 0, "utils": 0, "registry": 0,
     "envs": 1, "wrappers": 1, "controllers": 1, "optimal_control": 1,
     "matd3": 2, "nc": 2, "sb3_algos": 2,
     "run_config": 3, "evaluation": 3, "plotting": 3,

@@ -29,6 +29,7 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
 
 from ..common.torch_layers import AttentionExtractor
+from ..registry import class_names
 from .policies import AttentionPolicy, MATD3Policy, MlpPolicy
 
 PathLike = Union[str, os.PathLike, io.BufferedIOBase]
@@ -37,8 +38,9 @@ METADATA_NAME = "sb3_cacc.json"
 WEIGHTS_NAME = "policy.pth"
 """The policy's weights in every sb3_cacc model zip (SB3's own name for them; the A2C family writes the same)."""
 MAX_METADATA_BYTES = 1 << 20
-MATD3_CLASSES = ("MATD3", "MADDPG")
-"""The ``algo`` entries this module's safe loader rebuilds (the others: :mod:`sb3_cacc.model_io`)."""
+MATD3_CLASSES: tuple[str, ...] = class_names("matd3")
+"""The ``algo`` entries this module's safe loader rebuilds (the registry's family ``matd3``; the others:
+:mod:`sb3_cacc.model_io`)."""
 POLICIES: dict[str, type[MATD3Policy]] = {"AttentionPolicy": AttentionPolicy, "MlpPolicy": MlpPolicy}
 
 

@@ -40,7 +40,7 @@ import torch as th
 from gymnasium import spaces
 
 from ..envs.core import neighbour_offsets
-from .config import NC_CLASS_NAMES
+from ..registry import learner
 from .policies import NCPolicy, consensus_matrix, consensus_update, nstep_returns, spatial_weights
 
 PathLike = Union[str, os.PathLike, io.BufferedIOBase]
@@ -620,6 +620,6 @@ __all__ = ["NetworkedA2C", "IA2C", "ConseNet", "NeurComm", "NC_CLASSES", "load_m
 def build_from_config(cfg: Any, env: Any, verbose: int = 0) -> NetworkedA2C:
     """The learner of a :class:`~sb3_cacc.run_config.TrainConfig` whose algo is ia2c/consenet/neurcomm."""
     a = cfg.a2c
-    cls = NC_CLASSES[NC_CLASS_NAMES[cfg.algo]]
+    cls = learner(cfg.algo).load_class()
     kwargs = {k: getattr(a, k) for k in HYPERPARAMETERS}
     return cls(env, **kwargs, seed=cfg.seed, device=a.device, verbose=verbose)

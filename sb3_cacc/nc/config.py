@@ -6,11 +6,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Union
 
-NC_ALGOS: tuple[str, ...] = ("ia2c", "consenet", "neurcomm")
-"""``ia2c`` = independent A2C (no communication, no consensus); ``consenet`` = per-agent networks
+from ..registry import LEARNERS, learner, names
+
+NC_ALGOS: tuple[str, ...] = names("nc")
+"""The registry's family ``nc`` (:mod:`sb3_cacc.registry`).
+``ia2c`` = independent A2C (no communication, no consensus); ``consenet`` = per-agent networks
 whose critic parameters are averaged with the neighbours' after every update; ``neurcomm`` =
 learned differentiable messages between neighbours (Chu, Chinchali, Katti, ICLR 2020)."""
-NC_CLASS_NAMES: dict[str, str] = {"ia2c": "IA2C", "consenet": "ConseNet", "neurcomm": "NeurComm"}
+NC_CLASS_NAMES: dict[str, str] = {name: LEARNERS[name].class_name for name in NC_ALGOS}
 """``--algo`` name -> the class name a model's metadata stores (``algo``)."""
 ACTION_TYPES: tuple[str, ...] = ("discrete", "continuous")
 
@@ -78,8 +81,8 @@ class A2CConfig:
             raise ValueError("a2c.gamma and a2c.spatial_discount must be in [0, 1]")
         if self.entropy_coef < 0 or self.value_coef < 0 or self.max_grad_norm < 0:
             raise ValueError("a2c.entropy_coef, value_coef and max_grad_norm must be >= 0")
-        if cfg.algo == "consenet" and self.share_parameters:
-            raise ValueError("consenet averages per-agent critics: a2c.share_parameters must be false or null")
+        if learner(cfg.algo).consensus and self.share_parameters:
+            raise ValueError(f"{cfg.algo} averages per-agent critics: a2c.share_parameters must be false or null")
         if self.action_type == "discrete":
             if not cfg.env.gain_action:
                 raise ValueError("a2c.action_type=discrete picks OVM gains: set env.gain_action=true "
@@ -87,4 +90,5 @@ class A2CConfig:
             if not self.gain_values:
                 raise ValueError("a2c.gain_values needs at least one value")
         if cfg.warm_start.enabled:
-            raise ValueError(f"warm_start is for damarl/maddpg; {cfg.algo} has none: set warm_start.controller=null")
+            raise ValueError(f"warm_start is for {'/'.join(names(warm_start=True))}; {cfg.algo} has none: "
+                             "set warm_start.controller=null")

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from ..registry import DEFAULT_ALGO, names
 from .runner import TuneError, TuneSettings, load_space, train_command, tune
 from .storage import StorageError, mask_url, open_storage, redact, redacted_logging, secrets_of
 
@@ -40,7 +41,7 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
     p = subparsers.add_parser("tune", help="tune reward weights, filter gains, learner hyperparameters (Optuna)",
                               description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     task = p.add_argument_group("the task (default: the search space's study section, then the built-in)")
-    task.add_argument("--algo", choices=("damarl", "maddpg", "td3"), help="learner to tune (default damarl)")
+    task.add_argument("--algo", choices=names(tunable=True), help=f"learner to tune (default {DEFAULT_ALGO})")
     task.add_argument("--scenario", choices=("catchup", "slowdown"), help="scenario (default catchup)")
     task.add_argument("--n-vehicles", type=int, help="vehicles per platoon (default 8)")
     task.add_argument("--delay", type=float, help="action delay τ in seconds (default: the preset's, 0.5)")

@@ -30,6 +30,7 @@ import yaml
 from optuna.exceptions import ExperimentalWarning
 from optuna.trial import TrialState
 
+from ..registry import DEFAULT_ALGO
 from .objective import Objective, ObjectiveSettings
 from .space import SearchSpace, SearchSpaceError, load_search_space
 from .storage import WORKER_ATTR, StorageError, StorageHandle, open_storage, redacted_logging, worker_identity
@@ -51,8 +52,8 @@ class TuneError(RuntimeError):
 class TuneSettings:
     """One ``sb3_cacc tune`` invocation. ``None`` = the search-space file's ``study:`` value or the default."""
 
-    algo: str = "damarl"
-    """Learner to tune: ``damarl``, ``maddpg`` or ``td3``."""
+    algo: str = DEFAULT_ALGO
+    """Learner to tune: ``damarl``, ``maddpg`` or ``td3`` (the registry's ``tunable`` learners)."""
     scenario: str = "catchup"
     n_vehicles: int = 8
     delay: float | None = None
