@@ -80,7 +80,7 @@ def check_compatible(loaded: LoadedPolicy, env: Any) -> None:
     meta = loaded.metadata
     if not meta:
         return
-    from .matd3.serialization import check_env_spaces, decode_space
+    from .model_zip import check_env_spaces, decode_space
 
     try:
         check_env_spaces(decode_space(meta["observation_space"]), decode_space(meta["action_space"]), env,

@@ -8,23 +8,24 @@
   fresh learner on its VecEnv; step counts are converted once, by :func:`sb3_cacc.steps.slot_factor`.
 * **Saving.** :func:`save_model` writes the zip atomically; MATD3/MADDPG and the networked A2C
   family write their ``sb3_cacc.json`` themselves, SB3's learners get :func:`model_metadata`.
-* **Loading.** :func:`read_metadata` reads the JSON of any model zip; :func:`load_saved` rebuilds
-  a model for acting: safely (never unpickling) through the learner family's own safe loader
+* **Loading.** :func:`read_metadata` reads the JSON of any model zip (:mod:`sb3_cacc.model_zip`,
+  allowing every learner's class); :func:`load_saved` rebuilds a model for acting: safely (never
+  unpickling) through the learner family's own safe loader
   (:func:`sb3_cacc.matd3.serialization.safe_load`, :func:`sb3_cacc.sb3_algos.safe_load_sb3`,
-  :func:`sb3_cacc.nc.algo.load_model`), or with SB3's full ``load`` when ``trust_pickle``.
+  :func:`sb3_cacc.nc.algo.load_nc_model`), or with SB3's full ``load`` when ``trust_pickle``.
 """
 
 from __future__ import annotations
 
 import json
-import zipfile
 from pathlib import Path
 from typing import Any
 
 from . import __version__
 from .callbacks import check_parameters
 from .common.noise import exploration_noise
-from .matd3.serialization import FORMAT, METADATA_NAME, encode_space
+from . import model_zip
+from .model_zip import FORMAT, METADATA_NAME, add_metadata, encode_space
 from .registry import LEARNERS, class_names, learner, learner_of
 from .run_config import TrainConfig
 from .steps import platoon_steps, resolve_n_steps, slot_factor
@@ -125,10 +126,9 @@ def save_model(model: Any, path: str | Path, cfg: TrainConfig, env: Any) -> None
     meta = model_metadata(model, cfg, env) if learner(cfg.algo).family == "sb3" else None
 
     def write(tmp: Path) -> None:
-        model.save(tmp)
-        with zipfile.ZipFile(tmp, "a") as zf:
-            if meta is not None and METADATA_NAME not in zf.namelist():
-                zf.writestr(METADATA_NAME, json.dumps(meta, indent=2))
+        model.save(tmp)  # MATD3/MADDPG and the A2C family write their sb3_cacc.json themselves
+        if meta is not None:
+            add_metadata(tmp, meta, allow_nan=True)
 
     atomic_write_with(path, write, suffix=".zip")
 
@@ -136,26 +136,11 @@ def save_model(model: Any, path: str | Path, cfg: TrainConfig, env: Any) -> None
 # -- loading ----------------------------------------------------------------------------------
 
 def read_metadata(path: str | Path) -> dict[str, Any]:
-    """The sb3_cacc JSON of a model zip; a one-line ``ValueError`` / ``FileNotFoundError`` otherwise."""
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"model not found: {path}")
-    if path.is_dir():
-        hint = " (a run folder? pass RUN/model.zip)" if (path / "model.zip").exists() else ""
-        raise ValueError(f"{path} is a folder, not a model zip{hint}")
-    try:
-        with zipfile.ZipFile(path) as zf:
-            names = zf.namelist()
-            if METADATA_NAME not in names:
-                kind = "an SB3 model without sb3_cacc metadata" if "data" in names else "not a model zip"
-                raise ValueError(f"{path} is not an sb3_cacc model ({kind})")
-            meta = json.loads(zf.read(METADATA_NAME))
-    except zipfile.BadZipFile:
-        raise ValueError(f"{path} is not a valid model zip (corrupt or not a zip file)") from None
-    except (json.JSONDecodeError, UnicodeDecodeError, OSError, EOFError, zipfile.LargeZipFile) as exc:
-        raise ValueError(f"{path} is corrupt ({type(exc).__name__}: {exc})") from None
-    if not isinstance(meta, dict) or not meta.get("env_config") or meta.get("algo") not in MODEL_CLASSES:
-        raise ValueError(f"{path} is not a valid sb3_cacc model (its {METADATA_NAME} names no known algo or env)")
+    """The sb3_cacc JSON of a model zip of any learner, with the env it was trained on
+    (:func:`sb3_cacc.model_zip.read_metadata`); a one-line ``ValueError`` / ``FileNotFoundError`` otherwise."""
+    meta = model_zip.read_metadata(path, MODEL_CLASSES)
+    if not meta.get("env_config"):
+        raise ValueError(f"{path} is not a valid sb3_cacc model (its {METADATA_NAME} names no env)")
     return meta
 
 

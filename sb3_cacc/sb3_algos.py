@@ -11,7 +11,8 @@ is what the config, training and loading layers need to know of them besides:
 * :func:`policy_description` / :func:`safe_load_sb3` write and read the policy part of
   ``sb3_cacc.json``: the policy class by its alias (``MlpPolicy``), its constructor keywords as
   plain JSON (classes by allow-listed name), and the weights through
-  ``torch.load(weights_only=True)`` — nothing is unpickled.
+  ``torch.load(weights_only=True)`` — nothing is unpickled (the zip and JSON machinery is
+  :mod:`sb3_cacc.model_zip`'s, as for every learner).
 
 Nothing here knows about platoons: step conversion lives in the wrapper.
 """
@@ -19,13 +20,14 @@ Nothing here knows about platoons: step conversion lives in the wrapper.
 from __future__ import annotations
 
 import inspect
-import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .registry import LEARNERS, learner, names
+from .model_zip import (WEIGHTS_NAME, classes_by_name, decode_kwargs, decode_space, encode_kwargs, load_weights,
+                        read_entries)
+from .registry import LEARNERS, class_names, learner, names
 
 SB3_ALGOS: dict[str, tuple[str, str]] = {name: (LEARNERS[name].module, LEARNERS[name].class_name)
                                           for name in names("sb3")}
@@ -83,9 +85,9 @@ def check_algo_kwargs(algo: str, algo_kwargs: dict[str, Any]) -> None:
 
 def learner_fields(algo: str) -> tuple[str, ...]:
     """The LearnerConfig fields that reach ``algo``'s constructor (besides ``learning_rate``)."""
-    names = signature_names(sb3_class(algo))
+    params = signature_names(sb3_class(algo))
     fields = ON_POLICY_FIELDS if learner(algo).on_policy else OFF_POLICY_FIELDS
-    return tuple(f for f in fields if f in names) + (("action_noise",) if "action_noise" in names else ())
+    return tuple(f for f in fields if f in params) + (("action_noise",) if "action_noise" in params else ())
 
 
 def constructor_kwargs(algo: str, learner: Any, factor: int, learning_rate: Any, action_noise: Any,
@@ -108,31 +110,23 @@ def constructor_kwargs(algo: str, learner: Any, factor: int, learning_rate: Any,
 
 # -- policy_kwargs: classes by name -----------------------------------------------------------
 
-def _classes_by_name() -> dict[str, type]:
-    from .matd3.serialization import _ALLOWED_CLASSES
-
-    out = dict(_ALLOWED_CLASSES)
-    out.update({qualname.rsplit(".", 1)[1]: cls for qualname, cls in _ALLOWED_CLASSES.items()})
-    return out
-
-
 CLASS_KEYS = ("features_extractor_class", "activation_fn", "optimizer_class")
 """``policy_kwargs`` entries that name a class; YAML gives the name (``AttentionExtractor``, ``Tanh``, ``Adam``)."""
 
 
 def resolve_policy_kwargs(policy_kwargs: dict[str, Any]) -> dict[str, Any]:
     """``policy_kwargs`` with class names (:data:`CLASS_KEYS`) resolved against the allow-list of
-    :mod:`sb3_cacc.matd3.serialization`; ValueError naming an unknown one."""
+    :data:`sb3_cacc.model_zip.ALLOWED_CLASSES`; ValueError naming an unknown one."""
     out = dict(policy_kwargs)
-    names = None
+    known = None
     for key in CLASS_KEYS:
         value = out.get(key)
         if isinstance(value, str):
-            names = names or _classes_by_name()
-            if value not in names:
-                allowed = sorted(k for k in names if "." not in k)
+            known = known or classes_by_name()
+            if value not in known:
+                allowed = sorted(k for k in known if "." not in k)
                 raise ValueError(f"learner.policy_kwargs.{key}={value!r} is not known; allowed: {', '.join(allowed)}")
-            out[key] = names[value]
+            out[key] = known[value]
     return out
 
 
@@ -145,14 +139,12 @@ def policy_description(model: Any) -> tuple[str, dict[str, Any]]:
     from) updated with ``model.policy_kwargs`` (some policies, e.g. RecurrentPPO's, leave theirs
     out), without the spaces and the schedule; classes are stored by allow-listed name.
     """
-    from .matd3.serialization import _encode
-
     alias = next((name for name, cls in type(model).policy_aliases.items() if cls is type(model.policy)),
                  type(model.policy).__name__)
     params = {k: v for k, v in model.policy._get_constructor_parameters().items()
               if k not in ("observation_space", "action_space", "lr_schedule")}
     params.update(model.policy_kwargs)
-    return alias, _encode(params)
+    return alias, encode_kwargs(params)
 
 
 class SafeSB3Model:
@@ -192,25 +184,19 @@ class SafeSB3Model:
 def safe_load_sb3(path: Path, meta: dict[str, Any]) -> SafeSB3Model:
     """Rebuild the SB3 policy of a zip from its ``sb3_cacc.json`` (class alias + keywords) and load
     ``policy.pth`` with ``torch.load(weights_only=True)``; ValueError (one line) otherwise."""
-
-    from .matd3.serialization import WEIGHTS_NAME, _decode, decode_space, load_weights
-
     cls: Any = sb3_class(CLASS_NAMES[meta["algo"]])  # an SB3 algorithm class (policy_aliases)
     policy_class = cls.policy_aliases.get(meta.get("policy"))
     if policy_class is None:
         raise ValueError(f"{path}: a {meta['algo']} policy {meta.get('policy')!r} cannot be rebuilt safely "
                          f"(known: {', '.join(cls.policy_aliases)}); use --trust-pickle")
     try:
-        kwargs = _decode(meta.get("policy_kwargs") or {}, "policy_kwargs")
+        kwargs = decode_kwargs(meta.get("policy_kwargs") or {}, "policy_kwargs")
     except ValueError as exc:
         raise ValueError(f"{path} cannot be rebuilt safely: {exc}") from None
     policy = policy_class(decode_space(meta["observation_space"]), decode_space(meta["action_space"]),
                           lambda _: 0.0, **kwargs)
-    with zipfile.ZipFile(path) as zf:
-        if WEIGHTS_NAME not in zf.namelist():
-            raise ValueError(f"{path} is not a valid sb3_cacc model zip: missing {WEIGHTS_NAME}")
-        weights = zf.read(WEIGHTS_NAME)
-    load_weights(policy, weights, str(path))
+    _, files, label = read_entries(path, (WEIGHTS_NAME,), algos=class_names("sb3"))
+    load_weights(policy, files[WEIGHTS_NAME], label)
     return SafeSB3Model(policy, meta)
 
 

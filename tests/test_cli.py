@@ -368,7 +368,7 @@ def test_bad_input_from_the_script_has_no_traceback(bad_files) -> None:
     proc = subprocess.run([sys.executable, "-m", "sb3_cacc.cli", "evaluate", str(bad_files["corrupt"])],
                           capture_output=True, text=True, env=script_env(), timeout=120)
     assert proc.returncode == 2
-    assert proc.stderr.strip().count("\n") == 0 and "not a valid model zip" in proc.stderr
+    assert proc.stderr.strip().count("\n") == 0 and "not a valid sb3_cacc model zip" in proc.stderr
 
 
 def test_out_folder_with_another_run_needs_force(run_dir: Path, tmp_path: Path, capsys) -> None:

@@ -17,7 +17,7 @@ import sb3_cacc
 PACKAGE = Path(sb3_cacc.__file__).parent
 FLOORS = {
     "common": 0, "steps": 0, "utils": 0, "registry": 0,
-    "envs": 1, "wrappers": 1, "controllers": 1, "optimal_control": 1,
+    "envs": 1, "wrappers": 1, "controllers": 1, "optimal_control": 1, "model_zip": 1,
     "matd3": 2, "nc": 2, "sb3_algos": 2,
     "run_config": 3, "evaluation": 3, "plotting": 3,
     "model_io": 4, "callbacks": 4, "warm_start": 4,
@@ -134,7 +134,7 @@ def test_zip_entry_names_are_defined_once(name: str) -> None:
     zip) have one definition each, the others import it: the MATD3, SB3 and A2C-family zips cannot
     drift apart."""
     defined = [str(p.relative_to(PACKAGE)) for p in sorted(PACKAGE.rglob("*.py")) if name in _module_level_names(p)]
-    assert defined == ["matd3/serialization.py"]
+    assert defined == ["model_zip.py"]
 
 
 def test_the_package_root_imports_no_torch() -> None:

@@ -14,7 +14,7 @@ from sb3_cacc.cli import main
 from sb3_cacc.envs import core, make_vec_env, parallel_env
 from sb3_cacc.evaluation import evaluate
 from sb3_cacc.loading import load_model as load_for_evaluation
-from sb3_cacc.nc.algo import NC_CLASSES, ConseNet, IA2C, NeurComm, load_model
+from sb3_cacc.nc.algo import NC_CLASSES, ConseNet, IA2C, NeurComm, load_nc_model
 from sb3_cacc.nc.policies import consensus_matrix, consensus_update, nstep_returns, spatial_weights
 from sb3_cacc.run_config import load_train_config
 
@@ -143,7 +143,7 @@ def test_save_load_gives_identical_actions(cls, action_type, tmp_path) -> None:
         assert set(zf.namelist()) == {"sb3_cacc.json", "policy.pth", "optimizer.pth"}  # no pickled "data"
         meta = json.loads(zf.read("sb3_cacc.json"))
     assert meta["algo"] == cls.algo_name and meta["num_timesteps"] == 200 and meta["env_config"]["n_vehicles"] == 3
-    loaded = load_model(tmp_path / "m.zip")
+    loaded = load_nc_model(tmp_path / "m.zip")
     for deterministic in (True, False):
         np.testing.assert_array_equal(_rollout_actions(model, kwargs, deterministic=deterministic),
                                       _rollout_actions(loaded, kwargs, deterministic=deterministic))
@@ -179,7 +179,7 @@ def test_bad_zip_and_bad_settings_are_refused(tmp_path) -> None:
         bad.writestr("sb3_cacc.json", zf.read("sb3_cacc.json"))
         bad.writestr("policy.pth", b"not a tensor file")
     with pytest.raises(ValueError, match="not plain tensor data"):
-        load_model(tmp_path / "bad.zip")
+        load_nc_model(tmp_path / "bad.zip")
     with pytest.raises(ValueError, match="env.gain_action"):
         load_train_config("ia2c", overrides={"env.gain_action": "false"})
     with pytest.raises(ValueError, match="share_parameters"):

@@ -127,7 +127,7 @@ def test_not_a_model(tmp_path):
         safe_load(tmp_path / "junk.zip")
     with zipfile.ZipFile(tmp_path / "plain.zip", "w") as z:
         z.writestr("data", "{}")
-    with pytest.raises(ValueError, match=r"plain.zip is not an sb3_cacc model \(no sb3_cacc.json\)"):
+    with pytest.raises(ValueError, match=r"plain.zip is not an sb3_cacc model \(an SB3 model without sb3_cacc meta"):
         read_metadata(tmp_path / "plain.zip")
     trained(MATD3, "MlpPolicy", True).save(tmp_path / "m.zip")
     raw = (tmp_path / "m.zip").read_bytes()

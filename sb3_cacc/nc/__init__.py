@@ -11,8 +11,8 @@ Imports are lazy so that ``sb3_cacc.run_config`` can read :mod:`.config` without
 """
 
 _LAZY = {"NetworkedA2C": "algo", "IA2C": "algo", "ConseNet": "algo", "NeurComm": "algo", "NC_CLASSES": "algo",
-         "load_model": "algo", "build_from_config": "algo", "NCPolicy": "policies", "A2CConfig": "config",
-         "NC_ALGOS": "config"}
+         "load_nc_model": "algo", "load_model": "algo", "build_from_config": "algo", "NCPolicy": "policies",
+         "A2CConfig": "config", "NC_ALGOS": "config"}
 
 
 def __getattr__(name: str):

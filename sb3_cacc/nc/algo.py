@@ -33,20 +33,19 @@ import pathlib
 import time
 import zipfile
 from collections import deque
-from typing import Any, Union
+from typing import Any
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 
 from ..envs.core import neighbour_offsets
-from ..registry import learner
+from ..model_zip import (FORMAT, METADATA_NAME, WEIGHTS_NAME, PathLike, check_env_spaces, decode_space, encode_space,
+                         load_tensors, read_entries)
+from ..registry import class_names, learner
 from .policies import NCPolicy, consensus_matrix, consensus_update, nstep_returns, spatial_weights
 
-PathLike = Union[str, os.PathLike, io.BufferedIOBase]
-FORMAT = 1
-# The zip entries' names, sb3_cacc.matd3.serialization.METADATA_NAME and WEIGHTS_NAME, are one for every learner;
-# imported where used, as this module's other helpers from there, so importing the A2C family does not import MATD3.
+# The zip's format, its entries' names and their reading are every learner's (sb3_cacc.model_zip).
 OPTIMIZER_NAME = "optimizer.pth"
 HYPERPARAMETERS = ("n_steps", "learning_rate", "gamma", "spatial_discount", "entropy_coef", "value_coef",
                    "max_grad_norm", "reward_norm", "reward_clip", "rms_alpha", "rms_eps", "n_fc", "n_lstm",
@@ -208,8 +207,6 @@ class NetworkedA2C:
 
     def set_env(self, env: Any) -> None:
         """Train on ``env`` (same per-agent spaces; another platoon size only with shared parameters)."""
-        from ..matd3.serialization import check_env_spaces
-
         check_env_spaces(self.observation_space, self.action_space, env, self.n_agents, self.share_parameters)
         if self.consensus and env.n_agents != self.n_agents:
             raise ValueError(f"{self.algo_name} was built for {self.n_agents} agents, the env has {env.n_agents}")
@@ -472,7 +469,6 @@ class NetworkedA2C:
     def metadata(self) -> dict[str, Any]:
         """The ``sb3_cacc.json`` of this model (plain JSON)."""
         from .. import __version__
-        from ..matd3.serialization import encode_space
 
         return {
             "format": FORMAT, "algo": self.algo_name, "policy": "NCPolicy",
@@ -487,8 +483,6 @@ class NetworkedA2C:
 
     def save(self, path: PathLike) -> None:
         """A zip of ``sb3_cacc.json``, ``policy.pth`` and ``optimizer.pth`` (tensors only; no pickled objects)."""
-        from ..matd3.serialization import METADATA_NAME, WEIGHTS_NAME
-
         if isinstance(path, (str, os.PathLike)):
             path = pathlib.Path(path)
             if path.suffix != ".zip":
@@ -510,7 +504,7 @@ class NetworkedA2C:
         With ``env`` it can go on training (optimizer state and ``num_timesteps`` restored;
         ``learn(..., reset_num_timesteps=False)``).
         """
-        return load_model(path, env=env, device=device, verbose=verbose, expected=cls)
+        return load_nc_model(path, env=env, device=device, verbose=verbose, expected=cls)
 
     def __repr__(self) -> str:
         return f"{self.algo_name}(n_agents={self.n_agents}, share_parameters={self.share_parameters}, " \
@@ -544,48 +538,13 @@ class NeurComm(NetworkedA2C):
 NC_CLASSES: dict[str, type[NetworkedA2C]] = {c.algo_name: c for c in (IA2C, ConseNet, NeurComm)}
 
 
-def _read(path: PathLike) -> tuple[dict[str, Any], dict[str, bytes], str]:
-    from ..matd3.serialization import METADATA_NAME, WEIGHTS_NAME
-
-    label = str(path) if isinstance(path, (str, os.PathLike)) else "<stream>"
-    if isinstance(path, (str, os.PathLike)):
-        p = pathlib.Path(path)
-        if not p.exists() and p.suffix != ".zip" and p.with_suffix(".zip").exists():
-            p = p.with_suffix(".zip")
-        if not p.exists():
-            raise FileNotFoundError(f"no model file at {p}")
-        path = p
-    try:
-        with zipfile.ZipFile(path) as zf:
-            names = set(zf.namelist())
-            if METADATA_NAME not in names or WEIGHTS_NAME not in names:
-                raise ValueError(f"{label} is not an sb3_cacc A2C-family model (needs {METADATA_NAME}, {WEIGHTS_NAME})")
-            if zf.getinfo(METADATA_NAME).file_size > 1 << 20:
-                raise ValueError(f"{label}: {METADATA_NAME} is too large")
-            meta = json.loads(zf.read(METADATA_NAME).decode("utf-8"))
-            files = {k: zf.read(k) for k in (WEIGHTS_NAME, OPTIMIZER_NAME) if k in names}
-    except (zipfile.BadZipFile, EOFError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ValueError(f"{label} is not a valid sb3_cacc model zip: {e}") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("algo") not in NC_CLASSES:
-        raise ValueError(f"{label}: {METADATA_NAME} names no A2C-family learner ({', '.join(NC_CLASSES)})")
-    return meta, files, label
-
-
-def _tensors(data: bytes, label: str, name: str, device: str) -> Any:
-    try:
-        return th.load(io.BytesIO(data), map_location=device, weights_only=True)
-    except Exception as e:  # weights_only refuses anything but tensors and plain containers
-        raise ValueError(f"{label}: refusing {name}, it is not plain tensor data ({type(e).__name__})") from None
-
-
-def load_model(path: PathLike, env: Any = None, device: str = "cpu", verbose: int = 0,
-               expected: type | None = None) -> NetworkedA2C:
+def load_nc_model(path: PathLike, env: Any = None, device: str = "cpu", verbose: int = 0,
+                  expected: type | None = None) -> NetworkedA2C:
     """Rebuild an IA2C / ConseNet / NeurComm zip from ``sb3_cacc.json`` and ``policy.pth``
     (``torch.load(weights_only=True)``; nothing is unpickled). ``ValueError`` for a zip that is not
-    one, weights that are not plain tensors or do not fit, or an ``env`` with other spaces."""
-    from ..matd3.serialization import METADATA_NAME, WEIGHTS_NAME, check_env_spaces, decode_space
-
-    meta, files, label = _read(path)
+    one, weights that are not plain tensors or do not fit, or an ``env`` with other spaces.
+    ``NetworkedA2C.load`` is this; :func:`sb3_cacc.loading.load_model` loads any model for evaluation."""
+    meta, files, label = read_entries(path, (WEIGHTS_NAME,), algos=class_names("nc"), optional=(OPTIMIZER_NAME,))
     if device == "auto":
         device = "cuda" if th.cuda.is_available() else "cpu"
     cls = NC_CLASSES[meta["algo"]]
@@ -602,9 +561,9 @@ def load_model(path: PathLike, env: Any = None, device: str = "cpu", verbose: in
     model = cls(None, **hyper, device=device, verbose=verbose, n_agents=n_agents, comm_range=comm_range,
                 observation_space=obs_space, action_space=act_space, env_config=meta.get("env_config"))
     try:
-        model.policy.load_state_dict(_tensors(files[WEIGHTS_NAME], label, WEIGHTS_NAME, device))
+        model.policy.load_state_dict(load_tensors(files[WEIGHTS_NAME], label, WEIGHTS_NAME, device))
         if OPTIMIZER_NAME in files:
-            model.optimizer.load_state_dict(_tensors(files[OPTIMIZER_NAME], label, OPTIMIZER_NAME, device))
+            model.optimizer.load_state_dict(load_tensors(files[OPTIMIZER_NAME], label, OPTIMIZER_NAME, device))
     except (RuntimeError, TypeError, KeyError, AttributeError) as e:
         raise ValueError(f"{label}: the weights do not fit the network described by {METADATA_NAME}: "
                          f"{str(e).splitlines()[0]}") from None
@@ -614,7 +573,11 @@ def load_model(path: PathLike, env: Any = None, device: str = "cpu", verbose: in
     return model
 
 
-__all__ = ["NetworkedA2C", "IA2C", "ConseNet", "NeurComm", "NC_CLASSES", "load_model", "build_from_config"]
+load_model = load_nc_model
+"""The old name of :func:`load_nc_model` (kept for existing code; not :func:`sb3_cacc.loading.load_model`)."""
+
+__all__ = ["NetworkedA2C", "IA2C", "ConseNet", "NeurComm", "NC_CLASSES", "load_nc_model", "load_model",
+           "build_from_config"]
 
 
 def build_from_config(cfg: Any, env: Any, verbose: int = 0) -> NetworkedA2C:
