@@ -6,8 +6,10 @@ Cruise Control with Model-based Stability Enhancement".
 
 __version__ = "0.1.0"
 
-_LAZY = {"MATD3": "sb3_cacc.matd3", "MADDPG": "sb3_cacc.matd3",
-         "IA2C": "sb3_cacc.nc", "ConseNet": "sb3_cacc.nc", "NeurComm": "sb3_cacc.nc"}
+from .registry import LEARNERS as _LEARNERS  # imports nothing else
+
+_LAZY = {spec.class_name: spec for spec in _LEARNERS.values() if spec.module.startswith(f"{__name__}.")}
+"""The package's own learner classes (MATD3, MADDPG, IA2C, ConseNet, NeurComm), from :mod:`sb3_cacc.registry`."""
 
 
 def __getattr__(name: str):
@@ -15,10 +17,8 @@ def __getattr__(name: str):
     ``import sb3_cacc`` itself stays light (no torch, no SB3). :mod:`sb3_cacc.envs` does import SB3,
     hence torch: the batched env is an SB3 ``VecEnv``."""
     if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(_LAZY[name]), name)
+        return _LAZY[name].load_class()
     raise AttributeError(f"module 'sb3_cacc' has no attribute {name!r}")
 
 
-__all__ = ["__version__", "MATD3", "MADDPG", "IA2C", "ConseNet", "NeurComm"]
+__all__ = ["__version__", *_LAZY]
