@@ -86,7 +86,8 @@ def check_compatible(loaded: LoadedPolicy, env: Any) -> None:
         check_env_spaces(decode_space(meta["observation_space"]), decode_space(meta["action_space"]), env,
                          int(meta.get("n_agents", env.n_agents)), bool(meta.get("share_parameters", True)))
     except ValueError as exc:
-        hint = "" if meta["env_config"].get("max_delay") is not None else (
+        padded = {"max_delay_steps", "max_delay"} & {k for k, v in meta["env_config"].items() if v is not None}
+        hint = "" if padded else (  # max_delay: the name (steps) in metadata written before issue 28
             "; a model trained with max_delay runs at any delay up to it")
         raise ValueError(f"{loaded.label} cannot run in these settings (the delay changes the observation of a "
                          f"delay-aware model, the OVM filter the action): {exc}{hint}") from None

@@ -49,8 +49,9 @@ import yaml
 
 from .common.noise import DEFAULT_NOISE_TYPE, NOISE_TYPES
 from .controllers import CONTROLLERS, make_controller
-from .envs.config import (PRESETS, RANDOMIZE_KEYS, REWARD_FIELDS, SCENARIOS, Preset, derived_max_delay,
-                          heterogeneous_setting, resolve_config)
+from .envs.config import (PRESETS, RANDOMIZE_KEYS, RENAMED_DELAY_FIELDS, RENAMED_PRESET_FIELDS, REWARD_FIELDS,
+                          SCENARIOS, Preset, derived_max_delay, heterogeneous_setting, renamed_keys, resolve_config,
+                          warn_renamed)
 from .matd3.algo import CRITIC_ACTIONS, MATD3
 from .matd3.policies import AttentionPolicy
 from .nc.config import A2CConfig
@@ -106,14 +107,20 @@ class EnvSettings:
     """Neighbours on each side whose tokens an agent receives."""
     max_delay: Union[float, None] = None
     """Longest delay (s) the observation holds: pending commands padded to it with validity masks,
-    one observation width for every delay up to it (issue 14); ``None`` = the width follows the delay."""
+    one observation width for every delay up to it (issue 14); ``None`` = the width follows the delay.
+    The env holds it in steps, ``PlatoonConfig.max_delay_steps``."""
     delay_aware_filter: bool = False
     """The OVM filter compares its candidates on the state predicted at execution time (issue 14)."""
     randomize: Union[dict[str, Any], None] = None
     """Per-episode draws, e.g. ``{n_vehicles: [3, 16], scenarios: [catchup, slowdown], delay: [0, 1.0],
-    sensor_delay: [0, 0.2], comm_delay: [0, 0.2], heterogeneous: true}`` (delays in s; training only)."""
+    sensor_delay: [0, 0.2], comm_delay: [0, 0.2], heterogeneous: true}`` (delays in s, keyed like the
+    delay fields above; training only)."""
     overrides: dict[str, Any] = field(default_factory=dict)
-    """Preset fields to override (``w1``, ``w2``, ``w3``, ``reward_scale``, ``horizon``, ...)."""
+    """Preset fields to override (``w1``, ``w2``, ``w3``, ``reward_divisor``, ``horizon``, ...). The old
+    name ``reward_scale`` of ``reward_divisor`` still works, with a DeprecationWarning."""
+
+    def __post_init__(self) -> None:
+        self.overrides = renamed_keys(self.overrides, RENAMED_PRESET_FIELDS, "env.overrides.")
 
     def env_kwargs(self) -> dict[str, Any]:
         """Keywords for :func:`sb3_cacc.envs.make_vec_env` / :func:`sb3_cacc.evaluation.evaluate`."""
@@ -129,7 +136,7 @@ class EnvSettings:
 
     def scored(self) -> "EnvSettings":
         """A copy with the preset's own reward, what R̄ (docs/spec.md §10) is measured with: no reward
-        overrides (``w1..w3``, ``reward_scale``, ``collision_reward``), no shaping, no collision
+        overrides (``w1..w3``, ``reward_divisor``, ``collision_reward``), no shaping, no collision
         cost-to-go (:func:`~sb3_cacc.envs.config.scoring_env_kwargs`, the one rule), and one fixed
         setting: a randomised run's base setting (its slot count ``N_max``, the configured delays, the
         ``max_delay`` its drawn delays gave the observation)."""
@@ -155,9 +162,11 @@ class EnvSettings:
         """Settings that rebuild the env described by ``PlatoonConfig.to_dict()`` (a model's metadata).
 
         The preset is stored by name plus the fields that differ from the named preset; delays
-        come back in seconds, as one number when every vehicle has the same.
+        come back in seconds, as one number when every vehicle has the same. Metadata written
+        before issue 28's renames (``reward_scale``, ``max_delay`` in steps, the delays' ``action``,
+        ``sensor``, ``comm``) reads the same.
         """
-        preset_dict = dict(config["preset"])
+        preset_dict = renamed_keys(config["preset"], RENAMED_PRESET_FIELDS, warn=False)
         name = preset_dict.pop("name")
         base = PRESETS.get(name, Preset(name=name))
         overrides = {}
@@ -165,7 +174,8 @@ class EnvSettings:
             if key in PRESET_FIELDS and _plain(getattr(base, key)) != _plain(value):
                 overrides[key] = tuple(value) if isinstance(value, list) else value
         dt = float(preset_dict.get("dt", base.dt))
-        delays = config.get("delays", {})
+        delays = renamed_keys(config.get("delays") or {}, RENAMED_DELAY_FIELDS, warn=False)
+        max_steps = config.get("max_delay_steps", config.get("max_delay"))
 
         def seconds(steps: Any) -> Delay:
             steps = list(steps or [0])
@@ -174,8 +184,8 @@ class EnvSettings:
 
         return cls(
             scenario=config["scenario"], n_vehicles=int(config["n_vehicles"]), preset=name,
-            delay=seconds(delays.get("action")), sensor_delay=seconds(delays.get("sensor")),
-            comm_delay=seconds(delays.get("comm")), delay_aware=bool(config.get("delay_aware", True)),
+            delay=seconds(delays.get("delay_steps")), sensor_delay=seconds(delays.get("sensor_delay_steps")),
+            comm_delay=seconds(delays.get("comm_delay_steps")), delay_aware=bool(config.get("delay_aware", True)),
             ovm_filter=bool(config.get("ovm_filter", False)), gain_action=bool(config.get("gain_action", False)),
             predictive_gain_action=bool(config.get("predictive_gain_action", False)),
             predictive_gain_box=str(config.get("predictive_gain_box", "generic")),
@@ -183,24 +193,25 @@ class EnvSettings:
             beta_range=tuple(config.get("beta_range", (0.0, 1.0))),
             reward_shaping=config.get("reward_shaping"), comm_range=int(config.get("comm_range", 1)),
             collision_cost_to_go=bool(overrides.pop("collision_cost_to_go", False)), overrides=overrides,
-            max_delay=None if config.get("max_delay") is None else round(int(config["max_delay"]) * dt, 10),
+            max_delay=None if max_steps is None else round(int(max_steps) * dt, 10),
             delay_aware_filter=bool(config.get("delay_aware_filter", False)),
             randomize=_randomize_seconds(config.get("randomize"), dt),
         )
 
 
 def _randomize_seconds(randomize: dict[str, Any] | None, dt: float) -> dict[str, Any] | None:
-    """``PlatoonConfig.randomize`` (steps) as the ``randomize`` keyword (seconds)."""
+    """``PlatoonConfig.randomize`` (steps; the old field names too) as the ``randomize`` keyword (seconds)."""
     if not randomize:
         return None
+    randomize = renamed_keys(randomize, RENAMED_DELAY_FIELDS, warn=False)
     out: dict[str, Any] = {"heterogeneous": heterogeneous_setting(randomize.get("heterogeneous", True))}
     if randomize.get("n_vehicles") is not None:
         out["n_vehicles"] = [int(x) for x in randomize["n_vehicles"]]
     if randomize.get("scenarios") is not None:
         out["scenarios"] = list(randomize["scenarios"])
-    for kind, key in (("action", "delay"), ("sensor", "sensor_delay"), ("comm", "comm_delay")):
-        if randomize.get(kind) is not None:
-            out[key] = [round(int(x) * dt, 10) for x in randomize[kind]]
+    for key in ("delay", "sensor_delay", "comm_delay"):
+        if randomize.get(f"{key}_steps") is not None:
+            out[key] = [round(int(x) * dt, 10) for x in randomize[f"{key}_steps"]]
     return out
 
 
@@ -536,11 +547,26 @@ def load_train_config(algo: str, config_file: str | Path | None = None,
         if "algo" in user and user["algo"] != algo:
             raise ValueError(f"{config_file} is a config for algo={user['algo']!r}, not {algo!r}")
         _check_keys(user, "")
-        data = _merge(data, user)
+        data = _merge(data, _renamed_env_keys(user))
     data["algo"] = algo
     for key, value in (overrides or {}).items():
         set_dotted(data, key, parse_value(value))
     return TrainConfig.from_dict(data)
+
+
+def _renamed_env_keys(data: dict[str, Any]) -> dict[str, Any]:
+    """A user config with the old names of preset fields (``env.reward_scale``, ``env.overrides.reward_scale``)
+    under their new ones in ``env.overrides``, before it is merged over a shipped config that has the new
+    (:func:`_check_keys` warned about them)."""
+    env = data.get("env")
+    if not isinstance(env, dict) or not isinstance(env.get("overrides", {}), dict) \
+            or not set(RENAMED_PRESET_FIELDS) & (set(env) | set(env.get("overrides") or {})):
+        return data
+    env = dict(env)
+    overrides = dict(env.pop("overrides", None) or {})
+    overrides.update({key: env.pop(key) for key in [k for k in env if k in RENAMED_PRESET_FIELDS]})
+    env["overrides"] = renamed_keys(overrides, RENAMED_PRESET_FIELDS, "env.overrides.", warn=False)
+    return dict(data, env=env)
 
 
 def apply_env_overrides(settings: EnvSettings, overrides: dict[str, Any] | None) -> EnvSettings:
@@ -641,6 +667,10 @@ def valid_keys() -> list[str]:
 def set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
     """Set ``key`` (dotted, see the module docstring) in a config dict, validating the key."""
     parts = key.split(".")
+    if parts[0] == "env" and parts[-1] in RENAMED_PRESET_FIELDS and parts[1:-1] in ([], ["overrides"]):
+        new = RENAMED_PRESET_FIELDS[parts[-1]]  # an old name (issue 28): env.reward_scale
+        warn_renamed(".".join(parts), f"env.overrides.{new}")
+        parts = ["env", "overrides", new]
     if len(parts) == 2 and parts[0] == "env" and parts[1] in _SHORTHAND:
         parts = ["env", "overrides", parts[1]]  # shorthand env.w3 -> env.overrides.w3
     free = parts[:2] in (["learner", "policy_kwargs"], ["learner", "algo_kwargs"],
@@ -671,7 +701,7 @@ def _check_keys(data: dict[str, Any], prefix: str) -> None:
         if dotted in ("env.overrides", "learner.policy_kwargs", "learner.algo_kwargs", "warm_start.controller_kwargs") \
                 and isinstance(value, dict):
             if dotted == "env.overrides":
-                for sub in value:
+                for sub in renamed_keys(value, RENAMED_PRESET_FIELDS, "env.overrides.", stacklevel=5):
                     if sub not in PRESET_FIELDS:
                         raise ValueError(_unknown_key_message(f"env.overrides.{sub}"))
             continue
@@ -680,6 +710,9 @@ def _check_keys(data: dict[str, Any], prefix: str) -> None:
             continue
         if dotted not in valid_keys():
             if prefix == "env." and key in _SHORTHAND:
+                continue
+            if prefix == "env." and key in RENAMED_PRESET_FIELDS:  # an old name: a DeprecationWarning
+                renamed_keys({key: value}, RENAMED_PRESET_FIELDS, "env.", stacklevel=5)
                 continue
             raise ValueError(_unknown_key_message(dotted))
 
@@ -705,9 +738,10 @@ def _build(cls: type, data: Any, prefix: str) -> Any:
     data = dict(data)
     if cls is EnvSettings:  # shorthand: preset fields at env level go to overrides
         overrides = dict(data.get("overrides") or {})
-        for key in [k for k in data if k in _SHORTHAND]:
+        for key in [k for k in data if k in _SHORTHAND or k in RENAMED_PRESET_FIELDS]:
             overrides[key] = data.pop(key)
-        data["overrides"] = overrides
+        # old names silently: the user's file and --set warned already, a run folder's config.yml need not
+        data["overrides"] = renamed_keys(overrides, RENAMED_PRESET_FIELDS, "env.overrides.", warn=False)
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     for key in data:

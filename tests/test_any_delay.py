@@ -408,7 +408,7 @@ def test_universal_recipe_trains_with_a_tiny_budget():
         "learner.policy_kwargs": {"features_extractor_kwargs": {"encoder_arch": [8], "attention_dim": 8,
                                                                 "decoder_arch": [8]}}})
     env = make_train_env(cfg)
-    assert env.n_agents == 16 and env.config.varying_size and env.config.max_delay == 15
+    assert env.n_agents == 16 and env.config.varying_size and env.config.max_delay_steps == 15
     assert resolve_n_steps("auto", env) == 11
     model = train(cfg)
     assert model.num_timesteps == 40 and model.n_agents == 16

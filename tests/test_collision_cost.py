@@ -24,7 +24,7 @@ def test_collision_costs_the_discounted_frozen_tail(gamma):
     t, rewards = _crash(env)
     p = env.unwrapped.config.preset
     remaining = p.horizon - t + 1  # the collision step and every step after it
-    expected = -p.collision_reward / p.reward_scale * sum(gamma**k for k in range(remaining))
+    expected = -p.collision_reward / p.reward_divisor * sum(gamma**k for k in range(remaining))
     np.testing.assert_allclose(rewards, expected, rtol=1e-12)
 
 
@@ -69,10 +69,10 @@ def test_models_are_scored_with_the_presets_own_reward():
     from sb3_cacc.envs import resolve_config
     from sb3_cacc.loading import LoadedPolicy
 
-    trained = resolve_config("slowdown", 3, "liu2024", w3=-2.0, reward_scale=30.0, collision_cost_to_go=True,
+    trained = resolve_config("slowdown", 3, "liu2024", w3=-2.0, reward_divisor=30.0, collision_cost_to_go=True,
                              horizon=100, reward_shaping=True)
     settings = LoadedPolicy(None, "m", {"env_config": trained.to_dict()}).default_settings()
     scored = resolve_config(**settings.env_kwargs())
     assert scored.preset.horizon == 100 and scored.scenario == "slowdown" and scored.n_vehicles == 3
-    assert (scored.preset.w3, scored.preset.reward_scale) == (-0.2, 15.0)
+    assert (scored.preset.w3, scored.preset.reward_divisor) == (-0.2, 15.0)
     assert not scored.preset.collision_cost_to_go and not scored.reward_shaping

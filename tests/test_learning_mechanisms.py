@@ -241,19 +241,19 @@ def test_train_scores_with_the_presets_reward(tmp_path):
     from sb3_cacc.training import train
 
     cfg = load_train_config("damarl", overrides={
-        "env.n_vehicles": "2", "env.overrides.horizon": "40", "env.overrides.reward_scale": "150",
+        "env.n_vehicles": "2", "env.overrides.horizon": "40", "env.overrides.reward_divisor": "150",
         "env.overrides.w3": "-5", "n_platoons": "2", "timesteps": "80", "eval_freq": "40", "eval_episodes": "2",
         "final_eval_episodes": "3", "checkpoint_freq": "0", "learner.learning_starts": "40",
         "learner.batch_size": "8"})
     train(cfg, tmp_path / "run")
     final = json.loads((tmp_path / "run" / "final_eval.json").read_text())
-    assert "reward_scale" not in final["settings"] and "w3" not in final["settings"]
+    assert "reward_divisor" not in final["settings"] and "w3" not in final["settings"]
     model = safe_load(tmp_path / "run" / "model.zip")
     paper = evaluate(model, n_episodes=3, seed=cfg.eval_seed, n_vehicles=2, horizon=40, delay=0.5,
                      ovm_filter=True, delay_aware=True)
     assert final["mean_reward"] == pytest.approx(paper["mean_reward"], rel=1e-9)
     trained = evaluate(model, n_episodes=3, seed=cfg.eval_seed, n_vehicles=2, horizon=40, delay=0.5,
-                       ovm_filter=True, delay_aware=True, reward_scale=150.0, w3=-5.0)
+                       ovm_filter=True, delay_aware=True, reward_divisor=150.0, w3=-5.0)
     assert trained["mean_reward"] != pytest.approx(paper["mean_reward"], rel=1e-3)
     # best_model.zip was chosen on R̄ with the preset's reward: its eval_log value is that R̄
     from sb3_cacc.callbacks import read_csv

@@ -89,7 +89,7 @@ def test_collision_flag_and_gaps(case):
         if any(s["collision"]):
             assert all(s["collision"]) and all(s["term"]) and not any(s["trunc"])
             assert np.any(h < p.h_min)
-            np.testing.assert_array_equal(s["rewards"], -p.collision_reward / p.reward_scale)
+            np.testing.assert_array_equal(s["rewards"], -p.collision_reward / p.reward_divisor)
         else:
             assert np.all(h >= p.h_min) and not any(s["term"])
     assert not any(any(s["collision"]) for s in steps[:-1])  # a collision ends the episode
@@ -115,7 +115,7 @@ def test_reward_matches_formula_without_collision(case):
         if any(s["collision"]):
             continue
         h, v = s["after"]
-        expected = (p.w1 * (h - p.h_star) ** 2 + p.w2 * (v - p.v_star) ** 2 + p.w3 * s["u"] ** 2) / p.reward_scale
+        expected = (p.w1 * (h - p.h_star) ** 2 + p.w2 * (v - p.v_star) ** 2 + p.w3 * s["u"] ** 2) / p.reward_divisor
         if p.reward_shaping:  # chu2020's default: training-only shaping on
             expected = expected - p.shaping_weight * np.minimum(h - p.shaping_headway, 0.0) ** 2
         np.testing.assert_allclose(s["rewards"], expected, rtol=1e-12, atol=1e-9)

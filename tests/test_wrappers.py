@@ -74,11 +74,11 @@ def test_delay_zero_is_bit_for_bit_undelayed(scenario):
 
 def test_delay_steps_are_floor_of_seconds():
     env = parallel_env(preset="liu2024", n_vehicles=4, delay=[0, 0.1, 0.3, 0.5])
-    assert env.unwrapped.config.delays.action == (0,) * 4  # the base env is undelayed
-    assert env.config.delays.action == (0, 1, 3, 5)
-    assert parallel_env(preset="liu2024", n_vehicles=2).config.delays.action == (5, 5)  # paper default 0.5 s
-    assert parallel_env(preset="chu2020", n_vehicles=2).config.delays.action == (0, 0)
-    assert parallel_env(preset="liu2024", n_vehicles=2, delay=0.29).config.delays.action == (2, 2)
+    assert env.unwrapped.config.delays.delay_steps == (0,) * 4  # the base env is undelayed
+    assert env.config.delays.delay_steps == (0, 1, 3, 5)
+    assert parallel_env(preset="liu2024", n_vehicles=2).config.delays.delay_steps == (5, 5)  # paper default 0.5 s
+    assert parallel_env(preset="chu2020", n_vehicles=2).config.delays.delay_steps == (0, 0)
+    assert parallel_env(preset="liu2024", n_vehicles=2, delay=0.29).config.delays.delay_steps == (2, 2)
 
 
 @pytest.mark.parametrize("delays", [[0, 0.1, 0.3, 0.5], 0.5, [0.2, 0.0, 0.7, 0.1]])
@@ -87,7 +87,7 @@ def test_command_applied_k_steps_later_and_pending_in_token(delays, aware):
     p = PRESETS["liu2024"]
     n = 4
     env = ActionDelay(base_env(n=n), delay=delays, delay_aware=aware)
-    k = np.array(env.config.delays.action)
+    k = np.array(env.config.delays.delay_steps)
     k_max = int(k.max())
     space = env.observation_space("cav_0")
     assert space.token_dim == 6 + (k_max if aware else 0)
@@ -150,7 +150,7 @@ def test_sensor_and_comm_delay_against_undelayed_history():
     n = 4
     plain = ActionDelay(base_env(n=n), delay=0.2)
     delayed = ObservationDelay(ActionDelay(base_env(n=n), delay=0.2), sensor_delay=sensor, comm_delay=comm)
-    assert delayed.config.delays.sensor == tuple(d) and delayed.config.delays.comm == tuple(c)
+    assert delayed.config.delays.sensor_delay_steps == tuple(d) and delayed.config.delays.comm_delay_steps == tuple(c)
     width = plain.observation_space("cav_0").token_dim
     opts = {"headways": [25.0, 18.0, 22.0, 20.0], "velocities": [15.0, 16.0, 14.0, 15.5]}
     hist = [plain.reset(seed=0, options=opts)[0]]
@@ -194,7 +194,7 @@ def my_step(h, v, vl, vl_next, c, p):
 
 
 def my_reward(h, v, u, p):
-    return (p.w1 * (h - p.h_star) ** 2 + p.w2 * (v - p.v_star) ** 2 + p.w3 * u**2) / p.reward_scale
+    return (p.w1 * (h - p.h_star) ** 2 + p.w2 * (v - p.v_star) ** 2 + p.w3 * u**2) / p.reward_divisor
 
 
 def my_filter(h, v, vl, action, alpha_range, beta_range, p):
@@ -332,7 +332,8 @@ def test_wrapper_multi_step_seed_and_pickle(name):
 def test_wrappers_keep_unwrapped_agents_and_config():
     env = OVMFilter(ObservationDelay(ActionDelay(base_env(n=3), delay=0.3), sensor_delay=0.1))
     assert env.possible_agents == ["cav_0", "cav_1", "cav_2"]
-    assert env.config.ovm_filter and env.config.delays.action == (3, 3, 3) and env.config.delays.sensor == (1, 1, 1)
+    delays = env.config.delays
+    assert env.config.ovm_filter and delays.delay_steps == (3, 3, 3) and delays.sensor_delay_steps == (1, 1, 1)
     env.reset(seed=0)
     assert env.agents == env.unwrapped.agents == env.possible_agents
     assert env.state().shape == env.state_space.shape

@@ -9,12 +9,48 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from dataclasses import dataclass, field
-from typing import Any, Sequence, Union
+from typing import Any, Mapping, Sequence, Union
 
 import numpy as np
 
 DelaySpec = Union[float, Sequence[float], None]
+
+RENAMED_PRESET_FIELDS: dict[str, str] = {"reward_scale": "reward_divisor"}
+"""Old → new names of :class:`Preset` fields (issue 28: one name, one meaning). An old name still works
+as a keyword and a config key, with a DeprecationWarning; files (run folders' ``config.yml``, model
+metadata) are read with it silently."""
+
+
+def warn_renamed(old: str, new: str, where: str = "", stacklevel: int = 3) -> None:
+    """The DeprecationWarning of an old name: it names the new one (``stacklevel`` as :func:`warnings.warn`'s,
+    counted from the caller of this function)."""
+    warnings.warn(f"{where}{old} is deprecated, use {where}{new} (the same value; renamed in issue 28)",
+                  DeprecationWarning, stacklevel=stacklevel)
+
+
+def renamed_keys(mapping: Mapping[str, Any], renames: Mapping[str, str], where: str = "", warn: bool = True,
+                 stacklevel: int = 4) -> dict[str, Any]:
+    """``mapping`` with each old key of ``renames`` under its new name, in place of the old (the order kept).
+
+    :param where: the keys' prefix in messages (``"env.overrides."``).
+    :param warn: a DeprecationWarning naming the new key for each old one (user input: keywords, config
+        files, ``--set``); ``False`` for files this package wrote (run folders, model metadata).
+    :raises ValueError: both an old name and its new one are given.
+    """
+    out: dict[str, Any] = {}
+    for key, value in mapping.items():
+        new = renames.get(key)
+        if new is None:
+            out[key] = value
+            continue
+        if new in mapping:
+            raise ValueError(f"{where}{key} is the old name of {where}{new}: give only {where}{new}")
+        if warn:
+            warn_renamed(key, new, where, stacklevel)
+        out[new] = value
+    return out
 
 
 @dataclass(frozen=True)
@@ -48,8 +84,9 @@ class Preset:
     """Reward weight on (v - v*)²."""
     w3: float = -0.2
     """Reward weight on u²."""
-    reward_scale: float = 15.0
-    """Reward divisor C."""
+    reward_divisor: float = 15.0
+    """The paper's reward divisor C: every reward is divided by it (``reward_scale`` until 2026-12-24; the
+    learner's ``reward_scale`` is a multiplier on what the learner sees, docs/learner.md)."""
     collision_reward: float = 1000.0
     """G: each agent gets -G / C at a collision."""
     reward_shaping: bool = False
@@ -74,7 +111,13 @@ class Preset:
     @property
     def collision_penalty(self) -> float:
         """The per-agent reward of a collision step, ``-G / C``."""
-        return -self.collision_reward / self.reward_scale
+        return -self.collision_reward / self.reward_divisor
+
+    @property
+    def reward_scale(self) -> float:
+        """Deprecated name of :attr:`reward_divisor` (a DeprecationWarning)."""
+        warn_renamed("reward_scale", "reward_divisor")
+        return self.reward_divisor
 
 
 PRESETS: dict[str, Preset] = {
@@ -84,7 +127,7 @@ PRESETS: dict[str, Preset] = {
         u_min=-2.5,
         u_max=2.5,
         w3=-0.1,
-        reward_scale=1.0,
+        reward_divisor=1.0,
         reward_shaping=True,
         catchup_gap_factor=(1.5, 2.5),
         delay=0.0,
@@ -95,7 +138,7 @@ SCENARIOS: tuple[str, ...] = ("catchup", "slowdown")
 
 _PRESET_FIELDS = tuple(f.name for f in dataclasses.fields(Preset) if f.name != "name")
 
-REWARD_FIELDS: tuple[str, ...] = ("w1", "w2", "w3", "reward_scale", "collision_reward", "reward_shaping",
+REWARD_FIELDS: tuple[str, ...] = ("w1", "w2", "w3", "reward_divisor", "collision_reward", "reward_shaping",
                                   "shaping_weight", "shaping_headway", "collision_cost_to_go", "cost_to_go_discount")
 """Preset fields (and the ``reward_shaping`` keyword) that define the reward. Training may change
 them (tuning, shaping); evaluations of R̄ (docs/spec.md §10) put the preset's own back."""
@@ -119,7 +162,8 @@ def scoring_env_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
     is dropped too: R̄ is scored on one fixed setting, a randomised run's base setting (``n_max``
     vehicles, the configured scenario and delays) with the observation width it trained with
     (:func:`derived_max_delay`)."""
-    kwargs = {k: v for k, v in env_kwargs.items() if k not in REWARD_FIELDS and k != "randomize"}
+    kwargs = {k: v for k, v in env_kwargs.items()
+              if k not in REWARD_FIELDS and RENAMED_PRESET_FIELDS.get(k) not in REWARD_FIELDS and k != "randomize"}
     if env_kwargs.get("randomize"):
         kwargs["max_delay"] = derived_max_delay(env_kwargs)
     return metric_env_kwargs(kwargs)
@@ -134,27 +178,52 @@ def derived_max_delay(env_kwargs: dict[str, Any]) -> float | None:
     if max_delay is not None or not env_kwargs.get("randomize"):
         return max_delay
     config = resolve_config(**env_kwargs)
-    return None if config.max_delay is None else round(config.max_delay * config.preset.dt, 10)
+    return None if config.max_delay_steps is None else round(config.max_delay_steps * config.preset.dt, 10)
 
 
 @dataclass(frozen=True)
 class DelayConfig:
-    """Per-vehicle delays in steps (docs/spec.md §7): ``floor(τ / dt)`` of the seconds the user gave."""
+    """Per-vehicle delays in steps (docs/spec.md §7): ``floor(τ / dt)`` of the seconds the user gave
+    (the env keywords ``delay``, ``sensor_delay``, ``comm_delay``; each field is its keyword + ``_steps``)."""
 
-    action: tuple[int, ...]
+    delay_steps: tuple[int, ...]
     """Action (actuator/decision) delay ``k_i``: a command chosen at t runs at t + k_i."""
-    sensor: tuple[int, ...]
+    sensor_delay_steps: tuple[int, ...]
     """Sensor delay ``d_i``: vehicle i sees its own features from t - d_i."""
-    comm: tuple[int, ...]
+    comm_delay_steps: tuple[int, ...]
     """Communication delay ``c_i``: what vehicle i broadcasts reaches its neighbours c_i steps late."""
 
     @property
     def max_action(self) -> int:
-        return max(self.action, default=0)
+        return max(self.delay_steps, default=0)
 
     @property
     def max_observation(self) -> int:
-        return max(self.sensor + self.comm, default=0)
+        return max(self.sensor_delay_steps + self.comm_delay_steps, default=0)
+
+    @property
+    def action(self) -> tuple[int, ...]:
+        """Deprecated name of :attr:`delay_steps` (a DeprecationWarning)."""
+        warn_renamed("action", "delay_steps", "DelayConfig.")
+        return self.delay_steps
+
+    @property
+    def sensor(self) -> tuple[int, ...]:
+        """Deprecated name of :attr:`sensor_delay_steps` (a DeprecationWarning)."""
+        warn_renamed("sensor", "sensor_delay_steps", "DelayConfig.")
+        return self.sensor_delay_steps
+
+    @property
+    def comm(self) -> tuple[int, ...]:
+        """Deprecated name of :attr:`comm_delay_steps` (a DeprecationWarning)."""
+        warn_renamed("comm", "comm_delay_steps", "DelayConfig.")
+        return self.comm_delay_steps
+
+
+RENAMED_DELAY_FIELDS: dict[str, str] = {"action": "delay_steps", "sensor": "sensor_delay_steps",
+                                        "comm": "comm_delay_steps"}
+"""Old → new names of the step fields of :class:`DelayConfig` and :class:`Randomization` (issue 28), as
+model metadata (``PlatoonConfig.to_dict()``) written before 2026-12-24 has them."""
 
 
 @dataclass(frozen=True)
@@ -171,12 +240,12 @@ class Randomization:
     agent slots, those beyond ``N`` are absent (zero observation, zero reward, no collision)."""
     scenarios: tuple[str, ...] | None = None
     """Scenarios drawn uniformly per episode."""
-    action: tuple[int, int] | None = None
-    """Range of the actuator delay ``k_i`` (steps)."""
-    sensor: tuple[int, int] | None = None
-    """Range of the sensor delay ``d_i`` (steps)."""
-    comm: tuple[int, int] | None = None
-    """Range of the communication delay ``c_i`` (steps)."""
+    delay_steps: tuple[int, int] | None = None
+    """Range of the actuator delay ``k_i`` (steps; the ``randomize.delay`` key, seconds)."""
+    sensor_delay_steps: tuple[int, int] | None = None
+    """Range of the sensor delay ``d_i`` (steps; ``randomize.sensor_delay``)."""
+    comm_delay_steps: tuple[int, int] | None = None
+    """Range of the communication delay ``c_i`` (steps; ``randomize.comm_delay``)."""
     heterogeneous: bool | float = True
     """One draw per vehicle (True) or one per platoon, shared by its vehicles (False); a fraction
     ``q`` in (0, 1) mixes the two: each episode is heterogeneous with probability ``q`` (one more
@@ -186,7 +255,11 @@ class Randomization:
     @property
     def max_steps(self) -> int:
         """The longest delay any draw can give (steps)."""
-        return max((r[1] for r in (self.action, self.sensor, self.comm) if r is not None), default=0)
+        return max((r[1] for r in self.delay_ranges() if r is not None), default=0)
+
+    def delay_ranges(self) -> tuple[tuple[int, int] | None, tuple[int, int] | None, tuple[int, int] | None]:
+        """The ranges of the action, sensor and communication delays (steps), in that order."""
+        return (self.delay_steps, self.sensor_delay_steps, self.comm_delay_steps)
 
 
 @dataclass(frozen=True)
@@ -216,8 +289,9 @@ class PlatoonConfig:
     beta_range: tuple[float, float] = (0.0, 1.0)
     comm_range: int = 1
     """Neighbours on each side whose tokens an agent receives."""
-    max_delay: int | None = None
-    """Steps of pending commands the observation holds (issue 14). ``None``: ``max(k_i)`` columns,
+    max_delay_steps: int | None = None
+    """Steps of pending commands the observation holds (issue 14; ``floor(max_delay / dt)`` of the
+    ``max_delay`` keyword's seconds). ``None``: ``max(k_i)`` columns,
     the observation's width depends on the delay (the paper's env). An integer ``K``: ``K`` pending
     columns plus ``K`` validity masks and a feature-age column per token, the same width for every
     actuator, sensor and communication delay up to ``K`` steps."""
@@ -230,8 +304,15 @@ class PlatoonConfig:
     @property
     def max_action_steps(self) -> int:
         """The longest actuator delay of any episode (steps), randomised draws included."""
-        drawn = self.randomize.action[1] if self.randomize is not None and self.randomize.action else 0
-        return max(self.delays.max_action, drawn)
+        drawn = self.randomize.delay_steps if self.randomize is not None else None
+        return max(self.delays.max_action, drawn[1] if drawn else 0)
+
+    @property
+    def max_delay(self) -> int | None:
+        """Deprecated name of :attr:`max_delay_steps` (steps; a DeprecationWarning: the ``max_delay``
+        keyword is seconds)."""
+        warn_renamed("max_delay", "max_delay_steps", "PlatoonConfig.")
+        return self.max_delay_steps
 
     @property
     def varying_size(self) -> bool:
@@ -240,7 +321,8 @@ class PlatoonConfig:
         return r is not None and r.n_vehicles is not None and r.n_vehicles[0] < r.n_vehicles[1]
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain-JSON description (used by saved models and run folders)."""
+        """Plain-JSON description (used by saved models and run folders; read back by
+        :meth:`sb3_cacc.run_config.EnvSettings.from_platoon_config`, which takes the old names too)."""
         return dataclasses.asdict(self)
 
 
@@ -307,10 +389,11 @@ def resolve_config(
     """Validate user keywords and build a :class:`PlatoonConfig`.
 
     ``delay=None`` takes the preset's τ (0.5 s for ``liu2024``, 0 for ``chu2020``). Any
-    :class:`Preset` field (``u_max=3.0``, ``w3=-0.5``, ...) can be overridden by keyword.
+    :class:`Preset` field (``u_max=3.0``, ``w3=-0.5``, ...) can be overridden by keyword (an old
+    name of :data:`RENAMED_PRESET_FIELDS`, ``reward_scale``, with a DeprecationWarning).
 
     ``max_delay`` (seconds, ``None`` = off) fixes the observation's pending-command block to
-    ``floor(max_delay / dt)`` steps (:attr:`PlatoonConfig.max_delay`); every delay must fit it.
+    ``floor(max_delay / dt)`` steps (:attr:`PlatoonConfig.max_delay_steps`); every delay must fit it.
     ``randomize`` draws per episode (:class:`Randomization`), in seconds for the delays:
     ``{"n_vehicles": [3, 16], "scenarios": ["catchup", "slowdown"], "delay": [0, 1.0],
     "sensor_delay": [0, 0.2], "comm_delay": [0, 0.2], "heterogeneous": true}``; with
@@ -322,6 +405,7 @@ def resolve_config(
     else:
         base = PRESETS[_check_choice("preset", preset, tuple(PRESETS))]
     _check_choice("scenario", scenario, SCENARIOS)
+    overrides = renamed_keys(overrides, RENAMED_PRESET_FIELDS)
     unknown = sorted(set(overrides) - set(_PRESET_FIELDS))
     if unknown:
         raise ValueError(
@@ -352,9 +436,9 @@ def resolve_config(
         n_vehicles = random.n_vehicles[1]
     n = int(n_vehicles)
     delays = DelayConfig(
-        action=delay_steps("delay", base.delay if delay is None else delay, n, base),
-        sensor=delay_steps("sensor_delay", sensor_delay, n, base),
-        comm=delay_steps("comm_delay", comm_delay, n, base),
+        delay_steps=delay_steps("delay", base.delay if delay is None else delay, n, base),
+        sensor_delay_steps=delay_steps("sensor_delay", sensor_delay, n, base),
+        comm_delay_steps=delay_steps("comm_delay", comm_delay, n, base),
     )
     max_steps = _resolve_max_delay(max_delay, delays, random, base)
     return PlatoonConfig(
@@ -371,7 +455,7 @@ def resolve_config(
         alpha_range=check_gain_range("alpha_range", alpha_range),
         beta_range=check_gain_range("beta_range", beta_range),
         comm_range=int(comm_range),
-        max_delay=max_steps,
+        max_delay_steps=max_steps,
         delay_aware_filter=bool(delay_aware_filter),
         randomize=random,
     )
@@ -381,7 +465,7 @@ def _resolve_max_delay(max_delay: float | None, delays: DelayConfig, random: Ran
                        p: Preset) -> int | None:
     """``max_delay`` in steps (``None`` stays off unless delays are drawn); ValueError if a delay exceeds it."""
     if max_delay is None:
-        if random is None or (random.action, random.sensor, random.comm) == (None, None, None):
+        if random is None or random.delay_ranges() == (None, None, None):
             return None
         max_delay = random.max_steps * p.dt
     if isinstance(max_delay, bool) or not isinstance(max_delay, (int, float, np.integer, np.floating)):
@@ -444,6 +528,6 @@ def _resolve_randomization(randomize: dict[str, Any] | Randomization | None, p: 
         low, high = check_gain_range(f"randomize.{key}", value)
         steps = delay_steps(f"randomize.{key}", [low, high], 2, p)
         ranges[key] = (steps[0], steps[1])
-    return Randomization(n_vehicles=sizes, scenarios=scenarios, action=ranges["delay"], sensor=ranges["sensor_delay"],
-                         comm=ranges["comm_delay"],
+    return Randomization(n_vehicles=sizes, scenarios=scenarios, delay_steps=ranges["delay"],
+                         sensor_delay_steps=ranges["sensor_delay"], comm_delay_steps=ranges["comm_delay"],
                          heterogeneous=heterogeneous_setting(randomize.get("heterogeneous", True)))

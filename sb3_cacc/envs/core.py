@@ -149,7 +149,7 @@ def tracking_reward(h, v, u, p: Preset) -> np.ndarray:
     term = u**2
     term *= c.w3
     r += term
-    return r if p.reward_scale == 1.0 else r / c.reward_scale  # x / 1 is x: one call fewer (chu2020)
+    return r if p.reward_divisor == 1.0 else r / c.reward_divisor  # x / 1 is x: one call fewer (chu2020)
 
 
 def safety_shaping(h, p: Preset) -> np.ndarray:

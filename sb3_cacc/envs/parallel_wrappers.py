@@ -72,7 +72,7 @@ class ActionDelay(_StageWrapper):
     :param delay: seconds, one number or one per vehicle
     :param delay_aware: append the pending commands (oldest first, ``/ u_max``) to each token;
         ``False`` gives the delay-unaware baseline on the same delayed dynamics
-    :param max_steps: pad the pending block to this many steps, with validity masks (``max_delay``)
+    :param max_steps: pad the pending block to this many steps, with validity masks (``max_delay_steps``)
     """
 
     def __init__(self, env: ParallelEnv, delay: DelaySpec = 0.5, delay_aware: bool = True,
@@ -82,8 +82,8 @@ class ActionDelay(_StageWrapper):
         if steps is None:
             steps = delay_steps("delay", delay, cfg.n_vehicles, cfg.preset)
         stage = ActionDelayStage(inner.top, steps, delay_aware, max_steps)
-        delays = dataclasses.replace(cfg.delays, action=tuple(int(s) for s in steps))
-        super().__init__(env, stage, delays=delays, delay_aware=bool(delay_aware), max_delay=max_steps)
+        delays = dataclasses.replace(cfg.delays, delay_steps=tuple(int(s) for s in steps))
+        super().__init__(env, stage, delays=delays, delay_aware=bool(delay_aware), max_delay_steps=max_steps)
 
 
 class ObservationDelay(_StageWrapper):
@@ -92,7 +92,7 @@ class ObservationDelay(_StageWrapper):
 
     :param sensor_delay: seconds, one number or one per vehicle
     :param comm_delay: seconds, one number or one per (sending) vehicle
-    :param max_steps: history depth and the ``age`` column of the padded layout (``max_delay``)
+    :param max_steps: history depth and the ``age`` column of the padded layout (``max_delay_steps``)
     """
 
     def __init__(self, env: ParallelEnv, sensor_delay: DelaySpec = 0.0, comm_delay: DelaySpec = 0.0,
@@ -104,8 +104,8 @@ class ObservationDelay(_StageWrapper):
                      delay_steps("comm_delay", comm_delay, cfg.n_vehicles, cfg.preset))
         sensor, comm = (tuple(int(s) for s in x) for x in steps)
         stage = ObservationDelayStage(inner.top, sensor, comm, max_steps)
-        delays = DelayConfig(cfg.delays.action, sensor, comm)
-        super().__init__(env, stage, delays=delays, **({} if max_steps is None else {"max_delay": max_steps}))
+        delays = DelayConfig(cfg.delays.delay_steps, sensor, comm)
+        super().__init__(env, stage, delays=delays, **({} if max_steps is None else {"max_delay_steps": max_steps}))
 
 
 class OVMFilter(_StageWrapper):

@@ -95,7 +95,10 @@ class Stage:
 
 
 DELAY_KINDS = ("action", "sensor", "comm")
-"""The three per-vehicle delays of docs/spec.md §7, as named in :class:`~sb3_cacc.envs.config.DelayConfig`."""
+"""The three per-vehicle delays of docs/spec.md §7: the keys of :attr:`PlatoonBatch.drawn_delays`."""
+
+RANDOMIZED_FIELDS = {"action": "delay_steps", "sensor": "sensor_delay_steps", "comm": "comm_delay_steps"}
+"""Each delay kind's range field of :class:`~sb3_cacc.envs.config.Randomization`."""
 
 
 class PlatoonBatch(Stage):
@@ -122,7 +125,7 @@ class PlatoonBatch(Stage):
         """``(P,)`` index into :data:`~sb3_cacc.envs.config.SCENARIOS` of each platoon's episode."""
         self.drawn_delays: dict[str, np.ndarray] = {
             kind: np.zeros((n_platoons, n_vehicles), dtype=np.intp)
-            for kind in DELAY_KINDS if r is not None and getattr(r, kind) is not None}
+            for kind in DELAY_KINDS if r is not None and getattr(r, RANDOMIZED_FIELDS[kind]) is not None}
         """``(P, N)`` steps of each randomised delay kind for the current episodes."""
         shape = (n_platoons, n_vehicles)
         self.h, self.v, self.u = np.zeros(shape), np.zeros(shape), np.zeros(shape)
@@ -261,7 +264,7 @@ class PlatoonBatch(Stage):
             if not isinstance(per_vehicle, bool) and self.drawn_delays:  # a mix: this episode's kind
                 per_vehicle = bool(rng.random() < per_vehicle)
             for kind in self.drawn_delays:
-                low, high = getattr(r, kind)
+                low, high = getattr(r, RANDOMIZED_FIELDS[kind])
                 out[kind][k] = rng.integers(low, high + 1, size=n if per_vehicle else 1)
 
     def _apply_episode(self, index: np.ndarray, episode: dict[str, np.ndarray]) -> None:
@@ -355,7 +358,7 @@ class ActionDelayStage(Stage):
         self.padded = max_steps is not None
         self.k_max = int(self.steps.max(initial=0)) if max_steps is None else int(max_steps)
         if self.steps.max(initial=0) > self.k_max:
-            raise ValueError(f"action delay steps {list(self.steps)} exceed max_delay={self.k_max} steps; "
+            raise ValueError(f"action delay steps {list(self.steps)} exceed max_delay_steps={self.k_max}; "
                              f"use delays <= {self.k_max} steps or a larger max_delay")
         self.randomized = "action" in getattr(base, "drawn_delays", {})
         if self.randomized:
@@ -436,7 +439,7 @@ class ObservationDelayStage(Stage):
         longest = int(max(self.sensor.max(initial=0), self.comm.max(initial=0)))
         self.padded = max_steps is not None
         if max_steps is not None and longest > max_steps:
-            raise ValueError(f"sensor/communication delay steps up to {longest} exceed max_delay={max_steps} steps; "
+            raise ValueError(f"sensor/communication delay steps up to {longest} exceed max_delay_steps={max_steps}; "
                              f"use delays <= {max_steps} steps or a larger max_delay")
         drawn = getattr(base, "drawn_delays", {})
         self.randomized = tuple(k for k in ("sensor", "comm") if k in drawn)
@@ -822,12 +825,13 @@ def stage_plan(config: Any) -> list[tuple[str, dict[str, Any]]]:
     canonical order — action delay → observation delay → OVM filter, OVM gain or predictive gain action — as
     ``(kind, arguments)``. The one source of that order: :func:`build_stack` (the batched stages)
     and :func:`sb3_cacc.envs.wrap_parallel` (the PettingZoo wrappers) both follow it."""
-    max_delay = getattr(config, "max_delay", None)
+    max_steps = getattr(config, "max_delay_steps", None)
     d, plan = config.delays, []
-    if d.max_action > 0 or max_delay is not None:  # the padded layout (issue 14) has the stages at any delay
-        plan.append(("action_delay", dict(steps=d.action, aware=config.delay_aware, max_steps=max_delay)))
-    if d.max_observation > 0 or max_delay is not None:
-        plan.append(("observation_delay", dict(sensor=d.sensor, comm=d.comm, max_steps=max_delay)))
+    if d.max_action > 0 or max_steps is not None:  # the padded layout (issue 14) has the stages at any delay
+        plan.append(("action_delay", dict(steps=d.delay_steps, aware=config.delay_aware, max_steps=max_steps)))
+    if d.max_observation > 0 or max_steps is not None:
+        plan.append(("observation_delay", dict(sensor=d.sensor_delay_steps, comm=d.comm_delay_steps,
+                                               max_steps=max_steps)))
     if config.ovm_filter:
         plan.append(("ovm_filter", dict(alpha_range=config.alpha_range, beta_range=config.beta_range,
                                         delay_aware=getattr(config, "delay_aware_filter", False))))

@@ -195,7 +195,7 @@ class CACCParallelEnv(PipelineParallelMixin, ParallelEnv):
             raise ValueError("randomised episodes (randomize=...) are an option of the batched env: use "
                              "sb3_cacc.envs.make_vec_env")
         self.config = dataclasses.replace(config, delays=DelayConfig(zero, zero, zero), ovm_filter=False,
-                                          gain_action=False, predictive_gain_action=False, max_delay=None,
+                                          gain_action=False, predictive_gain_action=False, max_delay_steps=None,
                                           delay_aware_filter=False)
         self.render_mode = render_mode
         self.possible_agents = agent_names(config.n_vehicles)

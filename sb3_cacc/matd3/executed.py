@@ -70,7 +70,7 @@ class ExecutedCommand:
         v_next = (v + command.clamp(p.u_min, p.u_max) * p.dt).clamp(0.0, p.v_max)
         u = (v_next - v) / p.dt
         h_next = h + 0.5 * p.dt * (2.0 * v_lead - v - v_next)
-        return (p.w1 * (h_next - p.h_star) ** 2 + p.w2 * (v_next - p.v_star) ** 2 + p.w3 * u**2) / p.reward_scale
+        return (p.w1 * (h_next - p.h_star) ** 2 + p.w2 * (v_next - p.v_star) ** 2 + p.w3 * u**2) / p.reward_divisor
 
     def branch(self, scaled: th.Tensor, state: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """``(u*, use_ovm)`` in m/s² for actions ``(..., 3)`` and states ``(..., 3)``."""

@@ -83,7 +83,7 @@ def scored_metrics(metrics: dict[str, Any], env_kwargs: dict[str, Any]) -> dict[
     n = int(env_kwargs.get("n_vehicles", 8))
     steps = [preset.horizon if s is None else s + 1 for s in metrics["collision_steps"]]
     u2_total = metrics["rms_acceleration"] ** 2 * n * sum(steps)
-    comfort = preset.w3 * u2_total / (preset.reward_scale * preset.horizon * len(steps))
+    comfort = preset.w3 * u2_total / (preset.reward_divisor * preset.horizon * len(steps))
     out = {k: float(metrics[k]) for k in METRIC_ATTRS if k != "tracking_reward" and metrics.get(k) is not None}
     out["tracking_reward"] = float(metrics["mean_reward"] - comfort)
     return out

@@ -165,9 +165,12 @@ def base_config(settings: TuneSettings) -> Any:
 
 
 def tunable_keys() -> set[str]:
+    """The keys a search space may tune: the config's, ``env.<preset field>``, and the old names of preset
+    fields (``env.reward_scale``: the shipped spaces keep it, so that their studies' parameter names stay)."""
+    from ..envs.config import RENAMED_PRESET_FIELDS
     from ..run_config import PRESET_FIELDS, valid_keys
 
-    return set(valid_keys()) | {f"env.{name}" for name in PRESET_FIELDS}
+    return set(valid_keys()) | {f"env.{name}" for name in (*PRESET_FIELDS, *RENAMED_PRESET_FIELDS)}
 
 
 def make_sampler(settings: TuneSettings, seed: int) -> optuna.samplers.BaseSampler:
@@ -196,6 +199,17 @@ def _json(value: Any) -> Any:
     return json.loads(json.dumps(value))
 
 
+def _renamed_definition(theirs: dict[str, Any]) -> dict[str, Any]:
+    """A stored study definition with its base config read again, so that one written before a config
+    key was renamed (issue 28: ``env.overrides.reward_scale``) matches this worker's."""
+    from ..run_config import TrainConfig
+
+    try:
+        return dict(theirs, base_config=_json(TrainConfig.from_dict(theirs["base_config"]).to_dict()))
+    except (KeyError, TypeError, ValueError):
+        return theirs
+
+
 def open_study(settings: TuneSettings, handle: StorageHandle, space: SearchSpace, base: Any) -> optuna.Study:
     """Create the study, or join it after checking its definition matches this worker's."""
     objective = settings.objective_settings()
@@ -209,7 +223,7 @@ def open_study(settings: TuneSettings, handle: StorageHandle, space: SearchSpace
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ExperimentalWarning)
             study.set_metric_names(objective.names)
-    elif theirs != mine:
+    elif theirs != mine and _renamed_definition(theirs) != mine:
         diff = [k for k in mine if mine.get(k) != theirs.get(k)]
         raise TuneError(f"study {settings.name!r} in {handle.masked} was defined with other settings "
                         f"({', '.join(diff)} differ); use the same flags and files, or a new --study-name")
