@@ -29,7 +29,7 @@ env:
   beta_range: [0.0, 1.0]
   reward_shaping: null    # null = the preset's (off for liu2024)
   comm_range: 1           # neighbours on each side: tokens, fingerprints, messages, consensus
-  overrides:              # Preset fields: w1, w2, w3, reward_scale, horizon, ...
+  overrides:              # Preset fields: w1, w2, w3, reward_divisor (C), horizon, ...
     collision_cost_to_go: true  # training only: a crash costs the frozen platoon's penalty to the horizon
 learner:                  # not used by this family: the values its run folders' config.yml has held since
   policy: MlpPolicy       # before issue 28 (the LearnerConfig defaults then), so --resume-if-exists and

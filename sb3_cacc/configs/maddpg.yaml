@@ -28,7 +28,7 @@ env:
   reward_shaping: null    # null = the preset's (off for liu2024)
   collision_cost_to_go: true  # training only: a crash costs the frozen platoon's discounted tail
   comm_range: 1
-  overrides: {}           # Preset fields: w1, w2, w3, reward_scale, horizon, ...
+  overrides: {}           # Preset fields: w1, w2, w3, reward_divisor (C), horizon, ...
 learner:
   policy: MlpPolicy
   learning_rate: 1.0e-4         # actor (the from-scratch recipe of damarl.yaml)
@@ -49,7 +49,7 @@ learner:
   share_parameters: true
   critic_action: proposal       # no filter: the proposal is the executed command (clipped)
   n_steps: auto                 # action delay k + 1 = 6 at tau = 0.5 s
-  reward_scale: 0.1             # rewards seen by the learner (R-bar is unchanged)
+  reward_scale: 0.1             # multiplier on the learner's rewards (R-bar unchanged; the env's divisor: reward_divisor)
   actor_reg: 0.01               # L2 on the actor's pre-tanh output
   compile_updates: false        # true: the update through torch.compile (~1.5x on CPU, needs g++)
   policy_kwargs: {}

@@ -26,9 +26,9 @@ env:                      # DAMARL's MDP: delay-aware observations and the OVM f
   reward_shaping: null    # null = the preset's (off for liu2024)
   collision_cost_to_go: true  # training only: a crash costs the frozen platoon's discounted tail
   comm_range: 1
-  overrides:              # Preset fields: w1, w2, w3, reward_scale, horizon, ...
-    reward_scale: 150.0   # training reward / 10 (C = 150, DAMARL's learner.reward_scale 0.1): a value scale
-                          # the critic can fit; R-bar and every evaluation keep the preset's C = 15
+  overrides:              # Preset fields: w1, w2, w3, reward_divisor (C), horizon, ...
+    reward_divisor: 150.0  # C = 150: training reward / 10 (like DAMARL's learner.reward_scale 0.1): a value scale
+                           # the critic can fit; R-bar and every evaluation keep the preset's C = 15
 learner:
   policy: MlpLstmPolicy
   learning_rate: 3.0e-4

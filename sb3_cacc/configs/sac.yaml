@@ -25,7 +25,7 @@ env:                      # DAMARL's MDP: delay-aware observations and the OVM f
   reward_shaping: null    # null = the preset's (off for liu2024)
   collision_cost_to_go: true  # training only: a crash costs the frozen platoon's discounted tail
   comm_range: 1
-  overrides: {}           # Preset fields: w1, w2, w3, reward_scale, horizon, ...
+  overrides: {}           # Preset fields: w1, w2, w3, reward_divisor (C), horizon, ...
 learner:
   policy: MlpPolicy
   learning_rate: 3.0e-4
