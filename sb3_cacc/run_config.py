@@ -701,7 +701,7 @@ def _check_keys(data: dict[str, Any], prefix: str) -> None:
         if dotted in ("env.overrides", "learner.policy_kwargs", "learner.algo_kwargs", "warm_start.controller_kwargs") \
                 and isinstance(value, dict):
             if dotted == "env.overrides":
-                for sub in renamed_keys(value, RENAMED_PRESET_FIELDS, "env.overrides.", stacklevel=5):
+                for sub in renamed_keys(value, RENAMED_PRESET_FIELDS, "env.overrides."):
                     if sub not in PRESET_FIELDS:
                         raise ValueError(_unknown_key_message(f"env.overrides.{sub}"))
             continue
@@ -712,7 +712,7 @@ def _check_keys(data: dict[str, Any], prefix: str) -> None:
             if prefix == "env." and key in _SHORTHAND:
                 continue
             if prefix == "env." and key in RENAMED_PRESET_FIELDS:  # an old name: a DeprecationWarning
-                renamed_keys({key: value}, RENAMED_PRESET_FIELDS, "env.", stacklevel=5)
+                renamed_keys({key: value}, RENAMED_PRESET_FIELDS, "env.")
                 continue
             raise ValueError(_unknown_key_message(dotted))
 

@@ -42,8 +42,9 @@ def test_new_names_hold_the_values_in_their_units():
 
 
 def test_old_python_names_warn_and_mean_the_same():
-    with pytest.warns(DeprecationWarning, match="reward_scale is deprecated, use reward_divisor"):
+    with pytest.warns(DeprecationWarning, match="reward_scale is deprecated, use reward_divisor") as record:
         old = make_vec_env(1, seed=0, reward_scale=30.0, **SHORT)
+    assert record[0].filename == __file__  # the user's line: Python's default filter shows it in a script
     new = make_vec_env(1, seed=0, reward_divisor=30.0, **SHORT)
     assert old.config == new.config
     config = resolve_config(delay=0.3, max_delay=0.5, **SHORT)

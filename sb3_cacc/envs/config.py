@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import sys
+import types
 import warnings
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence, Union
@@ -23,15 +26,20 @@ as a keyword and a config key, with a DeprecationWarning; files (run folders' ``
 metadata) are read with it silently."""
 
 
-def warn_renamed(old: str, new: str, where: str = "", stacklevel: int = 3) -> None:
-    """The DeprecationWarning of an old name: it names the new one (``stacklevel`` as :func:`warnings.warn`'s,
-    counted from the caller of this function)."""
+def warn_renamed(old: str, new: str, where: str = "") -> None:
+    """The DeprecationWarning of an old name: it names the new one, and points at the first caller
+    outside this package (the user's line, so Python's default filter shows it in a script)."""
+    package = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    frame: types.FrameType | None = sys._getframe(1)  # the caller: stacklevel 2
+    level = 2
+    while frame is not None and frame.f_code.co_filename.startswith(package):
+        frame, level = frame.f_back, level + 1
     warnings.warn(f"{where}{old} is deprecated, use {where}{new} (the same value; renamed in issue 28)",
-                  DeprecationWarning, stacklevel=stacklevel)
+                  DeprecationWarning, stacklevel=level)
 
 
-def renamed_keys(mapping: Mapping[str, Any], renames: Mapping[str, str], where: str = "", warn: bool = True,
-                 stacklevel: int = 4) -> dict[str, Any]:
+def renamed_keys(mapping: Mapping[str, Any], renames: Mapping[str, str], where: str = "",
+                 warn: bool = True) -> dict[str, Any]:
     """``mapping`` with each old key of ``renames`` under its new name, in place of the old (the order kept).
 
     :param where: the keys' prefix in messages (``"env.overrides."``).
@@ -48,7 +56,7 @@ def renamed_keys(mapping: Mapping[str, Any], renames: Mapping[str, str], where: 
         if new in mapping:
             raise ValueError(f"{where}{key} is the old name of {where}{new}: give only {where}{new}")
         if warn:
-            warn_renamed(key, new, where, stacklevel)
+            warn_renamed(key, new, where)
         out[new] = value
     return out
 
