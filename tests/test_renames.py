@@ -53,6 +53,11 @@ def test_old_python_names_warn_and_mean_the_same():
         owner = config if attr == "max_delay" else config.delays
         with pytest.warns(DeprecationWarning, match=f"{attr} is deprecated, use .*{new_name}"):
             assert getattr(owner, attr) == value
+    drawn = resolve_config(randomize=RANDOM, **SHORT).randomize
+    for attr, value in (("action", (0, 6)), ("sensor", (0, 2)), ("comm", (1, 3))):
+        new = RENAMED_DELAY_FIELDS[attr]
+        with pytest.warns(DeprecationWarning, match=f"Randomization.{attr} is deprecated, use Randomization.{new}"):
+            assert getattr(drawn, attr) == value
     with pytest.warns(DeprecationWarning, match="use reward_divisor"):
         assert PRESETS["liu2024"].reward_scale == 15.0
     with pytest.warns(DeprecationWarning, match="overrides.reward_scale is deprecated, use env.overrides.reward_div"):

@@ -269,6 +269,24 @@ class Randomization:
         """The ranges of the action, sensor and communication delays (steps), in that order."""
         return (self.delay_steps, self.sensor_delay_steps, self.comm_delay_steps)
 
+    @property
+    def action(self) -> tuple[int, int] | None:
+        """Deprecated name of :attr:`delay_steps` (a DeprecationWarning)."""
+        warn_renamed("action", "delay_steps", "Randomization.")
+        return self.delay_steps
+
+    @property
+    def sensor(self) -> tuple[int, int] | None:
+        """Deprecated name of :attr:`sensor_delay_steps` (a DeprecationWarning)."""
+        warn_renamed("sensor", "sensor_delay_steps", "Randomization.")
+        return self.sensor_delay_steps
+
+    @property
+    def comm(self) -> tuple[int, int] | None:
+        """Deprecated name of :attr:`comm_delay_steps` (a DeprecationWarning)."""
+        warn_renamed("comm", "comm_delay_steps", "Randomization.")
+        return self.comm_delay_steps
+
 
 @dataclass(frozen=True)
 class PlatoonConfig:
