@@ -7,7 +7,7 @@ A search-space file (``tuning/search_space.yaml`` is the shipped default) has tw
       scenario: catchup
     params:                 # required: one entry per tuned key of the train config
       env.w1: {type: float, low: -2.0, high: -0.25}
-      env.reward_scale: {type: float, low: 5.0, high: 40.0, log: true}
+      env.reward_divisor: {type: float, low: 5.0, high: 40.0, log: true}
       env.alpha_range: {type: range, low: [0.0, 0.5], high: [0.5, 2.0]}
       learner.batch_size: {type: categorical, choices: [64, 128, 256]}
 
