@@ -664,12 +664,15 @@ def valid_keys() -> list[str]:
     return keys
 
 
-def set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
-    """Set ``key`` (dotted, see the module docstring) in a config dict, validating the key."""
+def set_dotted(data: dict[str, Any], key: str, value: Any, warn: bool = True) -> None:
+    """Set ``key`` (dotted, see the module docstring) in a config dict, validating the key. An old name
+    (``env.reward_scale``) sets the new one, with a DeprecationWarning unless ``warn`` is false (a
+    search space: its keys name a study's Optuna parameters)."""
     parts = key.split(".")
     if parts[0] == "env" and parts[-1] in RENAMED_PRESET_FIELDS and parts[1:-1] in ([], ["overrides"]):
         new = RENAMED_PRESET_FIELDS[parts[-1]]  # an old name (issue 28): env.reward_scale
-        warn_renamed(".".join(parts), f"env.overrides.{new}")
+        if warn:
+            warn_renamed(".".join(parts), f"env.overrides.{new}")
         parts = ["env", "overrides", new]
     if len(parts) == 2 and parts[0] == "env" and parts[1] in _SHORTHAND:
         parts = ["env", "overrides", parts[1]]  # shorthand env.w3 -> env.overrides.w3

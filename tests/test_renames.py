@@ -116,3 +116,14 @@ def test_old_study_definition_matches():
     old["env"]["overrides"] = {"reward_scale": 150.0}
     theirs = {"algo": "ppo", "base_config": old}
     assert _renamed_definition(theirs) == {"algo": "ppo", "base_config": base}
+
+
+def test_search_space_old_key_tunes_the_new_silently():
+    """A search space's key names a study's Optuna parameter: the shipped ones keep env.reward_scale."""
+    from sb3_cacc.tuning.objective import Objective
+
+    objective = Objective(load_train_config("damarl"), space=None, settings=None)  # type: ignore[arg-type]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)
+        cfg = objective.trial_config({"env.reward_scale": 20.0})
+    assert cfg.env.overrides == {"reward_divisor": 20.0}

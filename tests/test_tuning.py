@@ -115,10 +115,10 @@ def test_suggest_and_round_trip():
 
 # -- the objective --------------------------------------------------------------------------------
 def test_evaluation_ignores_the_tuned_reward():
-    settings = TuneSettings(**dict(TINY, overrides=dict(TUNE_TINY_SET, **{"env.w1": "-3", "env.reward_scale": "2"})))
+    settings = TuneSettings(**dict(TINY, overrides=dict(TUNE_TINY_SET, **{"env.w1": "-3", "env.reward_divisor": "2"})))
     cfg = base_config(settings)
     kwargs = eval_env_kwargs(cfg.env.env_kwargs())
-    assert "w1" not in kwargs and "reward_scale" not in kwargs and kwargs["horizon"] == 50
+    assert "w1" not in kwargs and "reward_divisor" not in kwargs and kwargs["horizon"] == 50
     assert cfg.env.overrides["w1"] == -3.0  # ...while training uses it
     # the filter's gain ranges define the policy's actions: the evaluation keeps the trained ones
     settings = TuneSettings(**dict(TINY, algo="damarl",

@@ -174,7 +174,7 @@ class Objective:
 
         data = self.base.to_dict()
         for key, value in values.items():
-            set_dotted(data, key, value)
+            set_dotted(data, key, value, warn=False)  # the shipped spaces keep env.reward_scale (issue 28)
         return TrainConfig.from_dict(data)
 
     def __call__(self, trial: optuna.Trial) -> float | tuple[float, ...]:
