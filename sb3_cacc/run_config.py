@@ -120,7 +120,8 @@ class EnvSettings:
     name ``reward_scale`` of ``reward_divisor`` still works, with a DeprecationWarning."""
 
     def __post_init__(self) -> None:
-        self.overrides = renamed_keys(self.overrides, RENAMED_PRESET_FIELDS, "env.overrides.")
+        if isinstance(self.overrides, dict):  # validate() names a wrong type
+            self.overrides = renamed_keys(self.overrides, RENAMED_PRESET_FIELDS, "env.overrides.")
 
     def env_kwargs(self) -> dict[str, Any]:
         """Keywords for :func:`sb3_cacc.envs.make_vec_env` / :func:`sb3_cacc.evaluation.evaluate`."""
