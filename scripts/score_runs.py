@@ -44,6 +44,9 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--actor", choices=["online", "target"], default="online",
                    help="evaluate the actor (default) or its Polyak-averaged target copy (a probe: "
                         "docs/experiments.md P9)")
+    p.add_argument("--eval-n", type=int, default=None, metavar="M",
+                   help="choose and test on platoons of M vehicles instead of the run's own size (one shared "
+                        "policy acts on any size: the size transfer, docs/experiments.md P12)")
     p.add_argument("--json", type=Path, default=None, metavar="FILE", help="append one JSON line per run")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     args = p.parse_args()
@@ -69,7 +72,10 @@ def load(path: Path, args: argparse.Namespace) -> tuple[object, dict, dict]:
     key = {"model": hashlib.sha256(path.read_bytes()).hexdigest()}
     if args.actor == "target":
         key["actor"] = "target"
-    return loaded, page.scoring_env(loaded), key
+    env = page.scoring_env(loaded)
+    if args.eval_n is not None:
+        env["n_vehicles"] = args.eval_n
+    return loaded, env, key
 
 
 def select(run: Path, args: argparse.Namespace) -> tuple[Path, dict]:
@@ -94,7 +100,9 @@ def score(run: Path, args: argparse.Namespace) -> dict:
     test = page.cached_evaluation(key, loaded.policy, env, args)
     bar = bar_row(env["scenario"], env["n_vehicles"], args)
     gap, half = page.paired_gap(test, bar)
-    return {"run": str(run), "model": model.name, "scenario": env["scenario"], "n": env["n_vehicles"],
+    trained_n = loaded.default_settings().env_kwargs()["n_vehicles"]
+    return {"run": str(run), "model": model.name, "trained_n": trained_n, "scenario": env["scenario"],
+            "n": env["n_vehicles"],
             "actor": args.actor, "val_episodes": args.val_episodes, "validation_reward": validation["mean_reward"],
             "mean_reward": test["mean_reward"], "collisions": test["collisions"], "episodes": test["episodes"],
             "bar_reward": bar["mean_reward"], "gap": gap, "gap_ci95": half,
@@ -111,7 +119,8 @@ def main() -> None:
         r = score(run, args)
         amp = "–" if r["speed_amplification"] is None else f"{r['speed_amplification']:.2f}"
         err = "–" if r["gap_error_last10"] is None else f"{r['gap_error_last10']:.2f} m"
-        print(f"| {run.name} | {r['model']} | {r['mean_reward']:.2f} ({r['collisions']}/{r['episodes']}) | "
+        name = run.name if args.eval_n is None else f"{run.name} on N = {args.eval_n}"
+        print(f"| {name} | {r['model']} | {r['mean_reward']:.2f} ({r['collisions']}/{r['episodes']}) | "
               f"{r['bar_reward']:.2f} | {r['gap']:+.2f} ± {r['gap_ci95']:.2f} | {amp} | {err} | "
               f"{r['min_headway']:.1f} m |", flush=True)
         if args.json is not None:
