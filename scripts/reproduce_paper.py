@@ -50,7 +50,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -316,13 +316,28 @@ def eval_curve(run_dir: Path) -> list[list[float]]:
         return [[int(x["timesteps"]), float(x["mean_reward"])] for x in csv.DictReader(f)]
 
 
-def select_model(run_dir: Path, args: argparse.Namespace) -> tuple[Path, dict[str, Any] | None]:
+def model_key(path: Path) -> dict[str, Any]:
+    """The evaluation cache's key of a model file: its bytes' hash."""
+    return {"model": hashlib.sha256(path.read_bytes()).hexdigest()}
+
+
+def load_for_scoring(path: Path) -> tuple[Any, dict[str, Any], dict[str, Any]]:
+    """A model file, its scoring env and its cache key (:func:`select_model`'s default ``load``)."""
+    loaded = load_model(path)
+    return loaded, scoring_env(loaded), model_key(path)
+
+
+def select_model(run_dir: Path, args: argparse.Namespace,
+                 load: Callable[[Path], tuple[Any, dict[str, Any], dict[str, Any]]] = load_for_scoring,
+                 ) -> tuple[Path, dict[str, Any] | None]:
     """The run's model to test: with ``--select best``, its ``best_model.zip`` (the periodic
     evaluation's choice, as SB3's ``EvalCallback`` makes it; else ``model.zip``); with ``--select
     validation`` (default), the best of ``best_model.zip``, the kept checkpoints and ``model.zip``
     on ``--val-episodes`` validation episodes from ``--val-seed`` (fewest collisions, then R̄).
     Validation seeds are disjoint from the held-out test seeds, so the test stays unseen; the
-    periodic evaluation's 10 episodes proved too few to choose by in slowdown (docs/experiments.md, E5)."""
+    periodic evaluation's 10 episodes proved too few to choose by in slowdown (docs/experiments.md, E5).
+    ``load`` turns a candidate's path into ``(model, scoring env, cache key)`` (``scripts/score_runs.py``
+    scores variants of each candidate through it)."""
     best = run_dir / "best_model.zip"
     default = best if best.exists() else run_dir / "model.zip"
     if args.select == "best":
@@ -331,9 +346,8 @@ def select_model(run_dir: Path, args: argparse.Namespace) -> tuple[Path, dict[st
                   if p.exists()]
     scores = []
     for path in candidates:
-        loaded = load_model(path)
-        m = cached_evaluation({"model": hashlib.sha256(path.read_bytes()).hexdigest()}, loaded.policy,
-                              scoring_env(loaded), args, args.val_episodes, args.val_seed)
+        loaded, env, key = load(path)
+        m = cached_evaluation(key, loaded.policy, env, args, args.val_episodes, args.val_seed)
         scores.append(((m["collisions"], -m["mean_reward"]), path, m))
     _, path, m = min(scores, key=lambda x: x[0])
     return path, {"candidates": [str(p) for _, p, _ in scores], "collisions": m["collisions"],

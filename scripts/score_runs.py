@@ -16,7 +16,7 @@ its 95 % half-width, speed amplification, last-10-s gap error and the chosen mod
 from __future__ import annotations
 
 import argparse
-import hashlib
+import functools
 import json
 import sys
 from pathlib import Path
@@ -26,7 +26,6 @@ sys.path.insert(0, str(SCRIPTS))
 
 import reproduce_paper as page  # noqa: E402  (the page's own selection, cache and pairing)
 
-from sb3_cacc.loading import load_model  # noqa: E402
 from sb3_cacc.utils import set_torch_threads  # noqa: E402
 
 
@@ -63,39 +62,24 @@ def bar_row(scenario: str, n: int, args: argparse.Namespace) -> dict:
 
 
 def load(path: Path, args: argparse.Namespace) -> tuple[object, dict, dict]:
-    """The model at ``path`` (its actor replaced by the target actor with ``--actor target``), its
-    scoring env and its cache key."""
-    loaded = load_model(path)
+    """The page's :func:`reproduce_paper.load_for_scoring`, with the actor replaced by the target
+    actor (``--actor target``, its own cache key) and the platoon size by ``--eval-n``."""
+    loaded, env, key = page.load_for_scoring(path)
     if args.actor == "target":
         policy = getattr(loaded.policy, "policy", loaded.policy)  # a weights-only load wraps the policy
         policy.actor.load_state_dict(policy.actor_target.state_dict())
-    key = {"model": hashlib.sha256(path.read_bytes()).hexdigest()}
-    if args.actor == "target":
         key["actor"] = "target"
-    env = page.scoring_env(loaded)
     if args.eval_n is not None:
         env["n_vehicles"] = args.eval_n
     return loaded, env, key
 
 
-def select(run: Path, args: argparse.Namespace) -> tuple[Path, dict]:
-    """``reproduce_paper.select_model``'s choice (fewest collisions, then R̄ on the validation
-    episodes), with ``--actor`` applied to every candidate."""
-    candidates = [p for p in [run / "best_model.zip", *sorted((run / "checkpoints").glob("model_*_steps.zip")),
-                              run / "model.zip"] if p.exists()]
-    if not candidates:
-        raise SystemExit(f"error: {run} holds no model.zip, best_model.zip or checkpoint: is it a run folder?")
-    scores = []
-    for path in candidates:
-        loaded, env, key = load(path, args)
-        m = page.cached_evaluation(key, loaded.policy, env, args, args.val_episodes, args.val_seed)
-        scores.append(((m["collisions"], -m["mean_reward"]), path, m))
-    _, path, m = min(scores, key=lambda x: x[0])
-    return path, m
-
-
 def score(run: Path, args: argparse.Namespace) -> dict:
-    model, validation = select(run, args)
+    if not any((run / name).exists() for name in ("best_model.zip", "model.zip")) \
+            and not any((run / "checkpoints").glob("model_*_steps.zip")):
+        raise SystemExit(f"error: {run} holds no model.zip, best_model.zip or checkpoint: is it a run folder?")
+    model, validation = page.select_model(run, args, load=functools.partial(load, args=args))
+    assert validation is not None  # args.select is "validation"
     loaded, env, key = load(model, args)
     test = page.cached_evaluation(key, loaded.policy, env, args)
     bar = bar_row(env["scenario"], env["n_vehicles"], args)
