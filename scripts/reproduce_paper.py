@@ -13,7 +13,9 @@ CACC controller with the gains ``scripts/tune_teacher.py`` found for the setting
 earlier pages (same held-out seeds; a learner's rows of a setting from the last file that has
 them), so one learner can be regenerated without retraining the others, and ``--algos`` with no
 name rebuilds the page from such files alone (with ``--keep-figures`` when the older runs'
-folders are gone).
+folders are gone). Their trained runs' rows are shown apart; their shipped models' rows measured
+on this invocation's test episodes join its tables, as if the models were given to ``--models``
+(whose files may be gone: ``docs/results/previous/damarl-warmstart.json``).
 ``--budget`` scales the paper's 1M platoon steps per model. Runs go to ``--runs`` (one run folder
 per algorithm, scenario, size and seed); a finished run is reused and an interrupted one resumed,
 so the command can be re-run after a crash or with more seeds. Every model is evaluated on
@@ -110,7 +112,9 @@ def parse_args() -> argparse.Namespace:
                    help="platoon steps between periodic evaluations, the learning curves' points (default 10000)")
     p.add_argument("--previous", type=Path, nargs="+", default=[], metavar="RESULTS_JSON",
                    help="rows of learners not in --algos from earlier results.json files; a learner's rows of a "
-                        "setting come from the last file that has them (default: none)")
+                        "setting come from the last file that has them: trained runs' rows are shown apart, shipped "
+                        "models' rows measured on these --episodes / --eval-seed join the tables (learners not in "
+                        "--models) (default: none)")
     p.add_argument("--no-train", action="store_true",
                    help="use finished run folders only: skip (and leave out) every run that is missing or unfinished; "
                         "the left-out cells are named at the end and on the page")
@@ -355,9 +359,10 @@ def select_model(run_dir: Path, args: argparse.Namespace,
 
 
 def previous_rows(args: argparse.Namespace, scenario: str, n: int) -> list[dict[str, Any]]:
-    """The learner rows of ``--previous`` for a setting, for learners this invocation does not train
-    (marked ``"previous": true``). They keep the episodes they were measured on and are shown in the
-    page's "previous" section only, never mixed into the tables of this invocation's test episodes."""
+    """The trained-run learner rows of ``--previous`` for a setting, for learners this invocation does
+    not train (marked ``"previous": true``). They keep the episodes they were measured on and are shown
+    in the page's "previous" section only, never mixed into the tables of this invocation's test
+    episodes (shipped models' rows are :func:`previous_shipped_rows`')."""
     source: dict[str, list[dict[str, Any]]] = {}  # algo -> its rows of this setting in the last file that has them
     for path in args.previous:
         old = read_page(path)
@@ -367,6 +372,39 @@ def previous_rows(args: argparse.Namespace, scenario: str, n: int) -> list[dict[
             source[algo] = [dict(r, episodes=r.get("episodes", old.get("episodes"))) for r in learners
                             if r["algo"] == algo]
     return [dict(r, previous=True) for rows in source.values() for r in rows]
+
+
+def previous_shipped_rows(args: argparse.Namespace, scenario: str, n: int) -> list[dict[str, Any]]:
+    """The shipped-model rows of ``--previous`` for a setting that were measured on this invocation's
+    test episodes (the same ``--episodes``, ``--eval-seed`` and ``--paper-episodes``), for learners
+    neither trained nor given by ``--models`` here; a learner's rows of a setting from the last file
+    that has them. They join this invocation's tables as they were measured, so a page keeps the row
+    of a model whose file has left the tree (``docs/results/previous/damarl-warmstart.json``: the
+    superseded warm-started models); rows of other episodes are :func:`previous_rows`' (shown apart)."""
+    given = {algo for algo, _ in model_entries(args, scenario, n)}
+    source: dict[str, list[dict[str, Any]]] = {}
+    for path in args.previous:
+        old = read_page(path)
+        if (old.get("eval_seed"), old.get("paper_episodes", 50)) != (args.eval_seed, args.paper_episodes):
+            continue
+        shipped = [r for r in old["rows"] if r.get("shipped") and r["algo"] not in args.algos and r["algo"] not in given
+                   and r["scenario"] == scenario and r["n"] == n
+                   and r.get("episodes", old.get("episodes")) == args.episodes == len(r.get("episode_rewards", ()))]
+        for algo in dict.fromkeys(r["algo"] for r in shipped):
+            source[algo] = [r for r in shipped if r["algo"] == algo]
+    return [dict(r) for rows in source.values() for r in rows]
+
+
+def in_learner_order(measured: list[dict[str, Any]], earlier: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """``measured`` (the ``--models`` rows, in their order) with each of ``earlier`` (the
+    :func:`previous_shipped_rows`) before the first row of a learner that comes after it in
+    :data:`LABELS`: the tables list the learners as if the earlier ones had been given to ``--models``."""
+    order = list(LABELS)
+    out = list(measured)
+    for r in earlier:
+        k = order.index(r["algo"]) if r["algo"] in order else len(order)
+        out.insert(next((i for i, m in enumerate(out) if order.index(m["algo"]) > k), len(out)), r)
+    return out
 
 
 @functools.lru_cache(maxsize=None)
@@ -843,7 +881,7 @@ def main() -> None:
                     print(f"{r['method']} {scenario} N={n} seed {seed}: R̄ {r['mean_reward']:.1f}, "
                           f"collisions {r['collisions']}/{r['episodes']} ({r['train_seconds'] / 60:.1f} min)",
                           flush=True)
-            rows += shipped_rows(args, scenario, n)
+            rows += in_learner_order(shipped_rows(args, scenario, n), previous_shipped_rows(args, scenario, n))
             previous += previous_rows(args, scenario, n)
             rows += controllers(scenario, n, args)
     table1, table2 = tables(rows, args)

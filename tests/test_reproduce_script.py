@@ -83,3 +83,41 @@ def test_episode_figure_model_falls_back_to_the_shipped_model(reproduce, tmp_pat
     assert reproduce.episode_model(best, "maddpg", "catchup", 8, args) == Path("runs/maddpg-0/model.zip")
     assert reproduce.episode_model(best, "neurcomm", "catchup", 8, args) == ship / "neurcomm-catchup-n8.zip"
     assert reproduce.episode_model(best, "consenet", "catchup", 8, args) is None  # neither: no figure
+
+
+def _shipped(algo: str, reward: float, n: int = 5, episodes: int = 500) -> dict:
+    return {"method": algo.upper(), "algo": algo, "scenario": "catchup", "n": n, "seed": 0, "shipped": True,
+            "model": f"models/gone/{algo}-catchup-n{n}.zip", "episodes": episodes, "mean_reward": reward,
+            "collisions": 0, "episode_rewards": [reward] * episodes}
+
+
+def test_previous_shipped_rows_on_the_same_test_episodes_join_the_tables(reproduce, tmp_path: Path) -> None:
+    path = tmp_path / "ws.json"
+    path.write_text(json.dumps({"episodes": 500, "eval_seed": 100000, "paper_episodes": 50, "rows": [
+        _shipped("damarl_ws", -16.0), _shipped("damarl_ws", -17.0, n=8), _row("maddpg", 0, -20.0)]}))
+    args = argparse.Namespace(previous=[path], algos=[], models=[], episodes=500, eval_seed=100000, paper_episodes=50)
+    rows = reproduce.previous_shipped_rows(args, "catchup", 5)
+    assert rows == [_shipped("damarl_ws", -16.0)]  # as measured: no "previous" mark, the table's row
+    assert reproduce.previous_rows(args, "catchup", 5)[0]["algo"] == "maddpg"  # a trained run's row: shown apart
+    for other in (dict(vars(args), episodes=50), dict(vars(args), eval_seed=0), dict(vars(args), algos=["damarl_ws"])):
+        assert reproduce.previous_shipped_rows(argparse.Namespace(**other), "catchup", 5) == []
+    model = tmp_path / "damarl-catchup-n5.zip"  # given to --models: measured now, not taken from the file
+    model.write_bytes(b"zip")
+    assert reproduce.previous_shipped_rows(argparse.Namespace(**dict(vars(args), models=[f"damarl_ws={model}"])),
+                                           "catchup", 5) == []
+    measured = [_shipped("damarl", -15.0), _shipped("maddpg", -15.5), _shipped("damarl_universal", -16.5)]
+    ordered = reproduce.in_learner_order(measured, rows)  # where --models damarl_ws=... would have put it
+    assert [r["algo"] for r in ordered] == ["damarl", "maddpg", "damarl_ws", "damarl_universal"]
+
+
+def test_the_warm_start_rows_come_from_their_previous_file(reproduce) -> None:
+    # models/warmstart/ left the tree: the page's DAMARL (warm start) row is its rows in results.json
+    page = json.loads((REPO / "docs" / "results" / "results.json").read_text())
+    kept = json.loads((REPO / "docs" / "results" / "previous" / "damarl-warmstart.json").read_text())
+    assert kept["rows"] == [r for r in page["rows"] if r["algo"] == "damarl_ws"] and len(kept["rows"]) == 6
+    assert not (REPO / "models" / "warmstart").exists()
+    args = argparse.Namespace(previous=[REPO / "docs" / "results" / "previous" / "damarl-warmstart.json"], algos=[],
+                              models=[], episodes=page["episodes"], eval_seed=page["eval_seed"],
+                              paper_episodes=page["paper_episodes"])
+    assert [r["mean_reward"] for r in reproduce.previous_shipped_rows(args, "slowdown", 10)] == [
+        r["mean_reward"] for r in kept["rows"] if (r["scenario"], r["n"]) == ("slowdown", 10)]

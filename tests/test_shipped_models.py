@@ -10,7 +10,7 @@ from sb3_cacc.loading import load_model
 from sb3_cacc.evaluation import evaluate
 
 MODELS_DIR = REPO / "models"
-MODELS = sorted(MODELS_DIR.glob("*.zip")) + sorted(MODELS_DIR.glob("warmstart/*.zip"))
+MODELS = sorted(MODELS_DIR.glob("*.zip"))
 
 
 # The attention (DAMARL) models take seconds each: one of them runs in the fast subset, the rest are slow.

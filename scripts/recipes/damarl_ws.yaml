@@ -1,4 +1,6 @@
-# DAMARL with a warm start (the shipped models of models/warmstart/), merged over sb3_cacc/configs/damarl.yaml.
+# DAMARL with a warm start, merged over sb3_cacc/configs/damarl.yaml: the recipe of the superseded warm-started
+# models (out of the tree: git checkout 1cb4b7b -- models/warmstart; their page rows are
+# docs/results/previous/damarl-warmstart.json).
 # The script sets scenario, size, seed, timesteps, eval_freq (timesteps / 5) and buffer_size,
 # and warm_start.controller_kwargs from scripts/teacher_gains.yaml for the setting.
 n_platoons: 8
