@@ -78,7 +78,7 @@ LABELS = {**{name: spec.label for name, spec in LEARNERS.items()},  # every --al
           "mpc_preview": "MPC + leader preview (reference)", "damarl_universal": "DAMARL (universal model)",
           "damarl_gains": "DAMARL-gains (ours: predictive gain action)"}
 SCRIPTS = Path(__file__).resolve().parent
-# docs/spec.md §10: the paper's numbers (τ = 0.5 s).
+# docs/spec.md §10.3: the paper's numbers (τ = 0.5 s).
 PAPER = {
     ("DAMARL", "catchup"): {"headway": 27.7, "velocity": 15.1, "collisions": 0, "R": {5: -16.0, 8: -36.6, 10: -43.4}},
     ("DAMARL", "slowdown"): {"headway": 21.9, "velocity": 18.8, "collisions": 3, "R": {5: -22.8, 8: -60.3, 10: -48.4}},
@@ -126,7 +126,7 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--val-seed", type=int, default=1_000_000,
                    help="seed of validation episode 0 (default 1000000, disjoint from --eval-seed's)")
     p.add_argument("--episodes", type=int, default=500,
-                   help="test episodes per model and controller (default 500; the protocol of docs/spec.md §10 "
+                   help="test episodes per model and controller (default 500; the protocol of docs/spec.md §10.1 "
                         "for our claims)")
     p.add_argument("--paper-episodes", type=int, default=50,
                    help="the first this many test episodes are also reported alone, the paper's protocol (default 50)")
@@ -1062,7 +1062,7 @@ is string-stable) in brackets.
 
 {table1}
 {previous_section}
-## The paper's numbers (SPEC §10)
+## The paper's numbers (docs/spec.md §10.3)
 
 | method | scenario | avg headway / velocity | collisions | R̄, N = 5 / 8 / 10 |
 |---|---|---|---|---|

@@ -65,9 +65,6 @@ CODE_DIRS = ("sb3_cacc", "tests", "scripts", "tuning")
 THIS = Path(__file__).resolve()
 SECTION_CITATION = re.compile(r"§(\d+(?:\.\d+)*)(?:\s*[-–]\s*(\d+))?")
 """``§7``, ``§7.3``, a range ``§1-6``; a list ``§1, §4, §7`` is three matches."""
-NOT_NAMING_THE_FILE = {"## The paper's numbers (SPEC §10)"}
-"""Lines allowed to cite ``SPEC §N`` without naming docs/spec.md: the results page's heading in
-scripts/reproduce_paper.py's template, which docs/results/README.md (its output) repeats."""
 
 
 def _text_files(*roots: str) -> list[Path]:
@@ -113,13 +110,21 @@ def test_every_section_the_code_and_docs_cite_is_in_the_spec() -> None:
     assert not missing, f"sections cited but not in docs/spec.md: {missing}"
 
 
-def test_code_citations_name_the_spec_file() -> None:
+def test_code_and_doc_citations_name_the_spec_file() -> None:
+    # the code, the docs (the generated results page too) and the README: "docs/spec.md §10", never "SPEC §10"
     bare = [f"{path.relative_to(REPO)}:{n}: {line.strip()}"
-            for path in _text_files(*CODE_DIRS) if path != THIS
+            for path in _text_files(*CODE_DIRS, "docs", "README.md", "models/README.md") if path != THIS
             for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1)
-            if re.search(r"\bSPEC\s*§|\bSPEC \d", line) and line.strip() not in NOT_NAMING_THE_FILE]
+            if re.search(r"\bSPEC\s*§|\bSPEC \d", line)]
     assert not bare, "cite docs/spec.md §N, not SPEC §N:\n" + "\n".join(bare)
     assert "docs/spec.md §" in (REPO / "sb3_cacc" / "envs" / "core.py").read_text()
+
+
+def test_the_papers_numbers_cite_their_spec_section() -> None:
+    assert re.search(r"^### 10\.3 The paper's numbers$", SPEC, flags=re.MULTILINE)
+    heading = "## The paper's numbers (docs/spec.md §10.3)"  # the page template and its output
+    for path in (REPO / "scripts" / "reproduce_paper.py", REPO / "docs" / "results" / "README.md"):
+        assert heading in path.read_text(encoding="utf-8").splitlines(), path
 
 
 def test_nothing_reads_or_cites_the_workplace_shared_folder() -> None:

@@ -33,7 +33,7 @@ def test_shipped_model_loads_and_evaluates(path, capsys):
     assert "avg headway" in capsys.readouterr().out
 
 
-# docs/spec.md §10: the paper's DAMARL R̄ per setting; a shipped DAMARL model must do at least as well.
+# docs/spec.md §10.3: the paper's DAMARL R̄ per setting; a shipped DAMARL model must do at least as well.
 PAPER_DAMARL = {("catchup", 5): -16.0, ("catchup", 8): -36.6, ("catchup", 10): -43.4,
                 ("slowdown", 5): -22.8, ("slowdown", 8): -60.3, ("slowdown", 10): -48.4}
 DAMARL_MODELS = [p for p in MODELS
