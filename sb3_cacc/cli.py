@@ -20,7 +20,7 @@ from typing import Any, Sequence
 from . import __version__
 from .controllers import CONTROLLERS
 from .envs.config import PRESETS, SCENARIOS
-from .registry import ALGOS, DEFAULT_ALGO, learner
+from .registry import ALGOS, DEFAULT_ALGO, describe, learner
 from .run_config import EnvSettings, check_seed, evaluation_settings, parse_assignments, parse_value
 
 PROG = "sb3_cacc"
@@ -35,6 +35,11 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _percent(text: str) -> str:
+    """``text`` as an argparse help string (which is %-formatted)."""
+    return text.replace("%", "%%")
 
 
 class _Formatter(argparse.RawDescriptionHelpFormatter):
@@ -133,7 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     # train
     t = sub.add_parser("train", formatter_class=_Formatter, help="train a model into a run folder",
-                       description="Train DAMARL / MADDPG / an SB3 learner / IA2C / ConseNet / NeurComm into a run "
+                       description="Train a learner of --algo (default: " + DEFAULT_ALGO + ") into a run "
                                    "folder (config.yml, command.txt, metadata.json, model.zip,\ncheckpoints/, tb/, "
                                    "eval_log.csv, train_log.csv, "
                                    "final_eval.json, curves.png).\n\nConfig precedence: the algo's shipped "
@@ -142,10 +147,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "--resume DIR continues\nfrom the last checkpoint (a finished run: nothing "
                                    "to do, no file changes).")
     t.add_argument("--algo", choices=ALGOS, default=None,
-                   help="damarl = MATD3 + attention + delay-aware obs + OVM filter; maddpg; td3, ppo, a2c, sac, ddpg, "
-                        "tqc, recurrent_ppo = that SB3 / sb3-contrib algorithm with one policy for every agent "
-                        "(tqc, recurrent_ppo need sb3-contrib); ia2c, consenet, neurcomm = Chu et al.'s networked "
-                        "A2C (settings: a2c.*) (default: damarl)")
+                   help=_percent(describe()) + f" (default: {DEFAULT_ALGO})")
     t.add_argument("--config", metavar="FILE",
                    help="YAML with any subset of the config keys, or the name of a shipped one (damarl_paper: "
                         "the paper's hyperparameters) (default: none)")
@@ -209,7 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "one table\nin the layout of the paper's Table I (headway / velocity, "
                                    "collisions) and Table II\n(R̄ by platoon size).")
     c.add_argument("entries", nargs="+", metavar="ENTRY",
-                   help="MODEL.zip, ovm, linear, predictive, or LABEL=either (e.g. DAMARL=runs/a/model.zip)")
+                   help=f"MODEL.zip, {', '.join(CONTROLLERS)}, or LABEL=either (e.g. DAMARL=runs/a/model.zip)")
     c.add_argument("--scenarios", default=",".join(SCENARIOS), metavar="LIST",
                    help=f"comma-separated scenarios (default: {','.join(SCENARIOS)})")
     c.add_argument("--n-vehicles", metavar="LIST", help="platoon size(s), comma-separated, e.g. 5,8,10 "

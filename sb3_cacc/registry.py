@@ -5,7 +5,8 @@ config, training, tuning and model-file layers need to know of it (after BenchMA
 
 Code asks the table a question (``learner(cfg.algo).on_policy``, ``names(warm_start=True)``)
 instead of testing names (``algo in ("damarl", "maddpg")``; ``tests/test_layout.py`` checks that no
-other module does). A new learner is one row of :data:`LEARNERS`, a config
+other module does). A new learner is one row of :data:`LEARNERS` (its ``summary`` is what
+``train --algo`` / ``tune --algo`` say of it in ``--help``, :func:`describe`), a config
 ``sb3_cacc/configs/{name}.yaml``, and its family's builder and safe loader
 (:mod:`sb3_cacc.model_io`).
 
@@ -53,10 +54,15 @@ class Learner:
     """The pip extra its class needs (``contrib``: sb3-contrib), ``None`` = the base install."""
     config: str = ""
     """Stem of its shipped default config, ``sb3_cacc/configs/{config}.yaml`` (default: ``name``)."""
+    summary: str = ""
+    """What it trains, one line for ``--help`` (:func:`describe`; required): ``train --algo`` and
+    ``tune --algo`` list every name with it, so a new row appears there without editing the CLI."""
 
     def __post_init__(self) -> None:
         if self.family not in FAMILIES:
             raise ValueError(f"{self.name}: family {self.family!r} is not one of {', '.join(FAMILIES)}")
+        if not self.summary.strip() or "\n" in self.summary:
+            raise ValueError(f"{self.name}: a learner needs a one-line summary for --help")
         if not self.config:
             object.__setattr__(self, "config", self.name)
 
@@ -85,19 +91,26 @@ class Learner:
 _MULTI_AGENT: dict[str, Any] = dict(masks_absent_agents=True, warm_start=True, tunable=True)
 """MATD3/MADDPG's flags: per-slot masks, the warm start's extension points, the tuning search spaces."""
 
+_SHARED = "that SB3 algorithm, one policy for every agent slot (keywords: learner.algo_kwargs)"
+_CONTRIB = "that sb3-contrib algorithm, one policy for every agent slot (keywords: learner.algo_kwargs)"
+_NC = "Chu et al.'s networked A2C (settings: the a2c section)"
+
 LEARNERS: dict[str, Learner] = {spec.name: spec for spec in (
-    Learner("damarl", "sb3_cacc.matd3:MATD3", "matd3", "DAMARL", **_MULTI_AGENT),
-    Learner("maddpg", "sb3_cacc.matd3:MADDPG", "matd3", "MADDPG", **_MULTI_AGENT),
-    Learner("td3", "stable_baselines3:TD3", "sb3", "ITD3", tunable=True),
-    Learner("ppo", "stable_baselines3:PPO", "sb3", "IPPO", on_policy=True),
-    Learner("a2c", "stable_baselines3:A2C", "sb3", "IA2C (SB3)", on_policy=True),
-    Learner("sac", "stable_baselines3:SAC", "sb3", "ISAC"),
-    Learner("ddpg", "stable_baselines3:DDPG", "sb3", "IDDPG"),
-    Learner("tqc", "sb3_contrib:TQC", "sb3", "ITQC", extra="contrib"),
-    Learner("recurrent_ppo", "sb3_contrib:RecurrentPPO", "sb3", "IPPO-LSTM", on_policy=True, extra="contrib"),
-    Learner("ia2c", "sb3_cacc.nc.algo:IA2C", "nc", "IA2C", on_policy=True),
-    Learner("consenet", "sb3_cacc.nc.algo:ConseNet", "nc", "ConseNet", on_policy=True, consensus=True),
-    Learner("neurcomm", "sb3_cacc.nc.algo:NeurComm", "nc", "NeurComm", on_policy=True),
+    Learner("damarl", "sb3_cacc.matd3:MATD3", "matd3", "DAMARL", **_MULTI_AGENT,
+            summary="MATD3 + attention policy + delay-aware observations + OVM filter"),
+    Learner("maddpg", "sb3_cacc.matd3:MADDPG", "matd3", "MADDPG", **_MULTI_AGENT,
+            summary="MADDPG (centralised DDPG critic, MLP actor) on the delayed env, no action buffer, no filter"),
+    Learner("td3", "stable_baselines3:TD3", "sb3", "ITD3", tunable=True, summary=_SHARED),
+    Learner("ppo", "stable_baselines3:PPO", "sb3", "IPPO", on_policy=True, summary=_SHARED),
+    Learner("a2c", "stable_baselines3:A2C", "sb3", "IA2C (SB3)", on_policy=True, summary=_SHARED),
+    Learner("sac", "stable_baselines3:SAC", "sb3", "ISAC", summary=_SHARED),
+    Learner("ddpg", "stable_baselines3:DDPG", "sb3", "IDDPG", summary=_SHARED),
+    Learner("tqc", "sb3_contrib:TQC", "sb3", "ITQC", extra="contrib", summary=_CONTRIB),
+    Learner("recurrent_ppo", "sb3_contrib:RecurrentPPO", "sb3", "IPPO-LSTM", on_policy=True, extra="contrib",
+            summary=_CONTRIB),
+    Learner("ia2c", "sb3_cacc.nc.algo:IA2C", "nc", "IA2C", on_policy=True, summary=_NC),
+    Learner("consenet", "sb3_cacc.nc.algo:ConseNet", "nc", "ConseNet", on_policy=True, consensus=True, summary=_NC),
+    Learner("neurcomm", "sb3_cacc.nc.algo:NeurComm", "nc", "NeurComm", on_policy=True, summary=_NC),
 )}
 """``--algo`` name -> :class:`Learner`, in the order ``--help`` lists them."""
 
@@ -145,10 +158,26 @@ def class_names(family: str | None = None) -> tuple[str, ...]:
     return tuple(dict.fromkeys(LEARNERS[name].class_name for name in names(family)))
 
 
+def describe(algos: tuple[str, ...] | None = None) -> str:
+    """``--algo``'s help, from the rows' summaries: ``damarl = MATD3 + ...; td3, ppo, ... = that SB3
+    algorithm ...`` for ``algos`` (every name if ``None``), in the table's order; consecutive rows with
+    the same summary and extra share one entry, a row with an extra says what to install."""
+    groups: list[tuple[list[str], str]] = []
+    for name in ALGOS if algos is None else algos:
+        spec = learner(name)
+        text = spec.summary + (f" (needs {spec.module.replace('_', '-')}: pip install 'sb3_cacc[{spec.extra}]')"
+                               if spec.extra else "")
+        if groups and groups[-1][1] == text:
+            groups[-1][0].append(name)
+        else:
+            groups.append(([name], text))
+    return "; ".join(f"{', '.join(group)} = {text}" for group, text in groups)
+
+
 def or_list(algos: tuple[str, ...]) -> str:
     """``damarl or maddpg``, ``a, b or c``: names for a message."""
     return " or ".join(algos) if len(algos) < 3 else f"{', '.join(algos[:-1])} or {algos[-1]}"
 
 
 __all__ = ["FAMILIES", "Learner", "LEARNERS", "ALGOS", "DEFAULT_ALGO", "learner", "learner_of", "names", "class_names",
-           "or_list"]
+           "describe", "or_list"]

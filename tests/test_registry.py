@@ -91,6 +91,30 @@ def test_cli_tuner_config_and_model_files_read_the_registry() -> None:
     assert serialization.MATD3_CLASSES == registry.class_names("matd3")
 
 
+def _print_help(command: str) -> None:
+    from sb3_cacc.cli import build_parser
+
+    with pytest.raises(SystemExit):
+        build_parser().parse_args([command, "--help"])
+
+
+def test_algo_help_is_the_registry_s_summaries(capsys: pytest.CaptureFixture[str]) -> None:
+    for command, algos in (("train", ALGOS), ("tune", names(tunable=True))):
+        _print_help(command)
+        text = " ".join(capsys.readouterr().out.split())  # argparse's line breaks out
+        entry = text[text.index("--algo {" + ",".join(algos) + "} "):]
+        for name in algos:  # every name with its summary: a new row needs no edit of the CLI
+            assert f"{name} = " in entry or f"{name}, " in entry, (command, name)
+            assert LEARNERS[name].summary in entry, (command, name)
+        assert f"default {registry.DEFAULT_ALGO}" in entry or f"default: {registry.DEFAULT_ALGO}" in entry
+    described = registry.describe(("damarl", "td3", "ppo", "tqc", "ia2c", "neurcomm"))
+    contrib = "(needs sb3-contrib: pip install 'sb3_cacc[contrib]')"
+    assert described.startswith(f"damarl = {LEARNERS['damarl'].summary}; td3, ppo = {LEARNERS['td3'].summary}; "
+                                f"tqc = {LEARNERS['tqc'].summary} {contrib}; ia2c, neurcomm = ")
+    with pytest.raises(ValueError, match="one-line summary"):
+        registry.Learner("new", "mod:New", "sb3", "NEW")
+
+
 def test_the_docs_list_every_algo() -> None:
     usage = next(line for line in (PACKAGE.parent / "docs" / "cli.md").read_text().splitlines()
                  if line.startswith("sb3_cacc train [--algo"))

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ..registry import DEFAULT_ALGO, names
+from ..registry import DEFAULT_ALGO, describe, names
 from .runner import TuneError, TuneSettings, load_space, train_command, tune
 from .storage import StorageError, mask_url, open_storage, redact, redacted_logging, secrets_of
 
@@ -41,7 +41,8 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
     p = subparsers.add_parser("tune", help="tune reward weights, filter gains, learner hyperparameters (Optuna)",
                               description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     task = p.add_argument_group("the task (default: the search space's study section, then the built-in)")
-    task.add_argument("--algo", choices=names(tunable=True), help=f"learner to tune (default {DEFAULT_ALGO})")
+    task.add_argument("--algo", choices=names(tunable=True), help="learner to tune: "
+                      + describe(names(tunable=True)).replace("%", "%%") + f" (default {DEFAULT_ALGO})")
     task.add_argument("--scenario", choices=("catchup", "slowdown"), help="scenario (default catchup)")
     task.add_argument("--n-vehicles", type=int, help="vehicles per platoon (default 8)")
     task.add_argument("--delay", type=float, help="action delay τ in seconds (default: the preset's, 0.5)")
