@@ -10,6 +10,8 @@ loading never unpickles: the learner is rebuilt from the JSON and the weights go
 * :func:`read_entries` / :func:`read_metadata`: open a zip, check it is one of ours, of one of
   the ``algos`` the caller rebuilds, with the entries it needs; a one-line ``ValueError`` (or
   ``FileNotFoundError``) for a missing, corrupt or foreign file;
+* :func:`write_model_zip`: write a whole model zip (``sb3_cacc.json`` and the given entries),
+  atomically to a path; :func:`save_tensors`: a state dict's bytes for it (the A2C family's save);
 * :func:`add_metadata`: append ``sb3_cacc.json`` to a zip SB3's ``save`` wrote;
 * :func:`encode_kwargs` / :func:`decode_kwargs`: policy keywords as JSON, classes by allow-listed
   name (:data:`ALLOWED_CLASSES`, or the caller's own);
@@ -40,6 +42,7 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
 
 from .common.torch_layers import AttentionExtractor
+from .utils import atomic_write_with
 
 PathLike = Union[str, os.PathLike, io.BufferedIOBase]
 FORMAT = 1
@@ -236,6 +239,38 @@ def read_metadata(path: PathLike, algos: Collection[str]) -> dict[str, Any]:
 
 # -- writing ------------------------------------------------------------------------------------
 
+def save_tensors(state: Any) -> bytes:
+    """``torch.save`` of a state dict (tensors and plain containers) as bytes: an entry for
+    :func:`write_model_zip` that :func:`load_tensors` reads back."""
+    buffer = io.BytesIO()
+    th.save(state, buffer)
+    return buffer.getvalue()
+
+
+def write_model_zip(path: PathLike, metadata: Mapping[str, Any], entries: Mapping[str, bytes], *,
+                    allow_nan: bool = False) -> None:
+    """Write a model zip: ``sb3_cacc.json`` (``metadata`` as JSON, indent 2; NaN/inf refused unless
+    ``allow_nan``), then ``entries`` (name -> bytes) in their order, deflated. A path without
+    ``.zip`` gets it (as SB3's ``save``) and its folder is made; the file is written atomically (a
+    temporary file beside it, moved over it once complete: a failed or killed save leaves the old
+    file, never half a zip). A stream is written in place. The A2C family's ``save`` is this."""
+    text = json.dumps(metadata, indent=2, allow_nan=allow_nan)  # a bad value fails before any file is touched
+    if METADATA_NAME in entries:
+        raise ValueError(f"{METADATA_NAME} is written from metadata, not given as an entry")
+
+    def write(target: Any) -> None:
+        with zipfile.ZipFile(target, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+            archive.writestr(METADATA_NAME, text)
+            for name, data in entries.items():
+                archive.writestr(name, data)
+
+    if isinstance(path, (str, os.PathLike)):
+        target = pathlib.Path(path)
+        atomic_write_with(target if target.suffix == ".zip" else target.with_suffix(".zip"), write)
+    else:
+        write(path)
+
+
 def add_metadata(target: str | os.PathLike | io.BytesIO, metadata: dict[str, Any], allow_nan: bool = False) -> None:
     """Append ``sb3_cacc.json`` to a zip (a file or a zip held in memory) that SB3's ``save`` wrote."""
     with zipfile.ZipFile(target, mode="a") as archive:
@@ -268,5 +303,5 @@ def load_weights(policy: BasePolicy, weights: bytes, label: str, device: th.devi
 
 __all__ = ["FORMAT", "METADATA_NAME", "WEIGHTS_NAME", "MAX_METADATA_BYTES", "ALLOWED_CLASSES", "ModelZip",
            "qualname", "classes_by_name", "encode_kwargs", "decode_kwargs", "encode_space", "decode_space",
-           "check_env_spaces", "resolve", "read_entries", "read_metadata", "add_metadata", "load_tensors",
-           "load_weights"]
+           "check_env_spaces", "resolve", "read_entries", "read_metadata", "write_model_zip", "save_tensors",
+           "add_metadata", "load_tensors", "load_weights"]

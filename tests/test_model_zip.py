@@ -94,3 +94,53 @@ def test_no_module_imports_another_modules_private_names() -> None:
                 if private:
                     found.append(f"{path.relative_to(PACKAGE)}:{node.lineno}: {', '.join(private)}")
     assert not found, "\n".join(found)
+
+
+# -- the one writer ----------------------------------------------------------------------------
+
+def test_the_writer_writes_metadata_then_entries_atomically(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import io
+
+    import torch as th
+
+    state = {"w": th.arange(3.0)}
+    data = {"format": FORMAT, "algo": "IA2C", "env_config": {"n_vehicles": 2}}
+    model_zip.write_model_zip(tmp_path / "sub" / "m", data, {WEIGHTS_NAME: model_zip.save_tensors(state)})
+    path = tmp_path / "sub" / "m.zip"  # ".zip" added, the folder made, as SB3's save
+    with zipfile.ZipFile(path) as zf:
+        assert [(i.filename, i.compress_type) for i in zf.infolist()] == [
+            (METADATA_NAME, zipfile.ZIP_DEFLATED), (WEIGHTS_NAME, zipfile.ZIP_DEFLATED)]
+        assert zf.read(METADATA_NAME).decode() == json.dumps(data, indent=2)
+    read = read_entries(path, (WEIGHTS_NAME,), algos=("IA2C",))
+    assert th.equal(model_zip.load_tensors(read.files[WEIGHTS_NAME], read.label)["w"], state["w"])
+    stream = io.BytesIO()  # a stream: written in place, the same entries
+    model_zip.write_model_zip(stream, data, {WEIGHTS_NAME: model_zip.save_tensors(state)})
+    with zipfile.ZipFile(stream) as zf, zipfile.ZipFile(path) as on_disk:
+        assert {n: zf.read(n) for n in zf.namelist()} == {n: on_disk.read(n) for n in on_disk.namelist()}
+    before = path.read_bytes()
+    with pytest.raises(ValueError):  # NaN in the JSON: refused before the file is touched
+        model_zip.write_model_zip(path, dict(data, x=float("nan")), {})
+    with pytest.raises(ValueError, match="written from metadata"):
+        model_zip.write_model_zip(path, data, {METADATA_NAME: b"{}"})
+
+    def killed(self: zipfile.ZipFile, name: str, payload: bytes) -> None:  # a save that dies halfway
+        raise OSError("disk full")
+
+    monkeypatch.setattr(zipfile.ZipFile, "writestr", killed)
+    with pytest.raises(OSError, match="disk full"):
+        model_zip.write_model_zip(path, data, {WEIGHTS_NAME: b"x"})
+    monkeypatch.undo()
+    assert path.read_bytes() == before and sorted(p.name for p in path.parent.iterdir()) == ["m.zip"]  # no temporary
+
+
+def test_the_a2c_family_saves_through_the_writer(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from sb3_cacc.nc import algo
+    from sb3_cacc.nc.algo import IA2C
+    from sb3_cacc.envs import make_vec_env
+
+    env = make_vec_env(n_platoons=1, seed=0, n_vehicles=2, delay_aware=False)
+    model = IA2C(env, action_type="continuous", n_fc=8, n_lstm=8)
+    calls = []
+    monkeypatch.setattr(algo, "write_model_zip", lambda path, meta, entries: calls.append((path, list(entries))))
+    model.save(tmp_path / "m.zip")
+    assert calls == [(tmp_path / "m.zip", [WEIGHTS_NAME, algo.OPTIMIZER_NAME])]

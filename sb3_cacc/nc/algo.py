@@ -26,12 +26,8 @@ Models save to zips that load without unpickling (JSON + ``torch.load(weights_on
 
 from __future__ import annotations
 
-import io
 import json
-import os
-import pathlib
 import time
-import zipfile
 from collections import deque
 from typing import Any
 
@@ -41,7 +37,7 @@ from gymnasium import spaces
 
 from ..envs.core import neighbour_offsets
 from ..model_zip import (FORMAT, METADATA_NAME, WEIGHTS_NAME, PathLike, check_env_spaces, decode_space, encode_space,
-                         load_tensors, read_entries)
+                         load_tensors, read_entries, save_tensors, write_model_zip)
 from ..registry import class_names, learner
 from .policies import NCPolicy, consensus_matrix, consensus_update, nstep_returns, spatial_weights
 
@@ -482,19 +478,11 @@ class NetworkedA2C:
         }
 
     def save(self, path: PathLike) -> None:
-        """A zip of ``sb3_cacc.json``, ``policy.pth`` and ``optimizer.pth`` (tensors only; no pickled objects)."""
-        if isinstance(path, (str, os.PathLike)):
-            path = pathlib.Path(path)
-            if path.suffix != ".zip":
-                path = path.with_suffix(".zip")  # as SB3's save
-            path.parent.mkdir(parents=True, exist_ok=True)
-        with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-            zf.writestr(METADATA_NAME, json.dumps(self.metadata(), indent=2, allow_nan=False))
-            for name, state in ((WEIGHTS_NAME, self.policy.state_dict()),
-                                (OPTIMIZER_NAME, self.optimizer.state_dict())):
-                buffer = io.BytesIO()
-                th.save(state, buffer)
-                zf.writestr(name, buffer.getvalue())
+        """A zip of ``sb3_cacc.json``, ``policy.pth`` and ``optimizer.pth`` (tensors only; no pickled
+        objects), through :func:`sb3_cacc.model_zip.write_model_zip`: a path (``.zip`` added when
+        missing, as SB3's save) is written atomically."""
+        write_model_zip(path, self.metadata(), {WEIGHTS_NAME: save_tensors(self.policy.state_dict()),
+                                                OPTIMIZER_NAME: save_tensors(self.optimizer.state_dict())})
 
     @classmethod
     def load(cls, path: PathLike, env: Any = None, device: str = "cpu", verbose: int = 0,
