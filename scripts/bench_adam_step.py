@@ -1,4 +1,4 @@
-"""Same-process A/B of ``sb3_cacc.common.optim.adam_step`` against ``optimizer.step()``.
+"""Same-process A/B of ``sb3_cacc.common.acceleration.adam_step`` against ``optimizer.step()``.
 
 Two identical MATD3 models (same seed, buffers filled alike) learn in alternation, one with the
 learner's ``adam_step`` and one with plain ``optimizer.step()``; the median per-round ratio of
@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import torch as th
 
-import sb3_cacc.matd3.algo as algo
 from bench_train import ab_model, ab_parser, ab_summary, alternate, timed_learn  # scripts/ is on sys.path
-from sb3_cacc.common.optim import adam_step
+from sb3_cacc.common import acceleration
+from sb3_cacc.common.acceleration import adam_step
 
 
 def main() -> None:
@@ -24,7 +24,7 @@ def main() -> None:
 
     def learn_with(model, step):
         def learn() -> float:
-            algo.adam_step = step  # the learner's module-level name
+            acceleration.adam_step = step  # the name the accelerated update calls
             return timed_learn(model, steps)
         return learn
 
@@ -32,7 +32,7 @@ def main() -> None:
         rates = alternate({"optimizer.step()": learn_with(plain, lambda opt: opt.step()),
                            "adam_step": learn_with(fast, adam_step)}, args.rounds)
     finally:
-        algo.adam_step = adam_step
+        acceleration.adam_step = adam_step
     print(ab_summary(rates))
 
 

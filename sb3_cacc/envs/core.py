@@ -15,12 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from ..common.acceleration import clip as _clip  # np.clip, through its ufunc (np.clip's wrapper costs more here)
 from .config import Preset
-
-try:  # np.clip's ufunc: np.clip's Python wrapper costs more than the clip itself on a few thousand numbers
-    from numpy._core.umath import clip as _clip  # type: ignore[attr-defined]  # not in numpy's stubs
-except ImportError:  # numpy 1.x
-    from numpy.core.umath import clip as _clip  # type: ignore[no-redef]
 
 _NUMBERS: dict[int, tuple[Preset, Any]] = {}
 

@@ -54,17 +54,16 @@ from stable_baselines3.common.noise import ActionNoise, NormalActionNoise, Vecto
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.save_util import open_path
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, RolloutReturn, Schedule, \
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, Schedule, \
     TrainFreq
-from stable_baselines3.common.utils import FloatSchedule, safe_mean, should_collect_more_steps, \
+from stable_baselines3.common.utils import FloatSchedule, polyak_update, safe_mean, should_collect_more_steps, \
     update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
-from ..common.compiling import GuardSkippingUpdate, Same, require_cxx_compiler, skipping_guards
+from ..common import acceleration
 from ..common.guards import require_finite
 from ..common.noise import DEFAULT_NOISE_STD, DEFAULT_NOISE_TYPE, exploration_noise
-from ..common.optim import adam_step, polyak_update_, zero_grad
 from ..steps import resolve_n_steps
 from .buffers import PlatoonReplayBuffer
 from .executed import ExecutedCommand
@@ -92,13 +91,13 @@ def _frozen(parameters: list[th.Tensor]) -> Iterator[None]:
 
 class SlotGaussianNoise(VectorizedActionNoise):
     """SB3's :class:`VectorizedActionNoise` of one :class:`NormalActionNoise`, drawn for all
-    slots in one ``np.random.normal`` call instead of one call per slot (the same distribution;
-    SB3's wrapper calls each slot's copy, ~64 calls per VecEnv step here)."""
+    slots in one ``np.random.normal`` call instead of one call per slot (the same numbers; SB3's
+    wrapper calls each slot's copy, ~64 calls per VecEnv step here):
+    :func:`~sb3_cacc.common.acceleration.normal_noise_draw`, else SB3's own."""
 
     def __call__(self) -> np.ndarray:
-        base: Any = self.base_noise  # a NormalActionNoise (its _mu, _sigma, _dtype)
-        shape = (self.n_envs, *np.shape(base._mu))
-        return np.random.normal(base._mu, base._sigma, size=shape).astype(base._dtype)
+        draw = acceleration.normal_noise_draw(self.base_noise, self.n_envs)
+        return super().__call__() if draw is None else draw
 
 
 SelfMATD3 = TypeVar("SelfMATD3", bound="MATD3")
@@ -185,7 +184,7 @@ class MATD3(TD3):
         needs ``normalize_targets``) or ``"platoon"`` (``mean_i Q_1,i`` with every agent's action
         from the current actor: a centralised policy gradient of the platoon's value, FACMAC's)
     :param compile_updates: run the update's TD targets, critic loss and actor loss through
-        ``torch.compile`` (inductor, with :func:`sb3_cacc.common.compiling.compile_update`'s ReLU
+        ``torch.compile`` (inductor, with :func:`sb3_cacc.common.acceleration.compile_update`'s ReLU
         pass; needs a C++ compiler). The same update up to float rounding, ~1.5x the gradient
         steps per second on one CPU core after ~30-60 s of compilation at the first ``train``
         (docs/learner.md); off by default
@@ -206,6 +205,15 @@ class MATD3(TD3):
     teacher_q_weight: float | None
     freeze_actor: bool
     """While True, :meth:`train` updates the critics and the targets only (a critic warm-up)."""
+    accelerated: bool = True
+    """The one switch of the update's speed paths (:mod:`sb3_cacc.common.acceleration`). True (the
+    default): :meth:`train` runs :meth:`_train_accelerated`: grouped sampling and TD targets, the
+    lean fused-Adam step, one foreach Polyak update and, with ``compile_updates``, the compiled
+    losses. False: the plain reference, SB3's ``TD3.train`` step by step (``compile_updates`` then
+    has no effect). The same update up to float rounding and the order of the replay draws; with
+    ``normalize_targets`` the TD-target statistics move once per group of steps sharing their target
+    networks when accelerated, once per step in the reference (the same with ``policy_delay=1``).
+    A class attribute: set it on a model (saved with it) or a subclass."""
 
     def __init__(
         self,
@@ -274,7 +282,7 @@ class MATD3(TD3):
         self._target_moments: th.Tensor | None = None  # (2, N): running mean and mean square of the TD targets
         self.compile_updates = bool(compile_updates)
         if self.compile_updates:
-            require_cxx_compiler()
+            acceleration.require_cxx_compiler()
         self.teacher, self.teacher_q_weight, self.freeze_actor = None, None, False
         self.critic_learning_rate = critic_learning_rate
         self.exploration_noise = exploration_noise
@@ -560,41 +568,6 @@ class MATD3(TD3):
         for optimizer in optimizers if isinstance(optimizers, list) else [optimizers]:
             update_learning_rate(optimizer, critic_lr if optimizer is self.critic.optimizer else actor_lr)
 
-    _SAMPLE_ROWS = 4096
-    """Most platoon transitions drawn from the replay buffer in one call (several gradient steps' batches)."""
-
-    def _target_groups(self, gradient_steps: int) -> list[int]:
-        """Gradient steps of this call split at the target updates: the target networks are the
-        same for all steps of a group (they change after a step whose number is a multiple of
-        ``policy_delay``), so a group's TD targets can be computed in one batched call."""
-        groups, n, left = [], self._n_updates, gradient_steps
-        while left > 0:
-            size = min(left, self.policy_delay - n % self.policy_delay)
-            groups.append(size)
-            n, left = n + size, left - size
-        return groups
-
-    def _group_batches(self, groups: list[int], batch_size: int) -> Iterator[ReplayBufferSamples]:
-        """One sample of ``size * batch_size`` rows per group (i.i.d. rows, so the same as ``size``
-        samples of ``batch_size``); the buffer does not change during ``train``, so several groups
-        are drawn in one call."""
-        if not isinstance(self.replay_buffer, PlatoonReplayBuffer):  # a custom buffer: one call per step
-            for size in groups:
-                samples = [self.replay_buffer.sample(batch_size, env=self._vec_normalize_env) for _ in range(size)]
-                yield ReplayBufferSamples(*(None if parts[0] is None else th.cat(parts) for parts in zip(*samples)))
-            return
-        i = 0
-        while i < len(groups):
-            j, rows = i + 1, groups[i] * batch_size
-            while j < len(groups) and rows + groups[j] * batch_size <= max(self._SAMPLE_ROWS, batch_size):
-                rows, j = rows + groups[j] * batch_size, j + 1
-            data, start = self.replay_buffer.sample(rows, env=self._vec_normalize_env), 0
-            for size in groups[i:j]:
-                stop = start + size * batch_size
-                yield type(data)(*(None if t is None else t[start:stop] for t in data))  # type: ignore[arg-type]  # noqa: E501 (fields are None exactly where data's are)
-                start = stop
-            i = j
-
     def _critic_actions(self, actions: th.Tensor, states: th.Tensor | None) -> th.Tensor:
         """What the critics take as the agents' actions: ``actions`` (scaled proposals) themselves,
         or the executed command they lead to (``critic_action="executed"``), differentiably."""
@@ -699,42 +672,105 @@ class MATD3(TD3):
             return getattr(self, "_" + name)
         compiled = self.__dict__.setdefault("_compiled_updates", {})
         if name not in compiled:
-            require_cxx_compiler()  # also for a loaded model (load() does not run the constructor's check)
-            compiled[name] = GuardSkippingUpdate(getattr(self, "_" + name), lambda: self.__dict__.get("_update_state"))
+            acceleration.require_cxx_compiler()  # also for a loaded model (load() does not run the constructor's check)
+            compiled[name] = acceleration.GuardSkippingUpdate(getattr(self, "_" + name),
+                                                              lambda: self.__dict__.get("_update_state"))
         return compiled[name]
 
     def _compiled_update_state(self, params: list[th.Tensor]) -> tuple[Any, ...]:
         """What the update functions read besides their arguments, the key of their
-        :class:`~sb3_cacc.common.compiling.GuardSkippingUpdate`: the networks' parameters (identity,
+        :class:`~sb3_cacc.common.acceleration.GuardSkippingUpdate`: the networks' parameters (identity,
         ``requires_grad``), the networks' modes, the differentiable filter and the hyperparameters
         the update reads."""
         nets = (self.actor, self.actor_target, self.critic, self.critic_target)
-        return (tuple(map(Same, params)), tuple(p.requires_grad for p in params), tuple(m.training for m in nets),
-                Same(self._executed), self.teacher is None, self.critic_action, getattr(self, "actor_objective", "own"),
+        same = acceleration.Same
+        return (tuple(map(same, params)), tuple(p.requires_grad for p in params), tuple(m.training for m in nets),
+                same(self._executed), self.teacher is None, self.critic_action, getattr(self, "actor_objective", "own"),
                 self.target_policy_noise,
                 self.target_noise_clip, self.gamma, self.reward_scale, self.actor_reg)
 
     def _compiles(self, name: str) -> bool:
-        """Whether ``_<name>`` runs compiled: with ``compile_updates``, except the actor loss with a
-        teacher (which calls numpy)."""
-        return self.compile_updates and not (name == "actor_loss" and self.teacher is not None)
+        """Whether ``_<name>`` runs compiled: with ``compile_updates`` on the :attr:`accelerated`
+        path, except the actor loss with a teacher (which calls numpy)."""
+        return self.compile_updates and self.accelerated and not (name == "actor_loss" and self.teacher is not None)
+
+    def _buffer_actions(self, samples: Any) -> th.Tensor:
+        """The agents' actions as the critics take them from a batch: ``(B, N, A)`` proposals, or
+        ``(B, N, 1)`` executed commands (``critic_action="executed"``)."""
+        executed = getattr(samples, "executed", None)
+        return samples.actions if executed is None or self.critic_action == "proposal" else executed
+
+    def _actor_scale(self, scale: th.Tensor | None) -> th.Tensor | None:
+        """The per-agent scale the actor's objective divides by (``actor_objective="normalized"``)."""
+        return scale if getattr(self, "actor_objective", "own") == "normalized" else None
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        """``gradient_steps`` updates on batches of ``batch_size`` platoon transitions: SB3's
+        ``TD3.train`` (sample, TD target, critic step, delayed actor and target steps) on platoons.
+
+        What follows the switch is the plain reference. With :attr:`accelerated` (the default) the
+        same update runs through the speed paths, :meth:`_train_accelerated` (equal up to float
+        rounding, tests/test_acceleration.py)."""
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
         if self.critic_action == "executed" and self._executed is None:
             raise ValueError("critic_action='executed' needs the env to train on: pass env= to the constructor "
                              "or load()")
+        if self.accelerated:  # the one switch of the speed paths (sb3_cacc.common.acceleration)
+            self._train_accelerated(gradient_steps, batch_size)
+            return
+        actor_losses, critic_losses, q_values, saturation = [], [], [], []
+        for _ in range(gradient_steps):
+            self._n_updates += 1
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            obs, actions = replay_data.observations, self._buffer_actions(replay_data)
+            present = self.agent_mask(obs)  # None when every agent of the batch is present
+            target_q = self.td_targets(replay_data)  # (B, N), without gradients
+            scale = self._target_scale(target_q)  # None unless normalize_targets
+            critic_loss, q_mean = self._critic_loss(obs, actions, target_q, present, scale)
+            critic_losses.append(critic_loss.item())
+            if self.check_finite:
+                self._check_finite("the critic loss", critic_losses[-1])
+            q_values.append(q_mean)
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()
+            self.critic.optimizer.step()
+
+            if self._n_updates % self.policy_delay == 0:  # delayed actor and target updates (TD3)
+                if not self.freeze_actor:  # frozen: a critic warm-up (sb3_cacc.warm_start)
+                    actor_loss, saturated = self._actor_loss(obs, actions, getattr(replay_data, "states", None),
+                                                             present, self._actor_scale(scale))
+                    actor_losses.append(actor_loss.item())
+                    saturation.append(saturated)
+                    if self.check_finite:
+                        self._check_finite("the actor loss", actor_losses[-1])
+                    self.actor.optimizer.zero_grad()
+                    actor_loss.backward()
+                    self.actor.optimizer.step()
+                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+        self._record_update(actor_losses, critic_losses, q_values, saturation)
+
+    def _train_accelerated(self, gradient_steps: int, batch_size: int) -> None:
+        """:meth:`train`'s update through :mod:`~sb3_cacc.common.acceleration` (docs/learner.md).
+
+        Grouped sampling: the steps between two target updates share their target networks, so a
+        group's batches are one sample and its TD targets one call; the masks are checked once per
+        group; the optimizer steps go through :func:`~sb3_cacc.common.acceleration.adam_step` and
+        :func:`~sb3_cacc.common.acceleration.zero_grad`, the target update through one foreach
+        :func:`~sb3_cacc.common.acceleration.polyak_update`; the actor's backward computes the
+        actor's gradients only. With ``compile_updates``, the TD targets and losses run compiled and
+        calls like earlier ones skip Dynamo's guards."""
         actor_params: list[th.Tensor] = list(self.actor.parameters())
         critic_params: list[th.Tensor] = list(self.critic.parameters())
         online_params: list[th.Tensor] = [*critic_params, *actor_params]
         target_params: list[th.Tensor] = [*self.critic_target.parameters(), *self.actor_target.parameters()]
         if len(online_params) != len(target_params):
             raise ValueError("the target networks do not match the online networks")
-        groups = self._target_groups(gradient_steps)
+        groups = acceleration.target_groups(self._n_updates, self.policy_delay, gradient_steps)
         if self.compile_updates:  # compiled calls like earlier ones skip Dynamo's guard evaluation
             self._update_state = self._compiled_update_state(online_params + target_params)
-            with skipping_guards():
+            with acceleration.skipping_guards():
                 self._train_groups(groups, batch_size, online_params, target_params, actor_params, critic_params)
         else:
             self._train_groups(groups, batch_size, online_params, target_params, actor_params, critic_params)
@@ -742,30 +778,31 @@ class MATD3(TD3):
     def _train_groups(self, groups: list[int], batch_size: int, online_params: list[th.Tensor],
                       target_params: list[th.Tensor], actor_params: list[th.Tensor],
                       critic_params: list[th.Tensor]) -> None:
-        """The gradient steps of :meth:`train`, in groups of fixed target networks, and their logs."""
+        """The gradient steps of :meth:`_train_accelerated`, in groups of fixed target networks, and their logs."""
         actor_losses, critic_losses, q_values, saturation = [], [], [], []
-        for size, group in zip(groups, self._group_batches(groups, batch_size)):
-            executed = getattr(group, "executed", None)
+        buffer = self.replay_buffer
+        samples = acceleration.grouped_samples(lambda rows: buffer.sample(rows, env=self._vec_normalize_env), groups,
+                                               batch_size, one_call=isinstance(buffer, PlatoonReplayBuffer))
+        for size, group in zip(groups, samples):
             group_targets = self.td_targets(group)  # (size * B, N): fixed target networks, one call
             scale = self._target_scale(group_targets)  # None unless normalize_targets
-            actor_scale = scale if getattr(self, "actor_objective", "own") == "normalized" else None
+            actor_scale = self._actor_scale(scale)
+            group_actions = self._buffer_actions(group)
             masks = self._step_masks(group.observations, size, batch_size)
             for k in range(size):
                 self._n_updates += 1
                 rows = slice(k * batch_size, (k + 1) * batch_size)
                 obs = group.observations[rows]  # (B, N, D): platoons
-                # (B, N, A) proposals or (B, N, 1) executed commands
-                actions = group.actions[rows] if executed is None or self.critic_action == "proposal" \
-                    else executed[rows]
+                actions = group_actions[rows]  # (B, N, A) proposals or (B, N, 1) executed commands
                 target_q = group_targets[rows]
                 present = masks[k]
                 critic_loss, q_mean = self._update_function("critic_loss")(obs, actions, target_q, present, scale)
                 critic_losses.append(critic_loss.item())
                 if self.check_finite:
                     self._check_finite("the critic loss", critic_losses[-1])
-                zero_grad(self.critic.optimizer)
+                acceleration.zero_grad(self.critic.optimizer)
                 critic_loss.backward()
-                adam_step(self.critic.optimizer)  # optimizer.step(), without its Python overhead
+                acceleration.adam_step(self.critic.optimizer)  # optimizer.step(), without its Python overhead
                 q_values.append(q_mean)
 
                 if self._n_updates % self.policy_delay == 0:  # delayed actor and target updates (TD3)
@@ -782,12 +819,16 @@ class MATD3(TD3):
                         saturation.append(saturated)
                         if self.check_finite:
                             self._check_finite("the actor loss", actor_losses[-1])
-                        zero_grad(self.actor.optimizer)
+                        acceleration.zero_grad(self.actor.optimizer)
                         # Gradients for the actor only: the critic's weight gradients are never computed.
                         actor_loss.backward(inputs=actor_params)
-                        adam_step(self.actor.optimizer)
-                    polyak_update_(target_params, online_params, self.tau)
+                        acceleration.adam_step(self.actor.optimizer)
+                    acceleration.polyak_update(online_params, target_params, self.tau)
+        self._record_update(actor_losses, critic_losses, q_values, saturation)
 
+    def _record_update(self, actor_losses: list[float], critic_losses: list[float], q_values: list[th.Tensor],
+                       saturation: list[th.Tensor]) -> None:
+        """The ``train/`` scalars of one :meth:`train` call."""
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if actor_losses:
             self.logger.record("train/actor_loss", np.mean(actor_losses))
