@@ -143,3 +143,95 @@ def test_the_package_root_imports_no_torch() -> None:
     code = "import sys, sb3_cacc; print(sorted(m for m in ('torch', 'stable_baselines3') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=PACKAGE.parent)
     assert out.stdout.strip() == "[]"
+
+
+PRIVATE_API_HOME = "common/acceleration.py"
+"""The one module that may use private torch / numpy / SB3 API (issue 28), each use behind a check."""
+UPSTREAM = ("torch", "numpy", "stable_baselines3")
+OTHER_LIBRARIES_PRIVATE = {"_getframe": "Python's sys._getframe", "_trial_id": "optuna's FrozenTrial._trial_id"}
+"""Underscored attributes of other libraries (not torch, numpy or SB3: outside this check)."""
+
+
+def _is_private(name: str) -> bool:
+    return name.startswith("_") and not name.startswith("__")
+
+
+def _names_sb3_cacc_defines() -> set[str]:
+    """Every name the package defines itself: functions, classes, assigned names and attributes."""
+    names: set[str] = set()
+    for path in PACKAGE.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                names.add(node.name)
+            elif isinstance(node, ast.Attribute) and isinstance(node.ctx, (ast.Store, ast.Del)):
+                names.add(node.attr)
+            elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
+                names.add(node.id)
+    return names
+
+
+def _chain_root(node: ast.expr) -> ast.expr:
+    while isinstance(node, (ast.Attribute, ast.Subscript, ast.Call)):
+        node = node.func if isinstance(node, ast.Call) else node.value
+    return node
+
+
+def _private_api_uses(path: Path, own: set[str]) -> list[str]:
+    """Where ``path`` uses private torch / numpy / SB3 API:
+
+    - an import from a module with an underscored part (``torch._inductor``), or of an
+      underscored name (``from torch.optim.optimizer import _global_optimizer_pre_hooks``);
+    - an underscored attribute on a module imported from them (``th._foreach_add_``,
+      ``th.ops.aten._unsafe_view``);
+    - an underscored attribute of another object (not ``self``, ``cls`` or ``super()``: a subclass
+      of an SB3 class uses its own inherited state as SB3's algorithms do) whose name the package
+      does not define itself, so that it can only be someone else's private (SB3 noise's ``_mu``, an
+      optimizer's ``_optimizer_step_pre_hooks``).
+    """
+    tree = ast.parse(path.read_text())
+    upstream: set[str] = set()  # names bound to torch / numpy / SB3 modules and objects by imports
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.name.split(".")[0] in UPSTREAM:
+                    upstream.add(alias.asname or alias.name.split(".")[0])
+                    if any(_is_private(part) for part in alias.name.split(".")):
+                        found.append(f"{node.lineno}: import {alias.name}")
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level \
+                and node.module.split(".")[0] in UPSTREAM:
+            upstream |= {alias.asname or alias.name for alias in node.names}
+            private = [a.name for a in node.names if _is_private(a.name)]
+            if any(_is_private(part) for part in node.module.split(".")) or private:
+                found.append(f"{node.lineno}: from {node.module} import {', '.join(a.name for a in node.names)}")
+    for node in ast.walk(tree):
+        if not (isinstance(node, ast.Attribute) and _is_private(node.attr)):
+            continue
+        root = _chain_root(node.value)
+        if isinstance(root, ast.Name) and root.id in upstream:
+            found.append(f"{node.lineno}: {ast.unparse(node)}")
+        elif not (isinstance(node.value, ast.Name) and node.value.id in ("self", "cls")) \
+                and not (isinstance(node.value, ast.Call) and ast.unparse(node.value.func) == "super") \
+                and node.attr not in own and node.attr not in OTHER_LIBRARIES_PRIVATE:
+            found.append(f"{node.lineno}: {ast.unparse(node)}")
+    return found
+
+
+def test_private_torch_numpy_sb3_api_is_used_in_the_acceleration_module_only() -> None:
+    """Issue 28: private torch / numpy / SB3 internals live in one module,
+    ``sb3_cacc/common/acceleration.py``, each behind a check with the public call as fallback."""
+    own = _names_sb3_cacc_defines()
+    found = {str(p.relative_to(PACKAGE)): uses for p in sorted(PACKAGE.rglob("*.py"))
+             if (uses := _private_api_uses(p, own))}
+    assert set(found) == {PRIVATE_API_HOME}, {k: v for k, v in found.items() if k != PRIVATE_API_HOME}
+    assert any("_fused_adam_" in use for use in found[PRIVATE_API_HOME])  # the scan sees what it looks for
+
+
+def test_the_private_api_scan_finds_each_kind(tmp_path: Path) -> None:
+    sample = tmp_path / "sample.py"
+    sample.write_text("import torch as th\nfrom numpy._core.umath import clip\n"
+                      "from torch.optim.optimizer import _global_optimizer_pre_hooks\n"
+                      "def f(noise, opt):\n    th._foreach_add_([], 1)\n    th.ops.aten._unsafe_view\n"
+                      "    noise._mu\n    opt._optimizer_step_pre_hooks\n    self._n_updates\n    th.nn.Module\n")
+    uses = _private_api_uses(sample, own=set())
+    assert sorted(u.split(":")[0] for u in uses) == ["2", "3", "5", "6", "7", "8"], uses
