@@ -187,7 +187,7 @@ class MATD3(TD3):
         ``torch.compile`` (inductor, with :func:`sb3_cacc.common.acceleration.compile_update`'s ReLU
         pass; needs a C++ compiler). The same update up to float rounding, ~1.5x the gradient
         steps per second on one CPU core after ~30-60 s of compilation at the first ``train``
-        (docs/learner.md); off by default
+        (docs/learner.md); off by default. A part of the :attr:`accelerated` update
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy,
