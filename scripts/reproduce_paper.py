@@ -76,7 +76,8 @@ LABELS = {**{name: spec.label for name, spec in LEARNERS.items()},  # every --al
           "linear": "linear CACC", "linear_tuned": "linear CACC, tuned", "predictive": "predictive CACC (teacher)",
           "predictive_tuned": "predictive CACC, tuned", "lqr": "LQR (reference)", "mpc": "MPC (reference)",
           "mpc_preview": "MPC + leader preview (reference)", "damarl_universal": "DAMARL (universal model)",
-          "damarl_gains": "DAMARL-gains (ours: predictive gain action)"}
+          "damarl_gains": "DAMARL-gains (ours: predictive gain action)",
+          "damarl_gains_closing": "DAMARL-gains, closing box (ours)"}
 SCRIPTS = Path(__file__).resolve().parent
 # docs/spec.md §10.3: the paper's numbers (τ = 0.5 s).
 PAPER = {
