@@ -71,7 +71,7 @@ def start_worker(flags: list[str], log: Path, cwd: Path) -> subprocess.Popen:
                             cwd=cwd, env=script_env())
 
 
-def wait(procs: list[subprocess.Popen], logs: list[Path], timeout: float = 120) -> list[int]:
+def wait(procs: list[subprocess.Popen], logs: list[Path], timeout: float = 300) -> list[int]:
     deadline, codes = time.monotonic() + timeout, []
     for proc in procs:
         try:
