@@ -183,6 +183,9 @@ def main() -> None:
         c_ratio = statistics.median(m / t for m, t in zip(compiled_rates, td3_rates))
         print(f"| MATD3, same, compile_updates=True | {batch * n} agent transitions = {batch} platoon transitions | "
               f"{statistics.median(compiled_rates):.1f} platoon steps/s | **{c_ratio:.2f}** |")
+    if recipe is not None:
+        print(f"| the default `damarl` config | 128 platoon transitions | {recipe:.1f} platoon steps/s | "
+              f"**{statistics.median(r / t for r, t in zip(recipe_rates, td3_rates)):.2f}** |")
     if compiled_recipe_rates:
         cr_ratio = statistics.median(r / t for r, t in zip(compiled_recipe_rates, td3_rates))
         print(f"| the default `damarl` config, compile_updates=True | 128 platoon transitions | "
