@@ -37,11 +37,6 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def _percent(text: str) -> str:
-    """``text`` as an argparse help string (which is %-formatted)."""
-    return text.replace("%", "%%")
-
-
 class _Formatter(argparse.RawDescriptionHelpFormatter):
     def __init__(self, prog: str) -> None:
         super().__init__(prog, max_help_position=30, width=100)
@@ -147,7 +142,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "--resume DIR continues\nfrom the last checkpoint (a finished run: nothing "
                                    "to do, no file changes).")
     t.add_argument("--algo", choices=ALGOS, default=None,
-                   help=_percent(describe()) + f" (default: {DEFAULT_ALGO})")
+                   help=describe() + f" (default: {DEFAULT_ALGO})")
     t.add_argument("--config", metavar="FILE",
                    help="YAML with any subset of the config keys, or the name of a shipped one (damarl_paper: "
                         "the paper's hyperparameters) (default: none)")

@@ -161,7 +161,8 @@ def class_names(family: str | None = None) -> tuple[str, ...]:
 def describe(algos: tuple[str, ...] | None = None) -> str:
     """``--algo``'s help, from the rows' summaries: ``damarl = MATD3 + ...; td3, ppo, ... = that SB3
     algorithm ...`` for ``algos`` (every name if ``None``), in the table's order; consecutive rows with
-    the same summary and extra share one entry, a row with an extra says what to install."""
+    the same summary and extra share one entry, a row with an extra says what to install. Ready for
+    argparse's ``help=`` (which %-formats it: a ``%`` comes out doubled)."""
     groups: list[tuple[list[str], str]] = []
     for name in ALGOS if algos is None else algos:
         spec = learner(name)
@@ -171,7 +172,7 @@ def describe(algos: tuple[str, ...] | None = None) -> str:
             groups[-1][0].append(name)
         else:
             groups.append(([name], text))
-    return "; ".join(f"{', '.join(group)} = {text}" for group, text in groups)
+    return "; ".join(f"{', '.join(group)} = {text}" for group, text in groups).replace("%", "%%")
 
 
 def or_list(algos: tuple[str, ...]) -> str:

@@ -170,6 +170,7 @@ def main() -> None:
     # Ratios per round (the learners timed a few seconds apart), then their median.
     ratio = statistics.median(m / t for m, t in zip(matd3_rates, td3_rates))
     recipe = statistics.median(recipe_rates) if recipe_rates else None
+    recipe_ratio = statistics.median(r / t for r, t in zip(recipe_rates, td3_rates)) if recipe_rates else None
     n = args.n_vehicles
 
     print(f"# {platform.processor() or platform.machine()}, torch {th.__version__}, {args.threads} thread(s), "
@@ -185,7 +186,7 @@ def main() -> None:
               f"{statistics.median(compiled_rates):.1f} platoon steps/s | **{c_ratio:.2f}** |")
     if recipe is not None:
         print(f"| the default `damarl` config | 128 platoon transitions | {recipe:.1f} platoon steps/s | "
-              f"**{statistics.median(r / t for r, t in zip(recipe_rates, td3_rates)):.2f}** |")
+              f"**{recipe_ratio:.2f}** |")
     if compiled_recipe_rates:
         cr_ratio = statistics.median(r / t for r, t in zip(compiled_recipe_rates, td3_rates))
         print(f"| the default `damarl` config, compile_updates=True | 128 platoon transitions | "
@@ -206,7 +207,6 @@ def main() -> None:
           + f" (required >= 1.0): {'PASS' if best >= 1.0 else 'FAIL'}")
     if recipe is not None:
         minutes = 1e6 / recipe / 60
-        recipe_ratio = statistics.median(r / t for r, t in zip(recipe_rates, td3_rates))
         # Issue 12's bar, "1M platoon steps in <= 45 min: >= 1.1x TD3's steps/s", is the ratio: the
         # minutes move with the shared machine's speed (TD3 ran at 344 steps/s on 2026-12-16, ~200 a day later).
         print(f"default damarl config (N={n}, sb3_cacc train's settings): {recipe:.1f} platoon steps/s = "

@@ -359,20 +359,28 @@ def select_model(run_dir: Path, args: argparse.Namespace,
                   "mean_reward": m["mean_reward"], "episodes": args.val_episodes, "seed": args.val_seed}
 
 
+def _last_file_rows(args: argparse.Namespace,
+                    pick: Callable[[dict[str, Any]], list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """The rows ``pick(page)`` takes from each ``--previous`` page, a learner's from the last page that
+    has any (the rule both readers below follow)."""
+    source: dict[str, list[dict[str, Any]]] = {}  # algo -> its rows in the last file that has them
+    for path in args.previous:
+        picked = pick(read_page(path))
+        for algo in dict.fromkeys(r["algo"] for r in picked):
+            source[algo] = [r for r in picked if r["algo"] == algo]
+    return [r for rows in source.values() for r in rows]
+
+
 def previous_rows(args: argparse.Namespace, scenario: str, n: int) -> list[dict[str, Any]]:
     """The trained-run learner rows of ``--previous`` for a setting, for learners this invocation does
     not train (marked ``"previous": true``). They keep the episodes they were measured on and are shown
     in the page's "previous" section only, never mixed into the tables of this invocation's test
     episodes (shipped models' rows are :func:`previous_shipped_rows`')."""
-    source: dict[str, list[dict[str, Any]]] = {}  # algo -> its rows of this setting in the last file that has them
-    for path in args.previous:
-        old = read_page(path)
-        learners = [r for r in old["rows"] if r.get("run") and r["algo"] not in args.algos
-                    and r["scenario"] == scenario and r["n"] == n]
-        for algo in dict.fromkeys(r["algo"] for r in learners):
-            source[algo] = [dict(r, episodes=r.get("episodes", old.get("episodes"))) for r in learners
-                            if r["algo"] == algo]
-    return [dict(r, previous=True) for rows in source.values() for r in rows]
+    def pick(old: dict[str, Any]) -> list[dict[str, Any]]:
+        return [dict(r, episodes=r.get("episodes", old.get("episodes"))) for r in old["rows"]
+                if r.get("run") and r["algo"] not in args.algos and r["scenario"] == scenario and r["n"] == n]
+
+    return [dict(r, previous=True) for r in _last_file_rows(args, pick)]
 
 
 def previous_shipped_rows(args: argparse.Namespace, scenario: str, n: int) -> list[dict[str, Any]]:
@@ -383,28 +391,31 @@ def previous_shipped_rows(args: argparse.Namespace, scenario: str, n: int) -> li
     of a model whose file has left the tree (``docs/results/previous/damarl-warmstart.json``: the
     superseded warm-started models); rows of other episodes are :func:`previous_rows`' (shown apart)."""
     given = {algo for algo, _ in model_entries(args, scenario, n)}
-    source: dict[str, list[dict[str, Any]]] = {}
-    for path in args.previous:
-        old = read_page(path)
+
+    def pick(old: dict[str, Any]) -> list[dict[str, Any]]:
         if (old.get("eval_seed"), old.get("paper_episodes", 50)) != (args.eval_seed, args.paper_episodes):
-            continue
-        shipped = [r for r in old["rows"] if r.get("shipped") and r["algo"] not in args.algos and r["algo"] not in given
-                   and r["scenario"] == scenario and r["n"] == n
-                   and r.get("episodes", old.get("episodes")) == args.episodes == len(r.get("episode_rewards", ()))]
-        for algo in dict.fromkeys(r["algo"] for r in shipped):
-            source[algo] = [r for r in shipped if r["algo"] == algo]
-    return [dict(r) for rows in source.values() for r in rows]
+            return []
+        return [r for r in old["rows"] if r.get("shipped") and r["algo"] not in args.algos and r["algo"] not in given
+                and r["scenario"] == scenario and r["n"] == n
+                and r.get("episodes", old.get("episodes")) == args.episodes == len(r.get("episode_rewards", ()))]
+
+    return [dict(r) for r in _last_file_rows(args, pick)]
 
 
 def in_learner_order(measured: list[dict[str, Any]], earlier: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """``measured`` (the ``--models`` rows, in their order) with each of ``earlier`` (the
     :func:`previous_shipped_rows`) before the first row of a learner that comes after it in
-    :data:`LABELS`: the tables list the learners as if the earlier ones had been given to ``--models``."""
+    :data:`LABELS` (a learner not in it: last): the tables list the learners as if the earlier ones
+    had been given to ``--models``."""
     order = list(LABELS)
+
+    def rank(algo: str) -> int:
+        return order.index(algo) if algo in order else len(order)
+
     out = list(measured)
     for r in earlier:
-        k = order.index(r["algo"]) if r["algo"] in order else len(order)
-        out.insert(next((i for i, m in enumerate(out) if order.index(m["algo"]) > k), len(out)), r)
+        k = rank(r["algo"])
+        out.insert(next((i for i, m in enumerate(out) if rank(m["algo"]) > k), len(out)), r)
     return out
 
 

@@ -42,7 +42,7 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
                               description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     task = p.add_argument_group("the task (default: the search space's study section, then the built-in)")
     task.add_argument("--algo", choices=names(tunable=True), help="learner to tune: "
-                      + describe(names(tunable=True)).replace("%", "%%") + f" (default {DEFAULT_ALGO})")
+                      + describe(names(tunable=True)) + f" (default {DEFAULT_ALGO})")
     task.add_argument("--scenario", choices=("catchup", "slowdown"), help="scenario (default catchup)")
     task.add_argument("--n-vehicles", type=int, help="vehicles per platoon (default 8)")
     task.add_argument("--delay", type=float, help="action delay τ in seconds (default: the preset's, 0.5)")
