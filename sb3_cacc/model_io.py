@@ -96,7 +96,7 @@ def build_model(cfg: TrainConfig, env: Any, verbose: int = 0) -> Any:
                n_steps=resolve_n_steps(lr.n_steps, env), share_parameters=lr.share_parameters,
                critic_action=lr.critic_action, reward_scale=lr.reward_scale, actor_reg=lr.actor_reg,
                normalize_targets=lr.normalize_targets, actor_objective=lr.actor_objective,
-               compile_updates=lr.compile_updates)
+               actor_learning_starts=lr.actor_learning_starts, compile_updates=lr.compile_updates)
 
 
 # -- saving -----------------------------------------------------------------------------------

@@ -289,6 +289,9 @@ class LearnerConfig:
     """damarl/maddpg: ``own`` (the actor ascends ``mean_i Q_i``, the others' actions from the buffer),
     ``normalized`` (``mean_i Q_i / σ_i``, with ``normalize_targets``) or ``platoon`` (``mean_i Q_i``
     with every agent's action from the actor: the centralised policy gradient, FACMAC's)."""
+    actor_learning_starts: int = _learner_default("actor_learning_starts")
+    """damarl/maddpg: platoon steps before the actor's first update; until then (from
+    ``learning_starts``) critic-only updates, a critic warm-up (issue 27, docs/experiments.md P17)."""
     compile_updates: bool = _learner_default("compile_updates")
     """damarl/maddpg: the update's TD targets and losses through ``torch.compile`` (~1.5x the gradient
     steps/s on CPU after ~30-60 s of compilation; needs a C++ compiler). The same update up to rounding."""
@@ -454,11 +457,11 @@ class TrainConfig:
     def _validate_sb3(self) -> None:
         lr, algo = self.learner, self.algo
         if (lr.critic_action, lr.reward_scale, lr.actor_reg, lr.compile_updates, lr.normalize_targets,
-                lr.actor_objective) != ("proposal", 1.0, 0.0, False, False, "own"):
+                lr.actor_objective, lr.actor_learning_starts) != ("proposal", 1.0, 0.0, False, False, "own", 0):
             raise ValueError(f"{algo} (SB3's) has no critic_action, reward_scale, actor_reg, compile_updates, "
-                             "normalize_targets or actor_objective: set learner.critic_action=proposal, "
-                             "reward_scale=1, actor_reg=0, compile_updates=false, normalize_targets=false, "
-                             "actor_objective=own")
+                             "normalize_targets, actor_objective or actor_learning_starts: set "
+                             "learner.critic_action=proposal, reward_scale=1, actor_reg=0, compile_updates=false, "
+                             "normalize_targets=false, actor_objective=own, actor_learning_starts=0")
         if lr.critic_learning_rate not in (None, lr.learning_rate):
             raise ValueError(f"{algo} has one learning rate for actor and critic: "
                              "set learner.critic_learning_rate=null")

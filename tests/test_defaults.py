@@ -52,7 +52,7 @@ EXPECT: dict[str, Callable[[Any, Any], Any]] = {
 ATTRIBUTES = ("learning_rate", "critic_learning_rate", "buffer_size", "learning_starts", "batch_size", "gamma",
               "tau", "policy_delay", "target_policy_noise", "target_noise_clip", "gradient_steps",
               "share_parameters", "critic_action", "reward_scale", "actor_reg", "normalize_targets",
-              "actor_objective", "compile_updates")
+              "actor_objective", "actor_learning_starts", "compile_updates")
 
 
 @pytest.mark.parametrize("algo, build", [("damarl", lambda env: MATD3("AttentionPolicy", env)),

@@ -351,3 +351,24 @@ def test_platoon_objective_credits_each_action_with_every_agents_value():
     model.actor_objective = "own"
     assert not th.allclose(model._actor_loss(obs, buffer_actions, None, None)[0], loss)
     model.learn(60)  # trains end to end
+
+
+# -- critic warm-up before the actor learns (issue 27, P17) ---------------------------------------
+
+@pytest.mark.parametrize("accelerated", [True, False])
+def test_actor_learning_starts_trains_the_critic_first(accelerated):
+    """Before ``actor_learning_starts`` platoon steps the updates leave the actor alone and train
+    the critic; after it the actor learns, in the reference update and the accelerated one."""
+    env = make_vec_env(n_platoons=2, n_vehicles=2, delay=0.2, ovm_filter=True, seed=0)
+    model = MATD3("AttentionPolicy", env, learning_starts=20, actor_learning_starts=100, batch_size=8,
+                  buffer_size=1000, seed=0, **PAPER_RULE)
+    model.accelerated = accelerated
+    actor0 = [p.detach().clone() for p in model.actor.parameters()]
+    critic0 = [p.detach().clone() for p in model.critic.parameters()]
+    model.learn(60)  # platoon steps 2..60: every update before actor_learning_starts
+    assert all(th.equal(a, p) for a, p in zip(actor0, model.actor.parameters()))
+    assert not all(th.equal(c, p) for c, p in zip(critic0, model.critic.parameters()))
+    model.learn(60, reset_num_timesteps=False)  # platoon steps 62..120
+    assert not all(th.equal(a, p) for a, p in zip(actor0, model.actor.parameters()))
+    with pytest.raises(ValueError, match="actor_learning_starts must be >= 0"):
+        MATD3("AttentionPolicy", env, actor_learning_starts=-1)

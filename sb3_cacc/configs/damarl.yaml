@@ -53,6 +53,7 @@ learner:
   actor_reg: 0.01               # L2 on the actor's pre-tanh output
   normalize_targets: false      # true: per-agent TD-target normalisation of the critic (docs/learner.md)
   actor_objective: own          # own: mean_i Q_i; normalized: mean_i Q_i / sigma_i (with normalize_targets)
+  actor_learning_starts: 0      # platoon steps of critic-only updates before the actor learns (P17)
   compile_updates: false        # true: the update through torch.compile (~1.5x on CPU, needs g++)
   policy_kwargs: {}
   device: auto

@@ -51,6 +51,7 @@ learner:
   n_steps: auto                 # action delay k + 1 = 6 at tau = 0.5 s
   reward_scale: 0.1             # multiplier on the learner's rewards (R-bar unchanged; the env's divisor: reward_divisor)
   actor_reg: 0.01               # L2 on the actor's pre-tanh output
+  actor_learning_starts: 0      # platoon steps of critic-only updates before the actor learns (P17)
   compile_updates: false        # true: the update through torch.compile (~1.5x on CPU, needs g++)
   policy_kwargs: {}
   device: auto

@@ -183,6 +183,10 @@ class MATD3(TD3):
         ``"normalized"`` (``mean_i Q_1,i / σ_i``, every agent weighted equally whatever its scale;
         needs ``normalize_targets``) or ``"platoon"`` (``mean_i Q_1,i`` with every agent's action
         from the current actor: a centralised policy gradient of the platoon's value, FACMAC's)
+    :param actor_learning_starts: platoon steps before the actor's first update (issue 27, P17): from
+        ``learning_starts`` until then the updates train the critics (and move the targets) only, a
+        critic warm-up on the replay data of the initial actor. 0 (default): the actor learns from
+        ``learning_starts`` on, as in TD3
     :param compile_updates: run the update's TD targets, critic loss and actor loss through
         ``torch.compile`` (inductor, with :func:`sb3_cacc.common.acceleration.compile_update`'s ReLU
         pass; needs a C++ compiler). The same update up to float rounding, ~1.5x the gradient
@@ -245,6 +249,7 @@ class MATD3(TD3):
         actor_reg: float = 0.01,
         normalize_targets: bool = False,
         actor_objective: str = "own",
+        actor_learning_starts: int = 0,
         compile_updates: bool = False,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -279,6 +284,9 @@ class MATD3(TD3):
         if actor_objective == "normalized" and not self.normalize_targets:
             raise ValueError("actor_objective='normalized' divides by the TD targets' std: set normalize_targets=True")
         self.actor_objective = actor_objective
+        if int(actor_learning_starts) < 0:
+            raise ValueError(f"actor_learning_starts must be >= 0 platoon steps, got {actor_learning_starts}")
+        self.actor_learning_starts = int(actor_learning_starts)
         self._target_moments: th.Tensor | None = None  # (2, N): running mean and mean square of the TD targets
         self.compile_updates = bool(compile_updates)
         if self.compile_updates:
@@ -704,6 +712,11 @@ class MATD3(TD3):
         """The per-agent scale the actor's objective divides by (``actor_objective="normalized"``)."""
         return scale if getattr(self, "actor_objective", "own") == "normalized" else None
 
+    def _actor_frozen(self) -> bool:
+        """Whether this update leaves the actor alone: a critic warm-up, set by hand
+        (:attr:`freeze_actor`, :mod:`sb3_cacc.warm_start`) or before ``actor_learning_starts``."""
+        return self.freeze_actor or self.num_timesteps < getattr(self, "actor_learning_starts", 0)
+
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         """``gradient_steps`` updates on batches of ``batch_size`` platoon transitions: SB3's
         ``TD3.train`` (sample, TD target, critic step, delayed actor and target steps) on platoons.
@@ -737,7 +750,7 @@ class MATD3(TD3):
             self.critic.optimizer.step()
 
             if self._n_updates % self.policy_delay == 0:  # delayed actor and target updates (TD3)
-                if not self.freeze_actor:  # frozen: a critic warm-up (sb3_cacc.warm_start)
+                if not self._actor_frozen():  # a critic warm-up (freeze_actor, actor_learning_starts)
                     actor_loss, saturated = self._actor_loss(obs, actions, getattr(replay_data, "states", None),
                                                              present, self._actor_scale(scale))
                     actor_losses.append(actor_loss.item())
@@ -806,7 +819,7 @@ class MATD3(TD3):
                 q_values.append(q_mean)
 
                 if self._n_updates % self.policy_delay == 0:  # delayed actor and target updates (TD3)
-                    if not self.freeze_actor:  # frozen: a critic warm-up (sb3_cacc.warm_start)
+                    if not self._actor_frozen():  # a critic warm-up (freeze_actor, actor_learning_starts)
                         # MADDPG gradient: ∇θ Q_1,i(x, a_1..μ_i(o_i)..a_N), the others' actions from the buffer
                         states = getattr(group, "states", None)
                         states = None if states is None else states[rows]
@@ -903,6 +916,7 @@ class MADDPG(MATD3):
         actor_reg: float = 0.01,
         normalize_targets: bool = False,
         actor_objective: str = "own",
+        actor_learning_starts: int = 0,
         compile_updates: bool = False,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -921,7 +935,8 @@ class MADDPG(MATD3):
             policy_delay=policy_delay, target_policy_noise=target_policy_noise, target_noise_clip=target_noise_clip,
             share_parameters=share_parameters, n_agents=n_agents, check_finite=check_finite,
             critic_action=critic_action, n_steps=n_steps, reward_scale=reward_scale, actor_reg=actor_reg,
-            normalize_targets=normalize_targets, actor_objective=actor_objective, compile_updates=compile_updates,
+            normalize_targets=normalize_targets, actor_objective=actor_objective,
+            actor_learning_starts=actor_learning_starts, compile_updates=compile_updates,
             stats_window_size=stats_window_size, tensorboard_log=tensorboard_log,
             policy_kwargs={"n_critics": 1, **(policy_kwargs or {})}, verbose=verbose, seed=seed, device=device,
             _init_setup_model=False)
