@@ -15,8 +15,9 @@ MODELS = sorted(MODELS_DIR.glob("*.zip"))
 
 # The attention (DAMARL) models take seconds each: one of them runs in the fast subset, the rest are slow.
 FAST_MODEL = MODELS_DIR / "damarl-catchup-n5.zip"
+SLOW_PREFIXES = ("damarl-", "best-")
 MODEL_PARAMS = [pytest.param(p, id=str(p.relative_to(MODELS_DIR).with_suffix("")),
-                             marks=pytest.mark.slow if p.stem.startswith("damarl-") and p != FAST_MODEL else ())
+                             marks=pytest.mark.slow if p.stem.startswith(SLOW_PREFIXES) and p != FAST_MODEL else ())
                 for p in MODELS]
 
 
@@ -61,3 +62,23 @@ def test_every_setting_has_a_shipped_damarl_model():
     if not MODELS:
         pytest.skip("no models shipped")
     assert {p.stem for p in DAMARL_MODELS} == {f"damarl-{s}-n{n}" for s, n in PAPER_DAMARL}
+
+
+# models/best-{scenario}-n{N}.zip: the package's best learned controller of each setting (issue 27; the
+# DAMARL-gains recipes, docs/results/README.md). From scratch, collision-free and string-stable on the
+# page's held-out episodes; how far each is from the classical bar is measured on the page, not here.
+BEST_MODELS = sorted(MODELS_DIR.glob("best-*.zip"))
+
+
+@pytest.mark.slow  # 50 episodes per model
+@pytest.mark.parametrize("path", BEST_MODELS, ids=[p.stem for p in BEST_MODELS])
+def test_shipped_best_model_is_from_scratch_safe_and_string_stable(path):
+    import yaml
+
+    config = yaml.safe_load(path.with_suffix(".yml").read_text())
+    assert config["algo"] == "damarl" and not (config.get("warm_start") or {}).get("controller"), "no teacher"
+    assert not config.get("init_model"), "no warm start from another model"
+    loaded = load_model(path)
+    metrics = evaluate(loaded.policy, n_episodes=50, seed=100_000, **loaded.default_settings().env_kwargs())
+    assert metrics["collisions"] == 0
+    assert metrics["speed_amplification"] <= 1.0
