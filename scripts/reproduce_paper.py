@@ -77,8 +77,10 @@ LABELS = {**{name: spec.label for name, spec in LEARNERS.items()},  # every --al
           "predictive_tuned": "predictive CACC, tuned", "lqr": "LQR (reference)", "mpc": "MPC (reference)",
           "mpc_preview": "MPC + leader preview (reference)", "damarl_universal": "DAMARL (universal model)",
           "damarl_gains": "DAMARL-gains (ours: predictive gain action)",
+          "damarl_gains_norm": "DAMARL-gains, normalised critic (ours)",
           "damarl_gains_closing": "DAMARL-gains, closing box (ours)",
-          "damarl_gains_closing_large": "DAMARL-gains, closing box, TD3 smoothing (ours)"}
+          "damarl_gains_closing_large": "DAMARL-gains, closing box, TD3 smoothing (ours)",
+          "damarl_gains_slow_actor": "DAMARL-gains, slower actor (ours)"}
 SCRIPTS = Path(__file__).resolve().parent
 # docs/spec.md §10.3: the paper's numbers (τ = 0.5 s).
 PAPER = {

@@ -3,6 +3,7 @@
 # docs/results/previous/damarl-warmstart.json).
 # The script sets scenario, size, seed, timesteps, eval_freq (timesteps / 5) and buffer_size,
 # and warm_start.controller_kwargs from scripts/teacher_gains.yaml for the setting.
+algo: damarl
 n_platoons: 8
 eval_episodes: 10
 checkpoint_freq: 0                # a checkpoint at the end only
