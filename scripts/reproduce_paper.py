@@ -227,6 +227,11 @@ def run_status(run_dir: Path) -> str | None:
         return None
 
 
+def recipe_learner(algo: str, recipe_file: Path | None) -> str:
+    """The ``--algo`` a recipe trains: the ``algo:`` it names, else its own name (``damarl``, ``maddpg``)."""
+    return (read_yaml(recipe_file).get("algo") if recipe_file else None) or algo
+
+
 def cell_config(cell: Cell, args: argparse.Namespace) -> tuple[str, Path | None, dict[str, Any], Any]:
     """``(learner, recipe file, overrides, TrainConfig)`` of a cell: its recipe merged over the learner's
     package config, then the cell's setting, budget and buffer, then ``--set``."""
@@ -234,7 +239,7 @@ def cell_config(cell: Cell, args: argparse.Namespace) -> tuple[str, Path | None,
     timesteps = max(int(round(args.budget * PAPER_STEPS)), 1)
     recipe = args.recipes / f"{algo}.yaml"
     recipe_file = recipe if recipe.exists() else None
-    base = (read_yaml(recipe).get("algo") if recipe_file else None) or algo  # a recipe may name its learner
+    base = recipe_learner(algo, recipe_file)
     overrides: dict[str, Any] = {"env.scenario": scenario, "env.n_vehicles": n, "seed": seed, "timesteps": timesteps,
                                  "eval_freq": max(min(args.eval_freq, timesteps), 1)}
     cfg = load_train_config(base, recipe_file, overrides)

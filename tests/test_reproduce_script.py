@@ -12,6 +12,8 @@ from pathlib import Path
 import pytest
 from conftest import REPO
 
+from sb3_cacc.run_config import load_train_config
+
 
 @pytest.fixture(scope="module")
 def reproduce():
@@ -121,3 +123,16 @@ def test_the_warm_start_rows_come_from_their_previous_file(reproduce) -> None:
                               paper_episodes=page["paper_episodes"])
     assert [r["mean_reward"] for r in reproduce.previous_shipped_rows(args, "slowdown", 10)] == [
         r["mean_reward"] for r in kept["rows"] if (r["scenario"], r["n"]) == ("slowdown", 10)]
+
+
+# -- the recipes (scripts/recipes) -----------------------------------------------------------------
+
+RECIPES = sorted((REPO / "scripts" / "recipes").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("path", RECIPES, ids=[p.stem for p in RECIPES])
+def test_recipe_loads_and_has_a_label(reproduce, path: Path) -> None:
+    """Every recipe loads as a train config of the learner it names and has a row label on the page."""
+    algo = reproduce.recipe_learner(path.stem, path)
+    assert load_train_config(algo, path).algo == algo
+    assert path.stem in reproduce.LABELS, f"add a label for --algos {path.stem} to reproduce_paper.LABELS"

@@ -3,6 +3,7 @@
 import re
 
 import pytest
+import yaml
 from conftest import REPO
 
 from sb3_cacc.cli import main
@@ -34,6 +35,15 @@ def test_shipped_model_loads_and_evaluates(path, capsys):
     assert "avg headway" in capsys.readouterr().out
 
 
+def _from_scratch_test_metrics(path):
+    """The model's metrics on the results page's first 50 test episodes (seeds 100000+), after checking
+    that its run config trained DAMARL from scratch (no warm start, no teacher term)."""
+    config = yaml.safe_load(path.with_suffix(".yml").read_text())
+    assert config["algo"] == "damarl" and not (config.get("warm_start") or {}).get("controller"), "from scratch"
+    loaded = load_model(path)
+    return evaluate(loaded.policy, n_episodes=50, seed=100_000, **loaded.default_settings().env_kwargs())
+
+
 # docs/spec.md §10.3: the paper's DAMARL R̄ per setting; a shipped DAMARL model must do at least as well.
 PAPER_DAMARL = {("catchup", 5): -16.0, ("catchup", 8): -36.6, ("catchup", 10): -43.4,
                 ("slowdown", 5): -22.8, ("slowdown", 8): -60.3, ("slowdown", 10): -48.4}
@@ -46,14 +56,9 @@ DAMARL_MODELS = [p for p in MODELS
 def test_shipped_damarl_model_meets_the_paper(path):
     # The issue's bar, on the results page's 50 held-out episodes (seeds 100000+, never trained on),
     # for models trained from scratch (no warm start, no teacher term).
-    import yaml
-
     _, scenario, size = path.stem.split("-")
     n = int(size[1:])
-    config = yaml.safe_load(path.with_suffix(".yml").read_text())
-    assert config["algo"] == "damarl" and not (config.get("warm_start") or {}).get("controller"), "from scratch"
-    loaded = load_model(path)
-    metrics = evaluate(loaded.policy, n_episodes=50, seed=100_000, **loaded.default_settings().env_kwargs())
+    metrics = _from_scratch_test_metrics(path)
     assert metrics["collisions"] == 0
     assert metrics["mean_reward"] >= PAPER_DAMARL[(scenario, n)]
 
@@ -73,12 +78,7 @@ BEST_MODELS = sorted(MODELS_DIR.glob("best-*.zip"))
 @pytest.mark.slow  # 50 episodes per model
 @pytest.mark.parametrize("path", BEST_MODELS, ids=[p.stem for p in BEST_MODELS])
 def test_shipped_best_model_is_from_scratch_safe_and_string_stable(path):
-    import yaml
-
-    config = yaml.safe_load(path.with_suffix(".yml").read_text())
-    assert config["algo"] == "damarl" and not (config.get("warm_start") or {}).get("controller"), "no teacher"
-    assert not config.get("init_model"), "no warm start from another model"
-    loaded = load_model(path)
-    metrics = evaluate(loaded.policy, n_episodes=50, seed=100_000, **loaded.default_settings().env_kwargs())
+    assert not yaml.safe_load(path.with_suffix(".yml").read_text()).get("init_model"), "no start from another model"
+    metrics = _from_scratch_test_metrics(path)
     assert metrics["collisions"] == 0
     assert metrics["speed_amplification"] <= 1.0
