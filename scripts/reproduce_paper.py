@@ -107,9 +107,11 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds (default 0 1 2)")
     p.add_argument("--scenarios", nargs="+", default=["catchup", "slowdown"], help="(default catchup slowdown)")
     p.add_argument("--sizes", type=int, nargs="+", default=[5, 8, 10], help="platoon sizes (default 5 8 10)")
-    p.add_argument("--algos", nargs="*", default=["damarl", "maddpg"],
+    p.add_argument("--algos", nargs="*", default=["damarl", "maddpg"], metavar="ALGO[@SCENARIO[:N,...]]",
                    help="learners: recipe names in --recipes (default damarl maddpg; also maddpg_ws, consenet, "
-                        "neurcomm, ia2c: the package configs when no recipe file)")
+                        "neurcomm, ia2c: the package configs when no recipe file); ALGO@SCENARIO or "
+                        "ALGO@SCENARIO:N,N trains that learner on those settings of the grid only (a learner may be "
+                        "named more than once: damarl_gains_closing@slowdown:5 damarl_gains_closing_large@slowdown:8,10)")
     p.add_argument("--set", dest="overrides", nargs="*", default=[], metavar="KEY=VALUE",
                    help="train-config overrides for every run, e.g. learner.batch_size=64 (default: none)")
     p.add_argument("--eval-freq", type=int, default=10_000,
@@ -164,6 +166,10 @@ def parse_args() -> argparse.Namespace:
                         "rows carry go to curves_{scenario}_n{N}_{their algos}.png beside the kept ones")
     p.add_argument("--ship", type=Path, default=None, metavar="DIR",
                    help="copy each setting's best model to DIR, e.g. models (default: do not)")
+    p.add_argument("--ship-best", type=Path, default=None, metavar="DIR",
+                   help="copy each setting's best trained run among the from-scratch learners of --algos (no warm "
+                        "start, no init_model; fewest validation collisions, then validation R̄) to "
+                        "DIR/best-{scenario}-n{N}.zip with its .yml (default: do not)")
     g = p.add_argument_group("the grid on many workers (then the same flags with --no-train build the page)")
     g.add_argument("--print-commands", action="store_true",
                    help="print the grid, one `sb3_cacc train ... --out RUN --resume-if-exists` command per cell (the "
@@ -196,7 +202,48 @@ def parse_args() -> argparse.Namespace:
         p.error("--workers must be at least 1")
     if args.grace_period <= args.heartbeat_interval:
         p.error("--grace-period must exceed --heartbeat-interval")
+    args.algo_specs = list(args.algos)  # as given (the page's command line)
+    try:
+        args.algos, args.algo_settings = parse_algo_specs(args.algo_specs, args.scenarios, args.sizes)
+    except ValueError as e:
+        p.error(str(e))
     return args
+
+
+def parse_algo_specs(specs: list[str], scenarios: list[str], sizes: list[int],
+                     ) -> tuple[list[str], dict[str, set[tuple[str, int]] | None]]:
+    """``--algos`` items, ``ALGO``, ``ALGO@SCENARIO`` or ``ALGO@SCENARIO:N,N``, as the learners in order and
+    the settings each trains (``None``: every setting of the grid). ``ValueError`` for a scenario or
+    size outside ``--scenarios`` / ``--sizes``."""
+    algos: list[str] = []
+    settings: dict[str, set[tuple[str, int]] | None] = {}
+    for spec in specs:
+        algo, at, where = spec.partition("@")
+        if algo not in settings:
+            algos.append(algo)
+            settings[algo] = set() if at else None
+        if not at:
+            settings[algo] = None
+            continue
+        scenario, colon, ns = where.partition(":")
+        if scenario not in scenarios:
+            raise ValueError(f"--algos {spec}: scenario {scenario!r} is not in --scenarios ({' '.join(scenarios)})")
+        try:
+            picked = [int(x) for x in ns.split(",")] if colon else list(sizes)
+        except ValueError:
+            raise ValueError(f"--algos {spec}: sizes must be integers, e.g. {algo}@{scenario}:8,10") from None
+        if not set(picked) <= set(sizes):
+            raise ValueError(f"--algos {spec}: size not in --sizes ({' '.join(map(str, sizes))})")
+        chosen = settings[algo]
+        if chosen is not None:
+            chosen.update((scenario, n) for n in picked)
+    return algos, settings
+
+
+def trains_setting(args: argparse.Namespace, algo: str, scenario: str, n: int) -> bool:
+    """Whether ``--algos`` trains ``algo`` on the setting (every setting unless ``ALGO@...`` restricts it)."""
+    chosen = getattr(args, "algo_settings", {}).get(algo)
+    return chosen is None or (scenario, n) in chosen
 
 
 Cell = tuple[str, str, int, int]
@@ -206,7 +253,7 @@ Cell = tuple[str, str, int, int]
 def grid(args: argparse.Namespace) -> list[Cell]:
     """The grid's cells in the order they are trained (and claimed by ``--worker``)."""
     return [(algo, scenario, n, seed) for scenario in args.scenarios for n in args.sizes for algo in args.algos
-            for seed in args.seeds]
+            if trains_setting(args, algo, scenario, n) for seed in args.seeds]
 
 
 def cell_key(cell: Cell) -> str:
@@ -313,7 +360,7 @@ def run_one(algo: str, scenario: str, n: int, seed: int, args: argparse.Namespac
     info = json.loads((run_dir / "reproduce.json").read_text())
     model, validation = select_model(run_dir, args)
     loaded = load_model(model)
-    metrics = evaluate(loaded.policy, n_episodes=args.episodes, seed=args.eval_seed, **scoring_env(loaded))
+    metrics = cached_evaluation(model_key(model), loaded.policy, scoring_env(loaded), args)  # score_runs.py's too
     return {"method": LABELS[algo], "algo": algo, "scenario": scenario, "n": n, "seed": seed, "run": str(run_dir),
             "model": str(model), "validation": validation, "curve": eval_curve(run_dir),
             "train_seconds": info["train_seconds"], "timesteps": info["timesteps"], **_summary(metrics)}
@@ -765,17 +812,53 @@ def size_transfer(models: dict[tuple[str, int], str], args: argparse.Namespace) 
     return "\n".join(lines), records
 
 
+def _choice_score(r: dict[str, Any]) -> tuple[float, float]:
+    """How a run's row ranks among seeds: fewest collisions, then best R̄, on its validation episodes
+    (the test episodes stay unseen); on the test episodes where it has none (``--select best``)."""
+    m = r.get("validation") or r
+    return m["collisions"], -m["mean_reward"]
+
+
 def best_runs(rows: list[dict[str, Any]]) -> dict[tuple[str, str, int], dict[str, Any]]:
-    """Per (algo, scenario, N): the seed with the fewest collisions, then the best R̄."""
+    """Per (algo, scenario, N): the seed with the fewest collisions, then the best R̄ (:func:`_choice_score`)."""
     best: dict[tuple[str, str, int], dict[str, Any]] = {}
     for r in rows:
         if not r.get("run") or r.get("previous") and not Path(r["model"]).is_file():  # a --previous row's
             continue  # run folder may be gone
         key = (r["algo"], r["scenario"], r["n"])
-        if key not in best \
-                or (r["collisions"], -r["mean_reward"]) < (best[key]["collisions"], -best[key]["mean_reward"]):
+        if key not in best or _choice_score(r) < _choice_score(best[key]):
             best[key] = r
     return best
+
+
+def from_scratch(run_dir: Path) -> bool:
+    """Whether a run trained from scratch: no warm start (demonstrations, teacher term), no ``init_model``."""
+    config = read_yaml(run_dir / "config.yml")
+    return not config.get("init_model") and not (config.get("warm_start") or {}).get("controller")
+
+
+def best_per_setting(rows: list[dict[str, Any]]) -> dict[tuple[str, int], dict[str, Any]]:
+    """Per (scenario, N): the best from-scratch run of this invocation among every learner
+    (:func:`_choice_score`), what ``--ship-best`` copies to ``best-{scenario}-n{N}.zip``."""
+    best: dict[tuple[str, int], dict[str, Any]] = {}
+    for r in rows:
+        if not r.get("run") or r.get("previous") or not from_scratch(Path(r["run"])):
+            continue
+        key = (r["scenario"], r["n"])
+        if key not in best or _choice_score(r) < _choice_score(best[key]):
+            best[key] = r
+    return best
+
+
+def ship_model(row: dict[str, Any], stem: Path) -> None:
+    """Copy a run row's model and its run config to ``stem``.zip / ``stem``.yml (each written whole:
+    a copy to a temporary name, then a rename)."""
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    for source, suffix in ((Path(row["model"]), ".zip"), (Path(row["run"]) / "config.yml", ".yml")):
+        target = stem.with_suffix(suffix)
+        tmp = target.with_name(target.name + ".tmp")
+        shutil.copyfile(source, tmp)
+        tmp.replace(target)
 
 
 def episode_model(best: dict[tuple[str, str, int], dict[str, Any]], algo: str, scenario: str, n: int,
@@ -890,7 +973,7 @@ def main() -> None:
     missing: list[str] = []  # --no-train: cells without a finished run
     for scenario in args.scenarios:
         for n in args.sizes:
-            for algo in args.algos:
+            for algo in (a for a in args.algos if trains_setting(args, a, scenario, n)):
                 for seed in args.seeds:
                     r = run_one(algo, scenario, n, seed, args)
                     if r is None:
@@ -939,9 +1022,11 @@ def main() -> None:
     figures += sorted(p.name for p in args.out.glob("episode_*.png")) if args.keep_figures else episodes
     for (algo, scenario, n), r in best.items():
         if args.ship and algo in args.ship_algos:
-            args.ship.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(r["model"], args.ship / f"{algo}-{scenario}-n{n}.zip")
-            shutil.copyfile(Path(r["run"]) / "config.yml", args.ship / f"{algo}-{scenario}-n{n}.yml")
+            ship_model(r, args.ship / f"{algo}-{scenario}-n{n}")
+    if args.ship_best:
+        for (scenario, n), r in best_per_setting(rows).items():
+            ship_model(r, args.ship_best / f"best-{scenario}-n{n}")
+            print(f"--ship-best: {args.ship_best / f'best-{scenario}-n{n}.zip'} <- {r['model']}", flush=True)
     transfer_models = {(r["scenario"], r["n"]): r["model"] for r in rows if r["algo"] == "damarl" and r.get("shipped")}
     transfer_models.update({(a_s_n[1], a_s_n[2]): r["model"] for a_s_n, r in best.items() if a_s_n[0] == "damarl"})
     transfer, transfer_rows = size_transfer(transfer_models, args) if transfer_models else ("", [])
@@ -997,7 +1082,7 @@ def command_line(args: argparse.Namespace) -> str:
     """The invocation that rebuilds the page, as the page shows it."""
     return " ".join(["python scripts/reproduce_paper.py", f"--budget {args.budget:g}",
                      "--seeds " + " ".join(map(str, args.seeds)), "--scenarios " + " ".join(args.scenarios),
-                     "--sizes " + " ".join(map(str, args.sizes)), "--algos" + "".join(" " + a for a in args.algos),
+                     "--sizes " + " ".join(map(str, args.sizes)), "--algos" + "".join(" " + a for a in getattr(args, "algo_specs", args.algos)),
                      *(["--set " + " ".join(args.overrides)] if args.overrides else []),
                      *([f"--recipes {args.recipes}"] if args.recipes != SCRIPTS / "recipes" else []),
                      *([f"--teacher-gains {args.teacher_gains}"]
@@ -1013,6 +1098,7 @@ def command_line(args: argparse.Namespace) -> str:
                      *([f"--paper-episodes {args.paper_episodes}"] if args.paper_episodes != 50 else []),
                      *(["--keep-figures"] if args.keep_figures else []),
                      *([f"--ship {args.ship}"] if args.ship else []),
+                     *([f"--ship-best {args.ship_best}"] if getattr(args, "ship_best", None) else []),
                      *(["--ship-algos " + " ".join(args.ship_algos)]
                        if args.ship and args.ship_algos != ["damarl", "maddpg"] else []),
                      *([f"--readme {args.readme}"] if args.readme else [])])

@@ -136,3 +136,46 @@ def test_recipe_loads_and_has_a_label(reproduce, path: Path) -> None:
     algo = reproduce.recipe_learner(path.stem, path)
     assert load_train_config(algo, path).algo == algo
     assert path.stem in reproduce.LABELS, f"add a label for --algos {path.stem} to reproduce_paper.LABELS"
+
+
+def test_algos_may_name_the_settings_a_learner_trains(reproduce) -> None:
+    algos, settings = reproduce.parse_algo_specs(
+        ["damarl", "gains@catchup", "closing@slowdown:5", "large@slowdown:8,10", "closing@catchup:10"],
+        ["catchup", "slowdown"], [5, 8, 10])
+    assert algos == ["damarl", "gains", "closing", "large"]
+    assert settings["damarl"] is None
+    assert settings["gains"] == {("catchup", 5), ("catchup", 8), ("catchup", 10)}
+    assert settings["closing"] == {("slowdown", 5), ("catchup", 10)}
+    args = argparse.Namespace(algos=algos, algo_settings=settings, scenarios=["catchup", "slowdown"],
+                              sizes=[5, 8, 10], seeds=[0])
+    cells = reproduce.grid(args)
+    assert ("large", "slowdown", 8, 0) in cells and ("large", "slowdown", 5, 0) not in cells
+    assert ("large", "catchup", 8, 0) not in cells and ("damarl", "catchup", 8, 0) in cells
+    assert len(cells) == 6 + 3 + 2 + 2
+    for bad, message in (("x@slowdwn", "not in --scenarios"), ("x@slowdown:7", "not in --sizes"),
+                         ("x@slowdown:eight", "integers")):
+        with pytest.raises(ValueError, match=message):
+            reproduce.parse_algo_specs([bad], ["catchup", "slowdown"], [5, 8, 10])
+
+
+def _run_row(tmp_path: Path, algo: str, seed: int, val: float, test: float, **config) -> dict:
+    run = tmp_path / f"{algo}-{seed}"
+    run.mkdir()
+    (run / "config.yml").write_text(json.dumps({"algo": "damarl", "seed": seed, "init_model": None, **config}))
+    (run / "model.zip").write_bytes(f"{algo}{seed}".encode())
+    return dict(_row(algo, seed, test), run=str(run), model=str(run / "model.zip"),
+                validation={"collisions": 0, "mean_reward": val, "episodes": 50})
+
+
+def test_ship_best_takes_each_settings_best_from_scratch_run_on_validation(reproduce, tmp_path: Path) -> None:
+    rows = [_run_row(tmp_path, "a", 0, val=-14.0, test=-15.0),
+            _run_row(tmp_path, "a", 1, val=-14.5, test=-13.0),  # better on the test episodes: not the choice
+            _run_row(tmp_path, "b", 0, val=-13.0, test=-14.0, warm_start={"controller": "predictive"}),
+            _run_row(tmp_path, "c", 0, val=-12.0, test=-14.0, init_model="models/other.zip")]
+    assert reproduce.best_runs(rows)[("a", "catchup", 5)]["seed"] == 0  # chosen on validation, not test
+    best = reproduce.best_per_setting(rows)
+    assert list(best) == [("catchup", 5)] and best[("catchup", 5)]["run"] == rows[0]["run"]
+    reproduce.ship_model(best[("catchup", 5)], tmp_path / "models" / "best-catchup-n5")
+    assert (tmp_path / "models" / "best-catchup-n5.zip").read_bytes() == b"a0"
+    assert json.loads((tmp_path / "models" / "best-catchup-n5.yml").read_text())["seed"] == 0
+    assert not list((tmp_path / "models").glob("*.tmp"))
