@@ -111,7 +111,8 @@ def parse_args() -> argparse.Namespace:
                    help="learners: recipe names in --recipes (default damarl maddpg; also maddpg_ws, consenet, "
                         "neurcomm, ia2c: the package configs when no recipe file); ALGO@SCENARIO or "
                         "ALGO@SCENARIO:N,N trains that learner on those settings of the grid only (a learner may be "
-                        "named more than once: damarl_gains_closing@slowdown:5 damarl_gains_closing_large@slowdown:8,10)")
+                        "named more than once: damarl_gains_closing@slowdown:5 "
+                        "damarl_gains_closing_large@slowdown:8,10)")
     p.add_argument("--set", dest="overrides", nargs="*", default=[], metavar="KEY=VALUE",
                    help="train-config overrides for every run, e.g. learner.batch_size=64 (default: none)")
     p.add_argument("--eval-freq", type=int, default=10_000,
@@ -1080,9 +1081,10 @@ def update_readme(path: Path, args: argparse.Namespace, table2: str, gaps: str) 
 
 def command_line(args: argparse.Namespace) -> str:
     """The invocation that rebuilds the page, as the page shows it."""
+    specs = getattr(args, "algo_specs", args.algos)  # --algos as given (ALGO@SCENARIO:N kept)
     return " ".join(["python scripts/reproduce_paper.py", f"--budget {args.budget:g}",
                      "--seeds " + " ".join(map(str, args.seeds)), "--scenarios " + " ".join(args.scenarios),
-                     "--sizes " + " ".join(map(str, args.sizes)), "--algos" + "".join(" " + a for a in getattr(args, "algo_specs", args.algos)),
+                     "--sizes " + " ".join(map(str, args.sizes)), "--algos" + "".join(" " + a for a in specs),
                      *(["--set " + " ".join(args.overrides)] if args.overrides else []),
                      *([f"--recipes {args.recipes}"] if args.recipes != SCRIPTS / "recipes" else []),
                      *([f"--teacher-gains {args.teacher_gains}"]
