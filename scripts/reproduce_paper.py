@@ -80,7 +80,8 @@ LABELS = {**{name: spec.label for name, spec in LEARNERS.items()},  # every --al
           "damarl_gains_norm": "DAMARL-gains, normalised critic (ours)",
           "damarl_gains_closing": "DAMARL-gains, closing box (ours)",
           "damarl_gains_closing_large": "DAMARL-gains, closing box, TD3 smoothing (ours)",
-          "damarl_gains_slow_actor": "DAMARL-gains, slower actor (ours)"}
+          "damarl_gains_slow_actor": "DAMARL-gains, slower actor (ours)",
+          "damarl_gains_closing_large_slow_actor": "DAMARL-gains, TD3 smoothing, slower actor (ours)"}
 SCRIPTS = Path(__file__).resolve().parent
 # docs/spec.md §10.3: the paper's numbers (τ = 0.5 s).
 PAPER = {
