@@ -23,7 +23,10 @@ so the command can be re-run after a crash or with more seeds. Every model is ev
 evaluation uses. Output (``--out``, default ``docs/results``): ``README.md`` (the tables, the
 budget, wall-clock times), ``results.json``, ``table1.md``, ``table2.md``, ``curves_*.png``
 (Fig. 3), ``episode_*.png`` (Fig. 4); with ``--ship``, the best seed's model of each setting as
-``models/{algo}-{scenario}-n{N}.zip`` with its ``.yml`` config. Each run's tested model is the
+``models/{algo}-{scenario}-n{N}.zip`` with its ``.yml`` config (``--ship-best``: the best from-scratch
+run of each setting among all learners, as ``best-{scenario}-n{N}.zip``; seeds are ranked on the
+validation episodes). ``--algos ALGO@SCENARIO:N,N`` trains a learner on those settings only, so
+per-setting recipes are one grid. Each run's tested model is the
 best of its saved models (``best_model.zip``, the kept checkpoints, ``model.zip``) on 50
 validation episodes (seeds 1000000+, disjoint from the held-out ones); ``--select best`` takes
 ``best_model.zip`` (the periodic evaluation's choice, as SB3's ``EvalCallback`` makes it).
