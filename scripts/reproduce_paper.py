@@ -824,16 +824,21 @@ def _choice_score(r: dict[str, Any]) -> tuple[float, float]:
     return m["collisions"], -m["mean_reward"]
 
 
-def best_runs(rows: list[dict[str, Any]]) -> dict[tuple[str, str, int], dict[str, Any]]:
-    """Per (algo, scenario, N): the seed with the fewest collisions, then the best R̄ (:func:`_choice_score`)."""
-    best: dict[tuple[str, str, int], dict[str, Any]] = {}
+def _best_by(rows: list[dict[str, Any]], key: Callable[[dict[str, Any]], Any]) -> dict[Any, dict[str, Any]]:
+    """Per ``key(row)``: the row that ranks first by :func:`_choice_score`."""
+    best: dict[Any, dict[str, Any]] = {}
     for r in rows:
-        if not r.get("run") or r.get("previous") and not Path(r["model"]).is_file():  # a --previous row's
-            continue  # run folder may be gone
-        key = (r["algo"], r["scenario"], r["n"])
-        if key not in best or _choice_score(r) < _choice_score(best[key]):
-            best[key] = r
+        k = key(r)
+        if k not in best or _choice_score(r) < _choice_score(best[k]):
+            best[k] = r
     return best
+
+
+def best_runs(rows: list[dict[str, Any]]) -> dict[tuple[str, str, int], dict[str, Any]]:
+    """Per (algo, scenario, N): the seed with the fewest collisions, then the best R̄ (:func:`_choice_score`);
+    a ``--previous`` row only while its model file is there (its run folder may be gone)."""
+    kept = [r for r in rows if r.get("run") and not (r.get("previous") and not Path(r["model"]).is_file())]
+    return _best_by(kept, lambda r: (r["algo"], r["scenario"], r["n"]))
 
 
 def from_scratch(run_dir: Path) -> bool:
@@ -845,14 +850,8 @@ def from_scratch(run_dir: Path) -> bool:
 def best_per_setting(rows: list[dict[str, Any]]) -> dict[tuple[str, int], dict[str, Any]]:
     """Per (scenario, N): the best from-scratch run of this invocation among every learner
     (:func:`_choice_score`), what ``--ship-best`` copies to ``best-{scenario}-n{N}.zip``."""
-    best: dict[tuple[str, int], dict[str, Any]] = {}
-    for r in rows:
-        if not r.get("run") or r.get("previous") or not from_scratch(Path(r["run"])):
-            continue
-        key = (r["scenario"], r["n"])
-        if key not in best or _choice_score(r) < _choice_score(best[key]):
-            best[key] = r
-    return best
+    kept = [r for r in rows if r.get("run") and not r.get("previous") and from_scratch(Path(r["run"]))]
+    return _best_by(kept, lambda r: (r["scenario"], r["n"]))
 
 
 def ship_model(row: dict[str, Any], stem: Path) -> None:
