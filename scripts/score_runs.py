@@ -29,7 +29,7 @@ import reproduce_paper as page  # noqa: E402  (the page's own selection, cache a
 from sb3_cacc.utils import set_torch_threads  # noqa: E402
 
 
-def parse_args() -> argparse.Namespace:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("runs", type=Path, nargs="+", help="run folders (sb3_cacc train --out)")
     p.add_argument("--episodes", type=int, default=500, help="test episodes (default 500)")
@@ -48,7 +48,7 @@ def parse_args() -> argparse.Namespace:
                         "policy acts on any size: the size transfer, docs/experiments.md P12)")
     p.add_argument("--json", type=Path, default=None, metavar="FILE", help="append one JSON line per run")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
-    args = p.parse_args()
+    args = p.parse_args(argv)
     args.select, args.teacher_gains = "validation", SCRIPTS / "teacher_gains.yaml"  # read by controller_specs
     return args
 

@@ -27,6 +27,7 @@ from sb3_cacc.tuning import (Objective, ObjectiveSettings, SearchSpaceError, Tri
                              TuneSettings, eval_env_kwargs, load_search_space, mask_url, open_storage,
                              parse_search_space, redact, report, scored_metrics, tune)
 from sb3_cacc.tuning.command import main as tune_main
+from sb3_cacc.tuning import runner
 from sb3_cacc.tuning.runner import DEFAULT_SEARCH_SPACE, base_config, tunable_keys
 from sb3_cacc.tuning.storage import WORKER_ATTR
 
@@ -150,18 +151,20 @@ class FakeTrial:
         return self.prune
 
 
-@pytest.mark.parametrize("prune", [False, True])
-def test_trial_eval_callback_reports_and_prunes(prune):
+@pytest.mark.parametrize("prune, n_evaluations", [(False, None), (True, None), (False, 2)])
+def test_trial_eval_callback_reports_and_prunes(prune, n_evaluations):
     from sb3_cacc.callbacks import platoon_steps
     from sb3_cacc.training import train
 
     cfg = base_config(TuneSettings(**dict(TINY, timesteps=240)))
     trial = FakeTrial(prune)
-    cb = TrialEvalCallback(trial, eval_env_kwargs(cfg.env.env_kwargs()), eval_every=80, n_episodes=2)
+    cb = TrialEvalCallback(trial, eval_env_kwargs(cfg.env.env_kwargs()), eval_every=80, n_episodes=2,
+                           n_evaluations=n_evaluations)
     model = train(cfg, callbacks=[cb])
     steps = [s for s, _ in trial.reports]
     assert cb.is_pruned is prune
-    assert steps == ([80] if prune else [80, 160, 240])
+    # the objective's n_evaluations = 2 evaluations at 1/3 and 2/3: none at the end, where pruning wastes the run
+    assert steps == ([80] if prune else [80, 160] if n_evaluations else [80, 160, 240])
     assert all(math.isfinite(v) for _, v in trial.reports)
     assert platoon_steps(model) == (80 if prune else 240)
 
@@ -266,6 +269,36 @@ def test_joining_with_another_definition_is_refused(tmp_path, capsys):
     assert run_cli(args, capsys)[0] == 0
     code, _, err = run_cli(args + ["--timesteps", "300"], capsys)
     assert code == 2 and "defined with other settings (timesteps" in error_line(err)
+
+
+def test_study_stored_before_prune_warmup_existed_is_joined_with_its_own_values_only(tmp_path, capsys):
+    space = write_space(tmp_path / "space.yaml", SMALL_SPACE)
+    args = TINY_FLAGS + ["--n-trials", "1", "--search-space", space, "--out", str(tmp_path), "--study-name", "old",
+                         "--prune-warmup", "0"]
+    assert run_cli(args, capsys)[0] == 0
+    study = optuna.load_study(study_name="old", storage=open_storage(str(tmp_path / "study.journal")).storage)
+    stored = study.user_attrs["definition"]
+    del stored["objective"]["prune_warmup"]  # as written by a worker before the setting existed
+    study.set_user_attr("definition", stored)
+    assert run_cli(args[:-2] + ["--prune-warmup", "0", "--n-trials", "2"], capsys)[0] == 0
+    code, _, err = run_cli(args[:-2] + ["--n-trials", "3"], capsys)  # the new default, 0.5
+    assert code == 2 and "objective.prune_warmup (study: 0.0, this worker: 0.5)" in error_line(err)
+
+
+def test_pruner_waits_for_the_warmup_fraction_of_the_training():
+    settings = TuneSettings(**dict(TINY, timesteps=100, prune_warmup=0.5, n_startup_trials=1))
+    study = optuna.create_study(direction="maximize", pruner=runner.make_pruner(settings))
+    good = study.ask()
+    for step in (30, 60):
+        good.report(0.0, step)
+    study.tell(good, 0.0)
+    bad = study.ask()
+    bad.report(-100.0, 30)
+    assert not bad.should_prune()  # 30 < 0.5 * 100 platoon steps: too early to judge
+    bad.report(-100.0, 60)
+    assert bad.should_prune()
+    with pytest.raises(TuneError, match="prune_warmup must be a fraction"):
+        TuneSettings(**dict(TINY, prune_warmup=1.0)).check()
 
 
 @pytest.mark.slow  # a study and its plots

@@ -73,6 +73,11 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
     score.add_argument("--eval-episodes", type=int, help="episodes of each trial's final evaluation (default 20)")
     score.add_argument("--eval-seed", type=int, help="seed of the held-out evaluation episodes (default 10000)")
     score.add_argument("--n-evaluations", type=int, help="intermediate evaluations for pruning (default 2)")
+    score.add_argument("--intermediate-episodes", type=int,
+                       help="episodes of each intermediate evaluation (default 10)")
+    score.add_argument("--prune-warmup", type=float, metavar="FRACTION",
+                       help="fraction of each trial's training before the pruner may stop it (default 0.5; "
+                            "0 = from the first evaluation, as studies before 2026-12-25)")
     score.add_argument("--max-collisions", type=int, help="constraint: collisions allowed (default 0)")
     workers = p.add_argument_group("workers (RDB storages)")
     workers.add_argument("--heartbeat-interval", type=int, help="seconds between heartbeats (default 60)")
@@ -86,7 +91,8 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 _FIELDS = ("algo", "scenario", "n_vehicles", "delay", "timesteps", "config_file", "search_space", "n_trials",
            "study_name", "storage", "seed", "out", "multi_objective", "pruner", "eval_episodes", "eval_seed",
-           "n_evaluations", "max_collisions", "heartbeat_interval", "grace_period")
+           "n_evaluations", "intermediate_episodes", "prune_warmup", "max_collisions", "heartbeat_interval",
+           "grace_period")
 
 
 def _explicit(args: argparse.Namespace) -> dict[str, Any]:

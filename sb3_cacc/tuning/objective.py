@@ -50,8 +50,12 @@ class ObjectiveSettings:
     """Episode e of the final evaluation uses seed ``eval_seed + e`` (held out from training)."""
     n_evaluations: int = 2
     """Intermediate evaluations during training, for pruning (0 = none)."""
-    intermediate_episodes: int = 5
-    """Episodes of each intermediate evaluation."""
+    intermediate_episodes: int = 10
+    """Episodes of each intermediate evaluation (5 until 2026-12-25: one crash in five episodes
+    swung R̄ by ~400, so the pruner ranked trials by luck; docs/results/tuning/README.md)."""
+    prune_warmup: float = 0.5
+    """Fraction of a trial's training before the pruner may stop it (0 until 2026-12-25: the
+    evaluation at a third of the budget, in the learner's crash phase, did not predict the final R̄)."""
     intermediate_seed: int = 20_000
     """Seed base of the intermediate evaluations (held out from training and the final score)."""
     max_collisions: int = 0
@@ -116,10 +120,12 @@ class TrialEvalCallback(BaseCallback):
     """
 
     def __init__(self, trial: optuna.Trial, env_kwargs: dict[str, Any], eval_every: int,
-                 n_episodes: int = 5, seed: int = 20_000, report: bool = True, verbose: int = 0) -> None:
+                 n_episodes: int = 5, seed: int = 20_000, report: bool = True, verbose: int = 0,
+                 n_evaluations: int | None = None) -> None:
         super().__init__(verbose)
         self.trial, self.env_kwargs = trial, env_kwargs
         self.eval_every = max(int(eval_every), 1)
+        self.n_evaluations = n_evaluations  # None: every eval_every steps to the end of training
         self.n_episodes, self.seed, self.report = n_episodes, seed, report
         self.next_eval = self.eval_every
         self.is_pruned = False
@@ -135,6 +141,8 @@ class TrialEvalCallback(BaseCallback):
     def _on_step(self) -> bool:
         if self.platoon_steps < self.next_eval:
             return True
+        if self.n_evaluations is not None and self.next_eval > self.n_evaluations * self.eval_every:
+            return True  # done: the trial's final evaluation follows training anyway
         self.next_eval += self.eval_every
         result = _evaluate(self.model, n_episodes=self.n_episodes, seed=self.seed, **self.env_kwargs) \
             if _finite_weights(self.model) else None
@@ -189,7 +197,7 @@ class Objective:
         cb = None
         if s.n_evaluations > 0:
             cb = TrialEvalCallback(trial, env_kwargs, eval_every=cfg.timesteps // (s.n_evaluations + 1) or 1,
-                                   n_episodes=s.intermediate_episodes,
+                                   n_episodes=s.intermediate_episodes, n_evaluations=s.n_evaluations,
                                    seed=s.intermediate_seed, report=not s.multi_objective)
             callbacks.append(cb)
         train = self.train_fn

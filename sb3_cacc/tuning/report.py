@@ -72,8 +72,9 @@ def importances(study: optuna.Study) -> dict[str, float] | None:
         return None
 
 
-def save_plots(study: optuna.Study, out_dir: Path) -> list[Path]:
-    """Optuna's history, importance, intermediate-value and (multi-objective) Pareto-front plots."""
+def save_plots(study: optuna.Study, out_dir: Path, html: bool = True) -> list[Path]:
+    """Optuna's history, importance, intermediate-value and (multi-objective) Pareto-front plots
+    (PNG, and HTML when plotly is installed and ``html``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -109,6 +110,8 @@ def save_plots(study: optuna.Study, out_dir: Path) -> list[Path]:
                 pass
             finally:
                 plt.close("all")
+            if not html:
+                continue
             try:
                 getattr(vis, func)(study, **kwargs).write_html(out_dir / f"{name}.html")
                 written.append(out_dir / f"{name}.html")

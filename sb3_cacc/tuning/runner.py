@@ -80,7 +80,10 @@ class TuneSettings:
     eval_episodes: int = 20
     eval_seed: int = 10_000
     n_evaluations: int = 2
-    intermediate_episodes: int = 5
+    intermediate_episodes: int = 10
+    """Episodes of each intermediate (pruning) evaluation."""
+    prune_warmup: float = 0.5
+    """Fraction of each trial's training before the pruner may stop it (``0``: from the first evaluation)."""
     max_collisions: int = 0
     pruner: str = "median"
     """``median`` or ``none``."""
@@ -112,12 +115,15 @@ class TuneSettings:
         return settings
 
     def check(self) -> None:
-        for name in ("n_trials", "timesteps", "eval_episodes", "heartbeat_interval", "grace_period"):
+        for name in ("n_trials", "timesteps", "eval_episodes", "intermediate_episodes", "heartbeat_interval",
+                     "grace_period"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise TuneError(f"{name} must be an integer >= 1, got {getattr(self, name)!r}")
         for name in ("n_evaluations", "max_collisions", "max_retry", "n_startup_trials"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 0:
                 raise TuneError(f"{name} must be an integer >= 0, got {getattr(self, name)!r}")
+        if not isinstance(self.prune_warmup, (int, float)) or not 0 <= self.prune_warmup < 1:
+            raise TuneError(f"prune_warmup must be a fraction of the training in [0, 1), got {self.prune_warmup!r}")
         if self.pruner not in ("median", "none"):
             raise TuneError(f"pruner={self.pruner!r} is not known; allowed: median, none")
         if self.grace_period <= self.heartbeat_interval:
@@ -139,7 +145,8 @@ class TuneSettings:
     def objective_settings(self) -> ObjectiveSettings:
         return ObjectiveSettings(eval_episodes=self.eval_episodes, eval_seed=self.eval_seed,
                                  n_evaluations=self.n_evaluations, intermediate_episodes=self.intermediate_episodes,
-                                 max_collisions=self.max_collisions, multi_objective=self.multi_objective)
+                                 prune_warmup=float(self.prune_warmup), max_collisions=self.max_collisions,
+                                 multi_objective=self.multi_objective)
 
 
 @dataclass
@@ -183,7 +190,9 @@ def make_sampler(settings: TuneSettings, seed: int) -> optuna.samplers.BaseSampl
 def make_pruner(settings: TuneSettings) -> optuna.pruners.BasePruner:
     if settings.pruner == "none" or settings.multi_objective:
         return optuna.pruners.NopPruner()
-    return optuna.pruners.MedianPruner(n_startup_trials=settings.n_startup_trials, n_warmup_steps=0)
+    # Optuna's steps are the trials' platoon steps: no pruning before prune_warmup of the training
+    return optuna.pruners.MedianPruner(n_startup_trials=settings.n_startup_trials,
+                                       n_warmup_steps=int(settings.prune_warmup * settings.timesteps))
 
 
 def definition(settings: TuneSettings, space: SearchSpace, base: Any) -> dict[str, Any]:
@@ -199,15 +208,34 @@ def _json(value: Any) -> Any:
     return json.loads(json.dumps(value))
 
 
+LEGACY_OBJECTIVE = {"prune_warmup": 0.0}
+"""Objective settings added after studies were stored, with the value those studies ran with."""
+
+
 def _renamed_definition(theirs: dict[str, Any]) -> dict[str, Any]:
-    """A stored study definition with its base config read again, so that one written before a config
-    key was renamed (issue 28: ``env.overrides.reward_scale``) matches this worker's."""
+    """A stored study definition read again, so that one written before a config key was renamed
+    (issue 28: ``env.overrides.reward_scale``) or an objective setting was added matches this worker's."""
     from ..run_config import TrainConfig
 
+    if isinstance(theirs.get("objective"), dict):
+        theirs = dict(theirs, objective=dict(LEGACY_OBJECTIVE, **theirs["objective"]))
     try:
         return dict(theirs, base_config=_json(TrainConfig.from_dict(theirs["base_config"]).to_dict()))
     except (KeyError, TypeError, ValueError):
         return theirs
+
+
+def _differences(mine: Any, theirs: Any, prefix: str = "") -> list[str]:
+    """``key (study: X, this worker: Y)`` for each differing leaf; whole sections for the base config."""
+    if isinstance(mine, dict) and isinstance(theirs, dict) and prefix in ("", "objective."):
+        return [d for k in [*mine, *(k for k in theirs if k not in mine)]
+                for d in _differences(mine.get(k), theirs.get(k), f"{prefix}{k}.")]
+    if mine == theirs:
+        return []
+    name = prefix[:-1]
+    if isinstance(mine, dict) or isinstance(theirs, dict):
+        return [name]
+    return [f"{name} (study: {theirs!r}, this worker: {mine!r})"]
 
 
 def open_study(settings: TuneSettings, handle: StorageHandle, space: SearchSpace, base: Any) -> optuna.Study:
@@ -224,9 +252,9 @@ def open_study(settings: TuneSettings, handle: StorageHandle, space: SearchSpace
             warnings.simplefilter("ignore", ExperimentalWarning)
             study.set_metric_names(objective.names)
     elif theirs != mine and _renamed_definition(theirs) != mine:
-        diff = [k for k in mine if mine.get(k) != theirs.get(k)]
+        diff = _differences(mine, _renamed_definition(theirs))
         raise TuneError(f"study {settings.name!r} in {handle.masked} was defined with other settings "
-                        f"({', '.join(diff)} differ); use the same flags and files, or a new --study-name")
+                        f"({'; '.join(diff)} differ); use the same flags and files, or a new --study-name")
     return study
 
 
