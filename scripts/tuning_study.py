@@ -37,7 +37,7 @@ from optuna.trial import FrozenTrial, TrialState
 SCRIPTS = Path(__file__).resolve().parent
 sys.path.insert(0, str(SCRIPTS))
 
-from sb3_cacc.tuning.runner import best_trials  # noqa: E402
+from sb3_cacc.tuning.runner import BASELINE_ATTR, best_trials  # noqa: E402
 from sb3_cacc.tuning.report import importances, save_plots, write_trials_csv  # noqa: E402
 from sb3_cacc.tuning.storage import open_storage  # noqa: E402
 from sb3_cacc.utils import atomic_write_json  # noqa: E402
@@ -112,6 +112,14 @@ def summarize_study(study: optuna.Study, storage: str) -> dict[str, Any]:
         best = ranked[0]
         out["best"] = {"number": best.number, "value": best.values[0], "params": best.params,
                        "metrics": {k: v for k, v in best.user_attrs.items() if k != "worker"}}
+    baseline = [t for t in trials if t.user_attrs.get(BASELINE_ATTR)]
+    if baseline:  # the base config scored as a trial (sb3_cacc tune --baseline): where the study started
+        t = baseline[0]
+        values = sorted((c.values[0] for c in complete), reverse=True)
+        out["baseline"] = {"number": t.number, "state": t.state.name.lower(), "params": t.params,
+                           "value": t.values[0] if t.values else None,
+                           "rank": values.index(t.values[0]) + 1 if t.state == TrialState.COMPLETE else None,
+                           "of": len(values)}
     out["importances"] = importances(study)
     steps = sorted({s for t in complete for s in t.intermediate_values})
     def reached(step: int) -> list[FrozenTrial]:

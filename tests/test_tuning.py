@@ -285,6 +285,25 @@ def test_study_stored_before_prune_warmup_existed_is_joined_with_its_own_values_
     assert code == 2 and "objective.prune_warmup (study: 0.0, this worker: 0.5)" in error_line(err)
 
 
+def test_baseline_enqueues_the_base_configs_own_values_once(tmp_path):
+    space = parse_search_space(SMALL_SPACE)
+    settings = TuneSettings(**dict(TINY, n_trials=2, baseline=True, out=str(tmp_path)))
+    res = tune(settings, space, train_fn=fake_train(LinearController()))
+    first = res.study.trials[0]
+    # the liu2024 preset's w3 and C, and the filter's default gain range [0, 1]
+    assert first.params == {"env.w3": -0.2, "env.reward_scale": 15.0, "env.alpha_range.low": 0.0,
+                            "env.alpha_range.high": 1.0}
+    assert first.user_attrs[runner.BASELINE_ATTR] is True and first.state == TrialState.COMPLETE
+    res = tune(TuneSettings(**dict(TINY, n_trials=3, baseline=True, out=str(tmp_path))), space,
+               train_fn=fake_train(LinearController()))
+    assert sum(runner.BASELINE_ATTR in t.user_attrs for t in res.study.trials) == 1
+    assert "COMPLETE (baseline)" in report(res.study)
+    narrow = parse_search_space({"params": {"env.w3": {"type": "float", "low": -1.0, "high": -0.5}}})
+    with pytest.raises(TuneError, match=r"base config's env.w3 = -0.2 is outside the search space"):
+        tune(TuneSettings(**dict(TINY, n_trials=1, baseline=True, out=str(tmp_path / "narrow"))), narrow,
+             train_fn=fake_train(LinearController()))
+
+
 def test_pruner_waits_for_the_warmup_fraction_of_the_training():
     settings = TuneSettings(**dict(TINY, timesteps=100, prune_warmup=0.5, n_startup_trials=1))
     study = optuna.create_study(direction="maximize", pruner=runner.make_pruner(settings))

@@ -59,7 +59,10 @@ def test_summarize_study_counts_best_and_what_the_pruning_evaluations_predicted(
               for v, early, x in ((-20.0, -400.0, 0.1), (-25.0, -30.0, 0.2), (-30.0, -20.0, 0.3))]
     trials.append(trial(TrialState.PRUNED, value=-450.0, steps={10: -450.0}, x=0.9))
     trials.append(trial(TrialState.FAIL, x=0.5))
+    trials[1].user_attrs["baseline"] = True  # sb3_cacc tune --baseline: the base config's own trial
     summary = script.summarize_study(make_study(trials), "journal")
+    assert summary["baseline"] == {"number": 1, "state": "complete", "params": {"x": 0.2}, "value": -25.0,
+                                   "rank": 2, "of": 3}
     assert summary["n_trials"] == 4 and summary["states"] == {"complete": 3, "pruned": 1, "fail": 1}
     assert summary["best"]["number"] == 0 and summary["best"]["params"] == {"x": 0.1}
     assert "worker" not in summary["best"]["metrics"]

@@ -67,6 +67,9 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
     study.add_argument("--multi-objective", action="store_true", default=None,
                        help="Pareto front of collisions, tracking reward and RMS acceleration (default: off, "
                             "single objective R̄ with collisions as a constraint)")
+    study.add_argument("--baseline", action="store_true", default=None,
+                       help="also score the base config itself: its values of the tuned keys are enqueued as a "
+                            "trial (once per study), so the study ranks what it finds against where it started")
     study.add_argument("--pruner", choices=("median", "none"),
                        help="pruner of intermediate evaluations (default median)")
     score = p.add_argument_group("scoring")
@@ -90,9 +93,9 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 _FIELDS = ("algo", "scenario", "n_vehicles", "delay", "timesteps", "config_file", "search_space", "n_trials",
-           "study_name", "storage", "seed", "out", "multi_objective", "pruner", "eval_episodes", "eval_seed",
-           "n_evaluations", "intermediate_episodes", "prune_warmup", "max_collisions", "heartbeat_interval",
-           "grace_period")
+           "study_name", "storage", "seed", "out", "multi_objective", "baseline", "pruner", "eval_episodes",
+           "eval_seed", "n_evaluations", "intermediate_episodes", "prune_warmup", "max_collisions",
+           "heartbeat_interval", "grace_period")
 
 
 def _explicit(args: argparse.Namespace) -> dict[str, Any]:

@@ -17,7 +17,7 @@ import optuna
 from optuna.trial import FrozenTrial, TrialState
 
 from .objective import METRIC_ATTRS
-from .runner import best_trials
+from .runner import BASELINE_ATTR, best_trials
 
 
 def _fmt(value: Any) -> str:
@@ -52,6 +52,7 @@ def trials_table(study: optuna.Study) -> str:
         values = list(t.values) if t.values else [None] * len(names)
         retry_of = t.system_attrs.get("failed_trial")
         note = "" if retry_of is None else f" (retry of {retry_of})"
+        note += " (baseline)" if t.user_attrs.get(BASELINE_ATTR) else ""
         rows.append([str(t.number), t.state.name + note, *map(_fmt, values),
                      *(_fmt(t.user_attrs.get(m)) for m in metrics), _duration(t),
                      *(_fmt(t.params.get(p)) for p in params)])

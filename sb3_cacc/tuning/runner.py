@@ -95,6 +95,9 @@ class TuneSettings:
     """RDB storages: a running trial without a heartbeat for this long is failed (and retried)."""
     max_retry: int = 1
     """How often a trial whose worker died is retried."""
+    baseline: bool = False
+    """Enqueue the base config's own values of the tuned keys as a trial (once per study), so the
+    study scores its starting point on its own episodes, next to what it finds."""
     poll_interval: float = 5.0
     """Seconds between checks while the rest of the budget is held by other workers."""
 
@@ -178,6 +181,58 @@ def tunable_keys() -> set[str]:
     from ..run_config import PRESET_FIELDS, valid_keys
 
     return set(valid_keys()) | {f"env.{name}" for name in (*PRESET_FIELDS, *RENAMED_PRESET_FIELDS)}
+
+
+BASELINE_ATTR = "baseline"
+"""User attribute of the trial that holds the base config's own values (``--baseline``)."""
+
+
+def _config_value(data: dict[str, Any], key: str) -> Any:
+    """A tuned key's value in a train config dict: the config's, or for a preset field its preset's."""
+    from ..envs.config import PRESETS, RENAMED_PRESET_FIELDS
+
+    parts = key.split(".")
+    preset_field = parts[0] == "env" and (len(parts) == 2 and parts[1] not in data["env"]
+                                          or len(parts) == 3 and parts[1] == "overrides")
+    if preset_field:  # env.w1, env.reward_scale (the old name of reward_divisor), env.overrides.w1
+        field = RENAMED_PRESET_FIELDS.get(parts[-1], parts[-1])
+        overrides = data["env"].get("overrides") or {}
+        return overrides[field] if field in overrides else getattr(PRESETS[data["env"]["preset"]], field)
+    node: Any = data
+    for part in parts:
+        node = node[part]
+    return node
+
+
+def baseline_params(space: SearchSpace, base: Any) -> dict[str, Any]:
+    """The base config's own value of every tuned key, as the study's Optuna parameters.
+
+    :raises TuneError: a value the search space cannot hold (the baseline would not be that config).
+    """
+    data, params = base.to_dict(), {}
+    for p in space.params:
+        value = _config_value(data, p.key)
+        if p.type == "range":
+            inside = all(lo <= v <= hi for v, (lo, hi) in zip(value, (p.low, p.high)))
+            params.update({f"{p.key}.low": float(value[0]), f"{p.key}.high": float(value[1])})
+        elif p.type == "categorical":
+            inside = value in p.choices
+            params[p.key] = value
+        else:
+            inside = value is not None and p.low <= value <= p.high
+            params[p.key] = value
+        if not inside:
+            raise TuneError(f"--baseline: the base config's {p.key} = {value!r} is outside the search space "
+                            f"({p.to_dict()}); widen the space or leave out --baseline")
+    return params
+
+
+def enqueue_baseline(study: optuna.Study, space: SearchSpace, base: Any) -> bool:
+    """Enqueue the base config as a trial unless the study has one; whether it did."""
+    if any(BASELINE_ATTR in t.user_attrs for t in study.get_trials(deepcopy=False)):
+        return False
+    study.enqueue_trial(baseline_params(space, base), user_attrs={BASELINE_ATTR: True})
+    return True
 
 
 def make_sampler(settings: TuneSettings, seed: int) -> optuna.samplers.BaseSampler:
@@ -418,6 +473,8 @@ def tune(settings: TuneSettings | None = None, space: SearchSpace | None = None,
         lock.acquire()  # two workers starting together: one creates the study and its definition
         try:
             study = open_study(settings, handle, space, base)
+            if settings.baseline and enqueue_baseline(study, space, base):
+                logger.info("study %s: the base config's own values enqueued as a trial", settings.name)
         finally:
             lock.release()
         logger.info("study %s on %s: budget %d trials", settings.name, handle.masked, settings.n_trials)
