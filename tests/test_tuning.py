@@ -169,6 +169,16 @@ def test_trial_eval_callback_reports_and_prunes(prune, n_evaluations):
     assert platoon_steps(model) == (80 if prune else 240)
 
 
+def test_trial_eval_callback_reports_but_never_prunes_the_baseline():
+    from sb3_cacc.training import train
+
+    cfg = base_config(TuneSettings(**dict(TINY, timesteps=160)))
+    trial = FakeTrial(prune=True)
+    cb = TrialEvalCallback(trial, eval_env_kwargs(cfg.env.env_kwargs()), eval_every=80, n_episodes=2, prune=False)
+    train(cfg, callbacks=[cb])
+    assert [s for s, _ in trial.reports] == [80, 160] and not cb.is_pruned
+
+
 def fake_train(result):
     """A ``train`` that returns a controller (or raises) instead of training."""
     def train(cfg, callbacks=()):

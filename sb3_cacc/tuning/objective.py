@@ -40,6 +40,11 @@ METRIC_ATTRS = ("mean_reward", "tracking_reward", "collisions", "rms_acceleratio
                 "min_headway", "reward_std")
 
 
+BASELINE_ATTR = "baseline"
+"""User attribute of the trial that holds the base config's own values (``sb3_cacc tune --baseline``);
+it is never pruned, so the study has its final score."""
+
+
 @dataclass(frozen=True)
 class ObjectiveSettings:
     """How trials are scored."""
@@ -121,11 +126,12 @@ class TrialEvalCallback(BaseCallback):
 
     def __init__(self, trial: optuna.Trial, env_kwargs: dict[str, Any], eval_every: int,
                  n_episodes: int = 5, seed: int = 20_000, report: bool = True, verbose: int = 0,
-                 n_evaluations: int | None = None) -> None:
+                 n_evaluations: int | None = None, prune: bool = True) -> None:
         super().__init__(verbose)
         self.trial, self.env_kwargs = trial, env_kwargs
         self.eval_every = max(int(eval_every), 1)
         self.n_evaluations = n_evaluations  # None: every eval_every steps to the end of training
+        self.prune = prune  # False: report only (the baseline trial is scored to its end)
         self.n_episodes, self.seed, self.report = n_episodes, seed, report
         self.next_eval = self.eval_every
         self.is_pruned = False
@@ -153,7 +159,7 @@ class TrialEvalCallback(BaseCallback):
             return False
         if self.report:
             self.trial.report(value, self.platoon_steps)
-            if self.trial.should_prune():
+            if self.prune and self.trial.should_prune():
                 self.is_pruned = True
                 return False
         return True
@@ -198,7 +204,8 @@ class Objective:
         if s.n_evaluations > 0:
             cb = TrialEvalCallback(trial, env_kwargs, eval_every=cfg.timesteps // (s.n_evaluations + 1) or 1,
                                    n_episodes=s.intermediate_episodes, n_evaluations=s.n_evaluations,
-                                   seed=s.intermediate_seed, report=not s.multi_objective)
+                                   seed=s.intermediate_seed, report=not s.multi_objective,
+                                   prune=not trial.user_attrs.get(BASELINE_ATTR))
             callbacks.append(cb)
         train = self.train_fn
         if train is None:

@@ -31,7 +31,7 @@ from optuna.exceptions import ExperimentalWarning
 from optuna.trial import TrialState
 
 from ..registry import DEFAULT_ALGO
-from .objective import Objective, ObjectiveSettings
+from .objective import BASELINE_ATTR, Objective, ObjectiveSettings
 from .space import SearchSpace, SearchSpaceError, load_search_space
 from .storage import WORKER_ATTR, StorageError, StorageHandle, open_storage, redacted_logging, worker_identity
 
@@ -181,10 +181,6 @@ def tunable_keys() -> set[str]:
     from ..run_config import PRESET_FIELDS, valid_keys
 
     return set(valid_keys()) | {f"env.{name}" for name in (*PRESET_FIELDS, *RENAMED_PRESET_FIELDS)}
-
-
-BASELINE_ATTR = "baseline"
-"""User attribute of the trial that holds the base config's own values (``--baseline``)."""
 
 
 def _config_value(data: dict[str, Any], key: str) -> Any:
