@@ -12,6 +12,7 @@ from typing import Any, Callable
 
 import numpy as np
 import pytest
+from conftest import REPO
 from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.utils import get_device
 
@@ -131,3 +132,21 @@ def test_no_noise_config_is_no_noise(algo: str, noise: dict[str, Any]) -> None:
     assert build_model(cfg, make_train_env(cfg)).action_noise is None
     shipped = load_train_config(algo, overrides=overrides)
     assert isinstance(build_model(shipped, make_train_env(shipped)).action_noise, NormalActionNoise)
+
+
+def test_the_tuned_config_is_the_best_trial_of_the_shipped_study() -> None:
+    """``--config damarl_tuned`` holds exactly the best trial of the committed study journal (issue 31)."""
+    import optuna
+
+    from sb3_cacc.tuning.runner import _config_value, best_trials
+    from sb3_cacc.tuning.space import load_search_space
+    from sb3_cacc.tuning.storage import open_storage
+
+    journal = REPO / "docs" / "results" / "tuning" / "damarl-catchup-n8.journal"
+    study = optuna.load_study(study_name="damarl-catchup-n8", storage=open_storage(str(journal)).storage)
+    best = best_trials(study)[0]
+    values = load_search_space(REPO / "tuning" / "search_space.yaml").values_from_params(best.params)
+    tuned = load_train_config("damarl", "damarl_tuned").to_dict()
+    assert {key: _config_value(tuned, key) for key in values} == values
+    default = load_train_config("damarl").to_dict()
+    assert {k: v for k, v in tuned.items() if k != "env"} == {k: v for k, v in default.items() if k != "env"}
