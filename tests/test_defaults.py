@@ -138,7 +138,7 @@ def test_the_tuned_config_is_the_best_trial_of_the_shipped_study() -> None:
     """``--config damarl_tuned`` holds exactly the best trial of the committed study journal (issue 31)."""
     import optuna
 
-    from sb3_cacc.tuning.runner import _config_value, best_trials
+    from sb3_cacc.tuning.runner import best_trials, config_value
     from sb3_cacc.tuning.space import load_search_space
     from sb3_cacc.tuning.storage import open_storage
 
@@ -147,6 +147,6 @@ def test_the_tuned_config_is_the_best_trial_of_the_shipped_study() -> None:
     best = best_trials(study)[0]
     values = load_search_space(REPO / "tuning" / "search_space.yaml").values_from_params(best.params)
     tuned = load_train_config("damarl", "damarl_tuned").to_dict()
-    assert {key: _config_value(tuned, key) for key in values} == values
+    assert {key: config_value(tuned, key) for key in values} == values
     default = load_train_config("damarl").to_dict()
     assert {k: v for k, v in tuned.items() if k != "env"} == {k: v for k, v in default.items() if k != "env"}

@@ -16,8 +16,8 @@ from typing import Any
 import optuna
 from optuna.trial import FrozenTrial, TrialState
 
-from .objective import METRIC_ATTRS
-from .runner import BASELINE_ATTR, best_trials
+from .objective import BASELINE_ATTR, METRIC_ATTRS
+from .runner import best_trials
 
 
 def _fmt(value: Any) -> str:

@@ -183,7 +183,7 @@ def tunable_keys() -> set[str]:
     return set(valid_keys()) | {f"env.{name}" for name in (*PRESET_FIELDS, *RENAMED_PRESET_FIELDS)}
 
 
-def _config_value(data: dict[str, Any], key: str) -> Any:
+def config_value(data: dict[str, Any], key: str) -> Any:
     """A tuned key's value in a train config dict: the config's, or for a preset field its preset's."""
     from ..envs.config import PRESETS, RENAMED_PRESET_FIELDS
 
@@ -207,7 +207,7 @@ def baseline_params(space: SearchSpace, base: Any) -> dict[str, Any]:
     """
     data, params = base.to_dict(), {}
     for p in space.params:
-        value = _config_value(data, p.key)
+        value = config_value(data, p.key)
         if p.type == "range":
             inside = all(lo <= v <= hi for v, (lo, hi) in zip(value, (p.low, p.high)))
             params.update({f"{p.key}.low": float(value[0]), f"{p.key}.high": float(value[1])})
