@@ -14,9 +14,10 @@ intermediate (pruning) evaluation predicted the final score (Spearman's rank cor
 complete trials).
 
 ``--tuned`` and ``--default`` are run folders of ``sb3_cacc train`` (the winner's config and the
-default config, fresh seeds, the published rows' budget). Each is scored as the results page
-scores a run (``scripts/score_runs.py``: the model chosen among its checkpoints on 50 validation
-episodes, then 500 test episodes, seeds 100000+, cached). ``OUT/study.json`` holds the studies,
+default config, fresh seeds, the published rows' budget; any settings, compared per setting).
+Each is scored as the results page scores a run (``scripts/score_runs.py``: the model chosen
+among its checkpoints on 50 validation episodes, then 500 test episodes, seeds 100000+, cached).
+``OUT/study.json`` holds the studies,
 ``n_trials`` and ``best_params`` (of the first study unless ``--winner`` names another), and the
 two configs' test R̄, collisions and speed amplification per seed and as mean ± std over seeds
 (population std, as the page's).
@@ -155,7 +156,8 @@ def score_runs(runs: list[Path], args: argparse.Namespace) -> list[dict[str, Any
     rows = []
     for run in runs:
         r = scorer.score(run, sargs)
-        rows.append({"run": run.name, "model": r["model"], "mean_reward": r["mean_reward"],
+        rows.append({"run": run.name, "setting": f"{r['scenario']}-n{r['n']}", "model": r["model"],
+                     "mean_reward": r["mean_reward"],
                      "collisions": r["collisions"], "episodes": r["episodes"],
                      "speed_amplification": r["speed_amplification"], "gap": r["gap"],
                      "bar_reward": r["bar_reward"]})
@@ -189,11 +191,13 @@ def main(argv: list[str] | None = None) -> None:
     result: dict[str, Any] = {"studies": studies, "winner": winner["name"], "n_trials": winner["n_trials"],
                               "best_params": winner.get("best", {}).get("params")}
     if args.tuned or args.default:
+        tuned, default = score_runs(args.tuned, args), score_runs(args.default, args)
         result["comparison"] = {
             "protocol": f"each run's model chosen on 50 validation episodes (seeds 1000000+) among its checkpoints, "
                         f"then {args.episodes} test episodes (seeds 100000+), as the results page",
-            "tuned": aggregate(score_runs(args.tuned, args)),
-            "default": aggregate(score_runs(args.default, args)),
+            **{setting: {"tuned": aggregate([r for r in tuned if r["setting"] == setting]),
+                         "default": aggregate([r for r in default if r["setting"] == setting])}
+               for setting in dict.fromkeys(r["setting"] for r in tuned + default)},
         }
     args.out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(args.out / "study.json", result)
