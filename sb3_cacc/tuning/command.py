@@ -69,7 +69,8 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
                             "single objective R̄ with collisions as a constraint)")
     study.add_argument("--baseline", action="store_true", default=None,
                        help="also score the base config itself: its values of the tuned keys are enqueued as a "
-                            "trial (once per study), so the study ranks what it finds against where it started")
+                            "trial (once per study), so the study ranks what it finds against where it started "
+                            "(default: off)")
     study.add_argument("--pruner", choices=("median", "none"),
                        help="pruner of intermediate evaluations (default median)")
     score = p.add_argument_group("scoring")
