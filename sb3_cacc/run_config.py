@@ -668,10 +668,9 @@ def valid_keys() -> list[str]:
     return keys
 
 
-def set_dotted(data: dict[str, Any], key: str, value: Any, warn: bool = True) -> None:
-    """Set ``key`` (dotted, see the module docstring) in a config dict, validating the key. An old name
-    (``env.reward_scale``) sets the new one, with a DeprecationWarning unless ``warn`` is false (a
-    search space: its keys name a study's Optuna parameters)."""
+def dotted_parts(key: str, warn: bool = False) -> list[str]:
+    """The path of a dotted key in a config dict: an old name (``env.reward_scale``) and the shorthand
+    ``env.w3`` both become ``env.overrides.<field>`` (the old name with a DeprecationWarning if ``warn``)."""
     parts = key.split(".")
     if parts[0] == "env" and parts[-1] in RENAMED_PRESET_FIELDS and parts[1:-1] in ([], ["overrides"]):
         new = RENAMED_PRESET_FIELDS[parts[-1]]  # an old name (issue 28): env.reward_scale
@@ -680,6 +679,14 @@ def set_dotted(data: dict[str, Any], key: str, value: Any, warn: bool = True) ->
         parts = ["env", "overrides", new]
     if len(parts) == 2 and parts[0] == "env" and parts[1] in _SHORTHAND:
         parts = ["env", "overrides", parts[1]]  # shorthand env.w3 -> env.overrides.w3
+    return parts
+
+
+def set_dotted(data: dict[str, Any], key: str, value: Any, warn: bool = True) -> None:
+    """Set ``key`` (dotted, see the module docstring) in a config dict, validating the key. An old name
+    (``env.reward_scale``) sets the new one, with a DeprecationWarning unless ``warn`` is false (a
+    search space: its keys name a study's Optuna parameters)."""
+    parts = dotted_parts(key, warn)
     free = parts[:2] in (["learner", "policy_kwargs"], ["learner", "algo_kwargs"],
                          ["warm_start", "controller_kwargs"]) and len(parts) == 3
     if ".".join(parts) not in valid_keys() and not free:

@@ -185,15 +185,12 @@ def tunable_keys() -> set[str]:
 
 def config_value(data: dict[str, Any], key: str) -> Any:
     """A tuned key's value in a train config dict: the config's, or for a preset field its preset's."""
-    from ..envs.config import PRESETS, RENAMED_PRESET_FIELDS
+    from ..envs.config import PRESETS
+    from ..run_config import dotted_parts
 
-    parts = key.split(".")
-    preset_field = parts[0] == "env" and (len(parts) == 2 and parts[1] not in data["env"]
-                                          or len(parts) == 3 and parts[1] == "overrides")
-    if preset_field:  # env.w1, env.reward_scale (the old name of reward_divisor), env.overrides.w1
-        field = RENAMED_PRESET_FIELDS.get(parts[-1], parts[-1])
-        overrides = data["env"].get("overrides") or {}
-        return overrides[field] if field in overrides else getattr(PRESETS[data["env"]["preset"]], field)
+    parts = dotted_parts(key)
+    if parts[:2] == ["env", "overrides"] and parts[2] not in (data["env"].get("overrides") or {}):
+        return getattr(PRESETS[data["env"]["preset"]], parts[2])  # not overridden: the preset's value
     node: Any = data
     for part in parts:
         node = node[part]
