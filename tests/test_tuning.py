@@ -330,6 +330,57 @@ def test_pruner_waits_for_the_warmup_fraction_of_the_training():
         TuneSettings(**dict(TINY, prune_warmup=1.0)).check()
 
 
+def test_trial_seeds_train_each_seed_and_score_their_mean(tmp_path):
+    class Recorder:
+        """A ``train`` that records each call's seed and callback, and returns a policy per seed."""
+
+        def __init__(self) -> None:
+            self.calls = []
+
+        def __call__(self, cfg, callbacks=()):
+            self.calls.append((cfg.seed, [cb.step_offset for cb in callbacks]))
+            return LinearController() if cfg.seed % 2 == 0 else CrashPolicy()
+
+    space = parse_search_space(SMALL_SPACE)
+    recorder = Recorder()
+    settings = TuneSettings(**dict(TINY, n_trials=1, trial_seeds=2, seed=4, max_collisions=2, out=str(tmp_path)))
+    res = tune(settings, space, train_fn=recorder)
+    # seeds 4 and 5, seed k's evaluations reported from k * timesteps on
+    assert recorder.calls == [(4, [0]), (5, [200])]
+    trial = res.study.trials[0]
+    seeds = trial.user_attrs["mean_reward_seeds"]
+    assert len(seeds) == 2 and seeds[0] > seeds[1]  # the crashing policy of seed 5 scores worse
+    assert math.isclose(trial.value, float(np.mean(seeds)))
+    assert trial.user_attrs["collisions"] == 2.0  # summed: seed 5 crashes in both episodes
+    with pytest.raises(TuneError, match="trial_seeds must be an integer >= 1"):
+        TuneSettings(**dict(TINY, trial_seeds=0)).check()
+
+
+def test_trial_seeds_stretch_the_pruners_steps_and_old_studies_keep_one_seed(tmp_path, capsys):
+    settings = TuneSettings(**dict(TINY, timesteps=100, prune_warmup=0.5, n_startup_trials=1, trial_seeds=2))
+    study = optuna.create_study(direction="maximize", pruner=runner.make_pruner(settings))
+    good = study.ask()
+    for step in (60, 160):
+        good.report(0.0, step)
+    study.tell(good, 0.0)
+    bad = study.ask()
+    bad.report(-100.0, 60)
+    assert not bad.should_prune()  # half of the first seed's training, a quarter of the trial's
+    bad.report(-100.0, 160)
+    assert bad.should_prune()
+    # a study stored before trial_seeds existed ran one seed per trial
+    space = write_space(tmp_path / "space.yaml", SMALL_SPACE)
+    args = TINY_FLAGS + ["--search-space", space, "--out", str(tmp_path), "--study-name", "old"]
+    assert run_cli(args + ["--n-trials", "1"], capsys)[0] == 0
+    study = optuna.load_study(study_name="old", storage=open_storage(str(tmp_path / "study.journal")).storage)
+    stored = study.user_attrs["definition"]
+    del stored["objective"]["trial_seeds"]
+    study.set_user_attr("definition", stored)
+    assert run_cli(args + ["--n-trials", "2"], capsys)[0] == 0
+    code, _, err = run_cli(args + ["--n-trials", "3", "--trial-seeds", "2"], capsys)
+    assert code == 2 and "objective.trial_seeds (study: 1, this worker: 2)" in error_line(err)
+
+
 @pytest.mark.slow  # a study and its plots
 def test_multi_objective_pareto_front_and_report(tmp_path, capsys):
     space = write_space(tmp_path / "space.yaml", SMALL_SPACE)

@@ -82,6 +82,9 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
     score.add_argument("--prune-warmup", type=float, metavar="FRACTION",
                        help="fraction of each trial's training before the pruner may stop it (default 0.5; "
                             "0 = from the first evaluation, as studies before 2026-12-25)")
+    score.add_argument("--trial-seeds", type=int, metavar="K",
+                       help="training seeds per trial (seed, seed + 1, ...); a trial scores their mean R̄, "
+                            "at K times the cost, when one seed's spread hides the effects (default 1)")
     score.add_argument("--max-collisions", type=int, help="constraint: collisions allowed (default 0)")
     workers = p.add_argument_group("workers (RDB storages)")
     workers.add_argument("--heartbeat-interval", type=int, help="seconds between heartbeats (default 60)")
@@ -95,7 +98,7 @@ def add_tune_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 _FIELDS = ("algo", "scenario", "n_vehicles", "delay", "timesteps", "config_file", "search_space", "n_trials",
            "study_name", "storage", "seed", "out", "multi_objective", "baseline", "pruner", "eval_episodes",
-           "eval_seed", "n_evaluations", "intermediate_episodes", "prune_warmup", "max_collisions",
+           "eval_seed", "n_evaluations", "intermediate_episodes", "prune_warmup", "trial_seeds", "max_collisions",
            "heartbeat_interval", "grace_period")
 
 

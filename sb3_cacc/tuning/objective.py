@@ -15,10 +15,17 @@ The filter's gain ranges are part of the policy's action space, so the evaluatio
 trained ranges (and every other non-reward setting); only the reward fields go back to the
 preset's. Intermediate evaluations (on other held-out seeds) feed Optuna's pruner; a trial whose
 metrics or weights are not finite is pruned as diverged, never counted as complete.
+
+With ``trial_seeds`` = K > 1 a trial trains K models (training seeds ``seed``, ..., ``seed + K - 1``)
+one after the other and scores their mean R̄ (collisions summed), because one training seed's spread
+is larger than most effects a study ranks (docs/results/tuning/README.md). Seed k's intermediate
+evaluations are reported at step ``k * timesteps + t``, so the pruner compares each seed with the
+same seed of the other trials (Optuna's pattern for cross-validation folds).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -66,6 +73,8 @@ class ObjectiveSettings:
     max_collisions: int = 0
     """Single objective: a trial with more collisions than this is infeasible."""
     multi_objective: bool = False
+    trial_seeds: int = 1
+    """Training seeds per trial: its score is their mean (see the module docstring)."""
 
     @property
     def directions(self) -> list[Direction]:
@@ -98,6 +107,19 @@ def scored_metrics(metrics: dict[str, Any], env_kwargs: dict[str, Any]) -> dict[
     return out
 
 
+def combined_metrics(per_seed: list[dict[str, float]]) -> dict[str, float]:
+    """One trial's metrics from its seeds' (``trial_seeds``): collisions summed, the smallest minimum
+    headway, the mean of the rest; the seeds' R̄ stay as ``mean_reward_seeds``."""
+    out: dict[str, Any] = {}
+    for key in per_seed[0]:
+        values = [m[key] for m in per_seed]
+        out[key] = float(sum(values)) if key == "collisions" else float(min(values)) if key == "min_headway" \
+            else float(np.mean(values))
+    if len(per_seed) > 1:
+        out["mean_reward_seeds"] = [m["mean_reward"] for m in per_seed]
+    return out
+
+
 def _evaluate(model: Any, **kwargs: Any) -> dict[str, Any] | None:
     """``evaluate``, or ``None`` when the policy's actions are not finite (the env refuses them)."""
     try:
@@ -126,13 +148,14 @@ class TrialEvalCallback(BaseCallback):
 
     def __init__(self, trial: optuna.Trial, env_kwargs: dict[str, Any], eval_every: int,
                  n_episodes: int = 5, seed: int = 20_000, report: bool = True, verbose: int = 0,
-                 n_evaluations: int | None = None, prune: bool = True) -> None:
+                 n_evaluations: int | None = None, prune: bool = True, step_offset: int = 0) -> None:
         super().__init__(verbose)
         self.trial, self.env_kwargs = trial, env_kwargs
         self.eval_every = max(int(eval_every), 1)
         self.n_evaluations = n_evaluations  # None: every eval_every steps to the end of training
         self.prune = prune  # False: report only (the baseline trial is scored to its end)
         self.n_episodes, self.seed, self.report = n_episodes, seed, report
+        self.step_offset = step_offset  # trial_seeds > 1: seed k reports at k * timesteps + its steps
         self.next_eval = self.eval_every
         self.is_pruned = False
         self.diverged: str | None = None
@@ -158,7 +181,7 @@ class TrialEvalCallback(BaseCallback):
             self.diverged = f"diverged at {self.platoon_steps} platoon steps (R̄={value})"
             return False
         if self.report:
-            self.trial.report(value, self.platoon_steps)
+            self.trial.report(value, self.step_offset + self.platoon_steps)
             if self.prune and self.trial.should_prune():
                 self.is_pruned = True
                 return False
@@ -199,13 +222,29 @@ class Objective:
             raise optuna.TrialPruned(f"invalid configuration: {e}") from None
         env_kwargs = eval_env_kwargs(cfg.env.env_kwargs())
         s = self.settings
+        per_seed = [self._train_and_score(trial, dataclasses.replace(cfg, seed=cfg.seed + k), env_kwargs,
+                                          step_offset=k * cfg.timesteps)
+                    for k in range(s.trial_seeds)]
+        metrics = combined_metrics(per_seed)
+        for key, value in metrics.items():
+            trial.set_user_attr(key, value)
+        objectives = [metrics[name] for name in s.names]
+        if s.multi_objective:
+            return tuple(objectives)
+        trial.set_constraint("collisions", metrics["collisions"] - s.max_collisions)
+        return objectives[0]
+
+    def _train_and_score(self, trial: optuna.Trial, cfg: Any, env_kwargs: dict[str, Any],
+                         step_offset: int = 0) -> dict[str, float]:
+        """Train one model of the trial and score it; :class:`optuna.TrialPruned` when pruned or diverged."""
+        s = self.settings
         callbacks = []
         cb = None
         if s.n_evaluations > 0:
             cb = TrialEvalCallback(trial, env_kwargs, eval_every=cfg.timesteps // (s.n_evaluations + 1) or 1,
                                    n_episodes=s.intermediate_episodes, n_evaluations=s.n_evaluations,
                                    seed=s.intermediate_seed, report=not s.multi_objective,
-                                   prune=not trial.user_attrs.get(BASELINE_ATTR))
+                                   prune=not trial.user_attrs.get(BASELINE_ATTR), step_offset=step_offset)
             callbacks.append(cb)
         train = self.train_fn
         if train is None:
@@ -219,23 +258,20 @@ class Objective:
             model = train(cfg, callbacks=callbacks)
         except TrainingDivergedError as e:
             raise optuna.TrialPruned(f"diverged: {str(e).splitlines()[0]}") from None
-        trial.set_user_attr("train_seconds", round(time.monotonic() - start, 3))
+        seconds = trial.user_attrs.get("train_seconds", 0.0) + time.monotonic() - start  # summed over the seeds
+        trial.set_user_attr("train_seconds", round(seconds, 3))
         if cb is not None and cb.diverged:
             raise optuna.TrialPruned(cb.diverged)
         if cb is not None and cb.is_pruned:
-            raise optuna.TrialPruned(f"pruned at {cb.platoon_steps} platoon steps (R̄={cb.last_mean_reward:.3f})")
+            raise optuna.TrialPruned(f"pruned at {cb.step_offset + cb.platoon_steps} platoon steps "
+                                     f"(R̄={cb.last_mean_reward:.3f})")
         if not _finite_weights(model):
             raise optuna.TrialPruned("diverged: the policy's weights are not finite")
         result = _evaluate(model, n_episodes=s.eval_episodes, seed=s.eval_seed, **env_kwargs)
         if result is None:
             raise optuna.TrialPruned("diverged: the policy's actions are not finite")
         metrics = scored_metrics(result, env_kwargs)
-        for key, value in metrics.items():
-            trial.set_user_attr(key, value)
-        objectives = [metrics[name] for name in s.names]
-        if not all(math.isfinite(v) for v in objectives):
-            raise optuna.TrialPruned(f"diverged: non-finite score {dict(zip(s.names, objectives))}")
-        if s.multi_objective:
-            return tuple(objectives)
-        trial.set_constraint("collisions", metrics["collisions"] - s.max_collisions)
-        return objectives[0]
+        scores = [metrics[name] for name in s.names]
+        if not all(math.isfinite(v) for v in scores):
+            raise optuna.TrialPruned(f"diverged: non-finite score {dict(zip(s.names, scores))}")
+        return metrics

@@ -85,6 +85,9 @@ class TuneSettings:
     prune_warmup: float = 0.5
     """Fraction of each trial's training before the pruner may stop it (``0``: from the first evaluation)."""
     max_collisions: int = 0
+    trial_seeds: int = 1
+    """Training seeds per trial (seed, seed + 1, ...): a trial scores their mean R̄, so that it ranks
+    configurations rather than seeds, at trial_seeds times the cost."""
     pruner: str = "median"
     """``median`` or ``none``."""
     n_startup_trials: int = 5
@@ -118,8 +121,8 @@ class TuneSettings:
         return settings
 
     def check(self) -> None:
-        for name in ("n_trials", "timesteps", "eval_episodes", "intermediate_episodes", "heartbeat_interval",
-                     "grace_period"):
+        for name in ("n_trials", "timesteps", "eval_episodes", "intermediate_episodes", "trial_seeds",
+                     "heartbeat_interval", "grace_period"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise TuneError(f"{name} must be an integer >= 1, got {getattr(self, name)!r}")
         for name in ("n_evaluations", "max_collisions", "max_retry", "n_startup_trials"):
@@ -149,7 +152,7 @@ class TuneSettings:
         return ObjectiveSettings(eval_episodes=self.eval_episodes, eval_seed=self.eval_seed,
                                  n_evaluations=self.n_evaluations, intermediate_episodes=self.intermediate_episodes,
                                  prune_warmup=float(self.prune_warmup), max_collisions=self.max_collisions,
-                                 multi_objective=self.multi_objective)
+                                 multi_objective=self.multi_objective, trial_seeds=self.trial_seeds)
 
 
 @dataclass
@@ -238,9 +241,11 @@ def make_sampler(settings: TuneSettings, seed: int) -> optuna.samplers.BaseSampl
 def make_pruner(settings: TuneSettings) -> optuna.pruners.BasePruner:
     if settings.pruner == "none" or settings.multi_objective:
         return optuna.pruners.NopPruner()
-    # Optuna's steps are the trials' platoon steps: no pruning before prune_warmup of the training
+    # Optuna's steps are the trials' platoon steps (seed k of trial_seeds from k * timesteps on):
+    # no pruning before prune_warmup of a trial's whole training
+    total = settings.timesteps * settings.trial_seeds
     return optuna.pruners.MedianPruner(n_startup_trials=settings.n_startup_trials,
-                                       n_warmup_steps=int(settings.prune_warmup * settings.timesteps))
+                                       n_warmup_steps=int(settings.prune_warmup * total))
 
 
 def definition(settings: TuneSettings, space: SearchSpace, base: Any) -> dict[str, Any]:
@@ -256,7 +261,7 @@ def _json(value: Any) -> Any:
     return json.loads(json.dumps(value))
 
 
-LEGACY_OBJECTIVE = {"prune_warmup": 0.0}
+LEGACY_OBJECTIVE = {"prune_warmup": 0.0, "trial_seeds": 1}
 """Objective settings added after studies were stored, with the value those studies ran with."""
 
 
