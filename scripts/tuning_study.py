@@ -20,12 +20,16 @@ among its checkpoints on 50 validation episodes, then 500 test episodes, seeds 1
 ``OUT/study.json`` holds the studies,
 ``n_trials`` and ``best_params`` (of the first study unless ``--winner`` names another), and the
 two configs' test R̄, collisions and speed amplification per seed and as mean ± std over seeds
-(population std, as the page's).
+(population std, as the page's), as the ``comparison`` of the winner's study. A study's
+comparison already in ``OUT/study.json`` is kept when this run scores none for it, so the
+summary can be refreshed (a study resumed, another one re-trained) without the run folders of
+the earlier comparisons.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from datetime import datetime
 from pathlib import Path
@@ -166,6 +170,18 @@ def score_runs(runs: list[Path], args: argparse.Namespace) -> list[dict[str, Any
     return rows
 
 
+def previous_comparisons(path: Path) -> dict[str, Any]:
+    """``{study: comparison}`` of an earlier ``study.json`` (also the layout before studies held
+    their own: one top-level ``comparison`` of its ``winner``); ``{}`` when there is none."""
+    if not path.is_file():
+        return {}
+    data = json.loads(path.read_text())
+    kept = {s["name"]: s["comparison"] for s in data.get("studies", []) if s.get("comparison")}
+    if data.get("comparison") and data.get("winner"):
+        kept.setdefault(data["winner"], data["comparison"])
+    return kept
+
+
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     from sb3_cacc.utils import set_torch_threads
@@ -188,17 +204,23 @@ def main(argv: list[str] | None = None) -> None:
     winner = next((s for s in studies if s["name"] == (args.winner or studies[0]["name"])), None)
     if winner is None:
         raise SystemExit(f"error: --winner {args.winner} is none of the --study names")
-    result: dict[str, Any] = {"studies": studies, "winner": winner["name"], "n_trials": winner["n_trials"],
-                              "best_params": winner.get("best", {}).get("params")}
+    kept = previous_comparisons(args.out / "study.json")
+    for summary in studies:
+        if summary["name"] in kept:
+            summary["comparison"] = kept[summary["name"]]
+            print(f"{summary['name']}: the re-trained comparison kept from {args.out / 'study.json'}")
     if args.tuned or args.default:
         tuned, default = score_runs(args.tuned, args), score_runs(args.default, args)
-        result["comparison"] = {
+        winner["comparison"] = {
             "protocol": f"each run's model chosen on 50 validation episodes (seeds 1000000+) among its checkpoints, "
                         f"then {args.episodes} test episodes (seeds 100000+), as the results page",
             **{setting: {"tuned": aggregate([r for r in tuned if r["setting"] == setting]),
                          "default": aggregate([r for r in default if r["setting"] == setting])}
                for setting in dict.fromkeys(r["setting"] for r in tuned + default)},
         }
+    result: dict[str, Any] = {"studies": studies, "winner": winner["name"], "n_trials": winner["n_trials"],
+                              "best_params": winner.get("best", {}).get("params"),
+                              "comparison": winner.get("comparison")}
     args.out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(args.out / "study.json", result)
     print(f"wrote {args.out / 'study.json'}")

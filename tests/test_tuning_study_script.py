@@ -80,3 +80,21 @@ def test_aggregate_is_mean_and_population_std_over_seeds(script):
     assert agg["mean_reward"] == {"mean": -21.0, "std": 1.0}
     assert agg["collisions"] == {"mean": 1.0, "std": 1.0}
     assert agg["speed_amplification"] == {"mean": 0.8, "std": 0.0}  # the run without one is left out
+
+
+def test_a_refresh_without_runs_keeps_the_published_comparisons(script, tmp_path):
+    from sb3_cacc.tuning.storage import open_storage
+
+    journal = str(tmp_path / "s.journal")
+    study = optuna.create_study(study_name="s", storage=open_storage(journal).storage, direction="maximize")
+    study.add_trials([trial(TrialState.COMPLETE, value=v, x=x) for v, x in ((-20.0, 0.1), (-25.0, 0.2))])
+    out = tmp_path / "out"
+    out.mkdir()
+    comparison = {"protocol": "p", "catchup-n8": {"tuned": {"seeds": 3}, "default": {"seeds": 3}}}
+    # the layout of the first published study.json: one top-level comparison of its winner
+    (out / "study.json").write_text(json.dumps({"studies": [{"name": "s"}], "winner": "s", "comparison": comparison}))
+    script.main(["--study", "s", journal, "--out", str(out)])
+    data = json.loads((out / "study.json").read_text())
+    assert data["comparison"] == comparison and data["studies"][0]["comparison"] == comparison
+    assert data["n_trials"] == 2 and data["best_params"] == {"x": 0.1}
+    assert (out / "s" / "trials.csv").is_file()
