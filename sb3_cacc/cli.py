@@ -145,8 +145,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=describe() + f" (default: {DEFAULT_ALGO})")
     t.add_argument("--config", metavar="FILE",
                    help="YAML with any subset of the config keys, or the name of a shipped one (damarl_paper: "
-                        "the paper's hyperparameters; damarl_tuned: the tuning study's training reward and "
-                        "filter ranges) (default: none)")
+                        "the paper's hyperparameters; damarl_tuned: the first tuning study's training reward and "
+                        "filter ranges; damarl_tuned_full: the second's, with its faster critic) (default: none)")
     t.add_argument("--set", dest="set", action="append", nargs="+", default=[], metavar="KEY=VALUE",
                    help="override config keys: learner.batch_size=64 env.n_vehicles=3 env.overrides.w3=-0.5 "
                         "(env.w3 also works); see --show-config (default: none)")

@@ -134,19 +134,29 @@ def test_no_noise_config_is_no_noise(algo: str, noise: dict[str, Any]) -> None:
     assert isinstance(build_model(shipped, make_train_env(shipped)).action_noise, NormalActionNoise)
 
 
-def test_the_tuned_config_is_the_best_trial_of_the_shipped_study() -> None:
-    """``--config damarl_tuned`` holds exactly the best trial of the committed study journal (issue 31)."""
+@pytest.mark.parametrize("config, study_name, space, tuned_sections", [
+    ("damarl_tuned", "damarl-catchup-n8", "search_space.yaml", {"env"}),
+    ("damarl_tuned_full", "damarl-catchup-n8-full", "search_space_full.yaml", {"env", "learner"}),
+])
+def test_the_tuned_configs_are_the_best_trials_of_the_shipped_studies(config, study_name, space,
+                                                                       tuned_sections) -> None:
+    """``--config damarl_tuned`` / ``damarl_tuned_full`` hold exactly the best trial of the committed
+    study journals (issue 31), and differ from the default only in what was tuned."""
     import optuna
 
     from sb3_cacc.tuning.runner import best_trials, config_value
     from sb3_cacc.tuning.space import load_search_space
     from sb3_cacc.tuning.storage import open_storage
 
-    journal = REPO / "docs" / "results" / "tuning" / "damarl-catchup-n8.journal"
-    study = optuna.load_study(study_name="damarl-catchup-n8", storage=open_storage(str(journal)).storage)
+    journal = REPO / "docs" / "results" / "tuning" / f"{study_name}.journal"
+    study = optuna.load_study(study_name=study_name, storage=open_storage(str(journal)).storage)
     best = best_trials(study)[0]
-    values = load_search_space(REPO / "tuning" / "search_space.yaml").values_from_params(best.params)
-    tuned = load_train_config("damarl", "damarl_tuned").to_dict()
+    values = load_search_space(REPO / "tuning" / space).values_from_params(best.params)
+    tuned = load_train_config("damarl", config).to_dict()
     assert {key: config_value(tuned, key) for key in values} == values
     default = load_train_config("damarl").to_dict()
-    assert {k: v for k, v in tuned.items() if k != "env"} == {k: v for k, v in default.items() if k != "env"}
+    assert {k: v for k, v in tuned.items() if k not in tuned_sections} == \
+        {k: v for k, v in default.items() if k not in tuned_sections}
+    if "learner" in tuned_sections:  # only the tuned learner keys differ
+        differ = {f"learner.{k}" for k, v in tuned["learner"].items() if default["learner"][k] != v}
+        assert differ <= set(values)
