@@ -107,7 +107,7 @@ def scored_metrics(metrics: dict[str, Any], env_kwargs: dict[str, Any]) -> dict[
     return out
 
 
-def combined_metrics(per_seed: list[dict[str, float]]) -> dict[str, float]:
+def combined_metrics(per_seed: list[dict[str, float]]) -> dict[str, Any]:
     """One trial's metrics from its seeds' (``trial_seeds``): collisions summed, the smallest minimum
     headway, the mean of the rest; the seeds' R̄ stay as ``mean_reward_seeds``."""
     out: dict[str, Any] = {}
