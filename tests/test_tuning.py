@@ -281,15 +281,20 @@ def test_joining_with_another_definition_is_refused(tmp_path, capsys):
     assert code == 2 and "defined with other settings (timesteps" in error_line(err)
 
 
+def forget_objective_setting(journal: Path, study_name: str, key: str) -> None:
+    """Rewrite a stored study's definition as a worker from before objective setting ``key`` wrote it."""
+    study = optuna.load_study(study_name=study_name, storage=open_storage(str(journal)).storage)
+    stored = study.user_attrs["definition"]
+    del stored["objective"][key]
+    study.set_user_attr("definition", stored)
+
+
 def test_study_stored_before_prune_warmup_existed_is_joined_with_its_own_values_only(tmp_path, capsys):
     space = write_space(tmp_path / "space.yaml", SMALL_SPACE)
     args = TINY_FLAGS + ["--n-trials", "1", "--search-space", space, "--out", str(tmp_path), "--study-name", "old",
                          "--prune-warmup", "0"]
     assert run_cli(args, capsys)[0] == 0
-    study = optuna.load_study(study_name="old", storage=open_storage(str(tmp_path / "study.journal")).storage)
-    stored = study.user_attrs["definition"]
-    del stored["objective"]["prune_warmup"]  # as written by a worker before the setting existed
-    study.set_user_attr("definition", stored)
+    forget_objective_setting(tmp_path / "study.journal", "old", "prune_warmup")
     assert run_cli(args[:-2] + ["--prune-warmup", "0", "--n-trials", "2"], capsys)[0] == 0
     code, _, err = run_cli(args[:-2] + ["--n-trials", "3"], capsys)  # the new default, 0.5
     assert code == 2 and "objective.prune_warmup (study: 0.0, this worker: 0.5)" in error_line(err)
@@ -314,18 +319,25 @@ def test_baseline_enqueues_the_base_configs_own_values_once(tmp_path):
              train_fn=fake_train(LinearController()))
 
 
-def test_pruner_waits_for_the_warmup_fraction_of_the_training():
-    settings = TuneSettings(**dict(TINY, timesteps=100, prune_warmup=0.5, n_startup_trials=1))
+def pruned_at(settings: TuneSettings, steps: tuple[int, int]) -> list[bool]:
+    """After one good complete trial, whether the pruner stops a bad one at each of ``steps``."""
     study = optuna.create_study(direction="maximize", pruner=runner.make_pruner(settings))
     good = study.ask()
-    for step in (30, 60):
+    for step in steps:
         good.report(0.0, step)
     study.tell(good, 0.0)
     bad = study.ask()
-    bad.report(-100.0, 30)
-    assert not bad.should_prune()  # 30 < 0.5 * 100 platoon steps: too early to judge
-    bad.report(-100.0, 60)
-    assert bad.should_prune()
+    decisions = []
+    for step in steps:
+        bad.report(-100.0, step)
+        decisions.append(bad.should_prune())
+    return decisions
+
+
+def test_pruner_waits_for_the_warmup_fraction_of_the_training():
+    settings = TuneSettings(**dict(TINY, timesteps=100, prune_warmup=0.5, n_startup_trials=1))
+    # 30 < 0.5 * 100 platoon steps: too early to judge; at 60 the bad trial is pruned
+    assert pruned_at(settings, (30, 60)) == [False, True]
     with pytest.raises(TuneError, match="prune_warmup must be a fraction"):
         TuneSettings(**dict(TINY, prune_warmup=1.0)).check()
 
@@ -358,24 +370,13 @@ def test_trial_seeds_train_each_seed_and_score_their_mean(tmp_path):
 
 def test_trial_seeds_stretch_the_pruners_steps_and_old_studies_keep_one_seed(tmp_path, capsys):
     settings = TuneSettings(**dict(TINY, timesteps=100, prune_warmup=0.5, n_startup_trials=1, trial_seeds=2))
-    study = optuna.create_study(direction="maximize", pruner=runner.make_pruner(settings))
-    good = study.ask()
-    for step in (60, 160):
-        good.report(0.0, step)
-    study.tell(good, 0.0)
-    bad = study.ask()
-    bad.report(-100.0, 60)
-    assert not bad.should_prune()  # half of the first seed's training, a quarter of the trial's
-    bad.report(-100.0, 160)
-    assert bad.should_prune()
+    # 60: past half of the first seed's training, but only a quarter of the trial's; 160 is past half
+    assert pruned_at(settings, (60, 160)) == [False, True]
     # a study stored before trial_seeds existed ran one seed per trial
     space = write_space(tmp_path / "space.yaml", SMALL_SPACE)
     args = TINY_FLAGS + ["--search-space", space, "--out", str(tmp_path), "--study-name", "old"]
     assert run_cli(args + ["--n-trials", "1"], capsys)[0] == 0
-    study = optuna.load_study(study_name="old", storage=open_storage(str(tmp_path / "study.journal")).storage)
-    stored = study.user_attrs["definition"]
-    del stored["objective"]["trial_seeds"]
-    study.set_user_attr("definition", stored)
+    forget_objective_setting(tmp_path / "study.journal", "old", "trial_seeds")
     assert run_cli(args + ["--n-trials", "2"], capsys)[0] == 0
     code, _, err = run_cli(args + ["--n-trials", "3", "--trial-seeds", "2"], capsys)
     assert code == 2 and "objective.trial_seeds (study: 1, this worker: 2)" in error_line(err)
