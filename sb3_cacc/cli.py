@@ -327,7 +327,7 @@ def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
             print(f"{PROG}: {out}: {note}", file=sys.stderr)
     progress = sys.stderr.isatty() if args.progress is None else args.progress
     command = shlex.join([PROG, *argv])
-    compiling = "; compile_updates: the first update compiles (~1 min)" if cfg.learner.compile_updates else ""
+    compiling = "; compile_updates: the first update compiles (~1 min)" if cfg.compiles_updates() else ""
     extension = (" with the predictive gain action (our extension, not the paper's method)"
                  if cfg.env.predictive_gain_action else "")
     print(f"{'resuming' if resume else 'training'} {cfg.algo}{extension} for {cfg.timesteps} platoon steps "

@@ -47,6 +47,7 @@ from typing import Any, Union
 
 import yaml
 
+from .common.acceleration import COMPILE_SETTINGS, compiles_updates
 from .common.noise import DEFAULT_NOISE_TYPE, NOISE_TYPES
 from .controllers import CONTROLLERS, make_controller
 from .envs.config import (PRESETS, RANDOMIZE_KEYS, RENAMED_DELAY_FIELDS, RENAMED_PRESET_FIELDS, REWARD_FIELDS,
@@ -292,9 +293,11 @@ class LearnerConfig:
     actor_learning_starts: int = _learner_default("actor_learning_starts")
     """damarl/maddpg: platoon steps before the actor's first update; until then (from
     ``learning_starts``) critic-only updates, a critic warm-up (issue 27, docs/experiments.md P17)."""
-    compile_updates: bool = _learner_default("compile_updates")
-    """damarl/maddpg: the update's TD targets and losses through ``torch.compile`` (~1.5x the gradient
-    steps/s on CPU after ~30-60 s of compilation; needs a C++ compiler). The same update up to rounding."""
+    compile_updates: Union[bool, str] = _learner_default("compile_updates")
+    """damarl/maddpg: the update's TD targets and losses through ``torch.compile`` (~1.3-1.5x the
+    gradient steps/s on CPU after ~30-60 s of compilation; needs a C++ compiler); the same update up
+    to rounding. ``auto`` (the default): compiled for runs of at least ``AUTO_COMPILE_STEPS`` (100k)
+    platoon steps on a CPU with a C++ compiler, eager otherwise; true / false force it."""
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
     """Extra keywords for the policy class (plain YAML values only; for SB3 learners
     ``features_extractor_class``, ``activation_fn`` and ``optimizer_class`` by name, e.g.
@@ -378,6 +381,15 @@ class TrainConfig:
     fresh network; the replay buffer starts empty and the step counters at 0. Like rl-zoo3's
     ``--trained-agent``."""
 
+    def compiles_updates(self) -> bool:
+        """Whether this run's update runs through ``torch.compile`` (damarl/maddpg: ``compile_updates``
+        true, or ``auto`` for a run of ``timesteps`` on a CPU with a C++ compiler)."""
+        if learner(self.algo).family != "matd3":
+            return False
+        from stable_baselines3.common.utils import get_device  # torch: only when asked
+
+        return compiles_updates(self.learner.compile_updates, self.timesteps, get_device(self.learner.device))
+
     def to_dict(self) -> dict[str, Any]:
         """Plain YAML/JSON-able dict (tuples become lists)."""
         return _plain(dataclasses.asdict(self))
@@ -424,6 +436,8 @@ class TrainConfig:
         if lr.critic_action not in CRITIC_ACTIONS:
             raise ValueError(f"learner.critic_action={lr.critic_action!r} is not known; allowed: "
                              f"{', '.join(CRITIC_ACTIONS)}")
+        if lr.compile_updates not in COMPILE_SETTINGS:
+            raise ValueError(f"learner.compile_updates must be true, false or auto, got {lr.compile_updates!r}")
         if lr.n_steps != "auto" and (isinstance(lr.n_steps, str) or lr.n_steps < 1):
             raise ValueError(f"learner.n_steps must be an integer >= 1 or auto, got {lr.n_steps!r}")
         if not lr.reward_scale > 0 or lr.actor_reg < 0:
@@ -456,7 +470,7 @@ class TrainConfig:
 
     def _validate_sb3(self) -> None:
         lr, algo = self.learner, self.algo
-        if (lr.critic_action, lr.reward_scale, lr.actor_reg, lr.compile_updates, lr.normalize_targets,
+        if (lr.critic_action, lr.reward_scale, lr.actor_reg, lr.compile_updates is True, lr.normalize_targets,
                 lr.actor_objective, lr.actor_learning_starts) != ("proposal", 1.0, 0.0, False, False, "own", 0):
             raise ValueError(f"{algo} (SB3's) has no critic_action, reward_scale, actor_reg, compile_updates, "
                              "normalize_targets, actor_objective or actor_learning_starts: set "

@@ -10,14 +10,15 @@ transitions** (each platoon transition holds 8 agents' transitions, so every gra
 requirement (>= 1.0, issue 12). A second row, batch 256 *platoon* transitions (2048 agent samples per
 gradient step, 8x the compute), is printed for information; ``--info-batch 0`` skips it.
 
-The last row times **the default ``damarl`` config** as ``sb3_cacc train`` builds it (N = 8,
-τ = 0.5 s, filter, its batch and update-to-data ratio) and gives the minutes to 1M platoon
-steps (requirement <= 45) and its steps/s over TD3's (requirement >= 1.1); ``--recipe-steps 0``
-skips it.
+The last rows time **the default ``damarl`` config** as ``sb3_cacc train`` builds it (N = 8,
+τ = 0.5 s, filter, its batch and update-to-data ratio, ``compile_updates: auto``, which compiles
+the update for its 1M platoon steps where a C++ compiler is found) and give the minutes to 1M
+platoon steps (requirement <= 45) and its steps/s over TD3's (requirement >= 1.1), then the same
+config eager (``compile_updates=false``, for information); ``--recipe-steps 0`` skips them.
 
-``MATD3(compile_updates=True)`` (the update's TD targets and losses through ``torch.compile``)
-gets a row at each of those two settings, timed in the same rounds (built first: its first update
-compiles, ~1 min on one core, cached on disk for later runs); ``--no-compiled`` skips them.
+At equal batch, ``MATD3(compile_updates=True)`` (the update's TD targets and losses through
+``torch.compile``) gets a row too, timed in the same rounds (built first: its first update
+compiles, ~1 min on one core, cached on disk for later runs); ``--no-compiled`` skips it.
 
 The learners are timed in alternation over ``--rounds`` rounds (a shared machine slows them
 alike); the table gives each one's median steps/s and the median of the per-round ratios. Both run
@@ -115,6 +116,9 @@ def make_recipe(warmup: int, n_vehicles: int, steps: int, overrides: dict | None
                                                  "learner.buffer_size": 50_000, "learner.device": "cpu",
                                                  **(overrides or {})})
     model = build_model(cfg, make_train_env(cfg))
+    # The timed learn() calls are short; compile_updates="auto" decides by the run's length, so the
+    # model compiles (or not) as the config's run of cfg.timesteps (1M platoon steps) would.
+    model.compile_updates = cfg.compiles_updates()
     model.learn(warmup + 10 * cfg.n_platoons)
     return model, -(-steps // cfg.n_platoons) * cfg.n_platoons
 
@@ -136,7 +140,8 @@ def main() -> None:
                         help="timed platoon steps of the default damarl config per round (0 skips that row)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (same for both)")
     parser.add_argument("--no-compiled", dest="compiled", action="store_false",
-                        help="skip the rows of MATD3(compile_updates=True) (their first update compiles, ~1 min)")
+                        help="skip the equal-batch row of MATD3(compile_updates=True) (its first update compiles, "
+                             "~1 min)")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     batch = args.batch_size or max(1, 256 // args.n_vehicles)
@@ -147,20 +152,19 @@ def main() -> None:
     recipe_model = make_recipe(args.warmup, args.n_vehicles, args.recipe_steps) if args.recipe_steps else None
     compiled = make_matd3(args.warmup, args.n_platoons, args.n_vehicles, batch, compile_updates=True) \
         if args.compiled else None
-    compiled_recipe = make_recipe(args.warmup, args.n_vehicles, args.recipe_steps,
-                                  overrides={"learner.compile_updates": True}) \
-        if args.compiled and args.recipe_steps else None
+    eager_recipe = make_recipe(args.warmup, args.n_vehicles, args.recipe_steps,
+                               overrides={"learner.compile_updates": False}) if args.recipe_steps else None
     timed = {"td3": lambda: timed_learn(td3, args.steps), "matd3": lambda: timed_learn(matd3, steps)}
     if compiled is not None:
         timed["compiled"] = lambda: timed_learn(compiled, steps)
     if recipe_model is not None:
         timed["recipe"] = lambda: timed_learn(*recipe_model)
-    if compiled_recipe is not None:
-        timed["compiled_recipe"] = lambda: timed_learn(*compiled_recipe)
+    if eager_recipe is not None:
+        timed["eager_recipe"] = lambda: timed_learn(*eager_recipe)
     rates = alternate(timed, args.rounds)
     td3_rates, matd3_rates = rates["td3"], rates["matd3"]
     compiled_rates, recipe_rates = rates.get("compiled", []), rates.get("recipe", [])
-    compiled_recipe_rates = rates.get("compiled_recipe", [])
+    eager_recipe_rates = rates.get("eager_recipe", [])
     info = None
     if args.info_batch:
         info_model = make_matd3(args.warmup, args.n_platoons, args.n_vehicles, args.info_batch)
@@ -185,12 +189,13 @@ def main() -> None:
         print(f"| MATD3, same, compile_updates=True | {batch * n} agent transitions = {batch} platoon transitions | "
               f"{statistics.median(compiled_rates):.1f} platoon steps/s | **{c_ratio:.2f}** |")
     if recipe is not None:
-        print(f"| the default `damarl` config | 128 platoon transitions | {recipe:.1f} platoon steps/s | "
-              f"**{recipe_ratio:.2f}** |")
-    if compiled_recipe_rates:
-        cr_ratio = statistics.median(r / t for r, t in zip(compiled_recipe_rates, td3_rates))
-        print(f"| the default `damarl` config, compile_updates=True | 128 platoon transitions | "
-              f"{statistics.median(compiled_recipe_rates):.1f} platoon steps/s | {cr_ratio:.2f} |")
+        mode = "compiled" if recipe_model is not None and recipe_model[0].compile_updates else "eager: no C++ compiler"
+        print(f"| the default `damarl` config (compile_updates auto: {mode} for its 1M platoon steps) | "
+              f"128 platoon transitions | {recipe:.1f} platoon steps/s | **{recipe_ratio:.2f}** |")
+    if eager_recipe_rates:
+        er_ratio = statistics.median(r / t for r, t in zip(eager_recipe_rates, td3_rates))
+        print(f"| the default `damarl` config, compile_updates=false | 128 platoon transitions | "
+              f"{statistics.median(eager_recipe_rates):.1f} platoon steps/s | {er_ratio:.2f} |")
     if info is not None:
         print(f"| (info) MATD3, same, batch {args.info_batch} platoon transitions | {args.info_batch * n} agent "
               f"transitions = {args.info_batch} platoon transitions | {info:.1f} platoon steps/s "
@@ -199,8 +204,8 @@ def main() -> None:
           f"{', '.join(f'{r:.0f}' for r in matd3_rates)}"
           + (f"; compiled {', '.join(f'{r:.0f}' for r in compiled_rates)}" if compiled_rates else "")
           + (f"; default config {', '.join(f'{r:.0f}' for r in recipe_rates)}" if recipe_rates else "")
-          + (f"; default config compiled {', '.join(f'{r:.0f}' for r in compiled_recipe_rates)}"
-             if compiled_recipe_rates else ""))
+          + (f"; default config eager {', '.join(f'{r:.0f}' for r in eager_recipe_rates)}"
+             if eager_recipe_rates else ""))
     best = max(ratio, c_ratio) if compiled_rates else ratio
     print(f"ratio MATD3 / TD3 at batch {batch * n} agent transitions = {batch} platoon transitions: {ratio:.2f} eager"
           + (f", {c_ratio:.2f} with compile_updates" if compiled_rates else "")

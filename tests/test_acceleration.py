@@ -306,6 +306,32 @@ def test_compile_updates_without_a_compiler_is_a_clear_error(monkeypatch):
         MATD3("AttentionPolicy", make_vec_env(seed=0, **ENV), compile_updates=True, device="cpu")
 
 
+@pytest.mark.parametrize("compiler", [True, False], ids=["g++", "no-compiler"])
+def test_compile_updates_auto_compiles_long_cpu_runs_only(monkeypatch, compiler):
+    """compile_updates="auto" (the default): compiled for a learn() run that ends at >= 100k platoon
+    steps on a CPU with a C++ compiler; eager for a short run, on CUDA, or without a compiler (no
+    error then); True / False as set. learn() decides at its start, by the step the run ends at."""
+    monkeypatch.setattr(acceleration, "has_cxx_compiler", lambda: compiler)
+    long = acceleration.AUTO_COMPILE_STEPS
+    assert acceleration.compiles_updates("auto", long, "cpu") is compiler
+    assert not acceleration.compiles_updates("auto", long - 1, "cpu")
+    assert not acceleration.compiles_updates("auto", long, "cuda")
+    assert acceleration.compiles_updates(True, 10, "cpu") and not acceleration.compiles_updates(False, long, "cpu")
+    with pytest.raises(ValueError, match="true, false or auto"):
+        acceleration.compiles_updates("yes", long, "cpu")
+
+    model = MATD3("AttentionPolicy", make_vec_env(seed=0, **ENV), seed=0, device="cpu")
+    assert model.compile_updates == "auto" and not model._compiling()  # before any learn(): eager
+    model.learn(40)
+    assert not model._compiling() and "_compiled_updates" not in model.__dict__  # a short run stays eager
+    model._setup_learn(long - model.num_timesteps, reset_num_timesteps=False)  # a run that ends at 100k
+    assert model._compiling() is compiler
+    model._setup_learn(10, reset_num_timesteps=False)
+    assert not model._compiling()
+    with pytest.raises(ValueError, match="True, False or 'auto'"):
+        MATD3("AttentionPolicy", make_vec_env(seed=0, **ENV), compile_updates="yes", device="cpu")
+
+
 def test_relu_backward_pass_reads_the_output_instead_of_a_mask():
     """ReLUBackwardFromOutput turns where(relu(x) <= 0, 0, g) into g * sign(relu(x)): no
     comparison (no bool mask for inductor to save), the same values, zeros of x included."""

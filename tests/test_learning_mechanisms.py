@@ -215,7 +215,8 @@ def test_training_never_rewards_a_crash_by_default(algo):
     assert core.collision_rewards(10, preset) < 90 * preset.collision_penalty
 
 
-def test_default_damarl_config_is_the_from_scratch_recipe():
+def test_default_damarl_config_is_the_from_scratch_recipe(monkeypatch):
+    from sb3_cacc.common import acceleration
     from sb3_cacc.run_config import load_train_config
     from sb3_cacc.model_io import build_model
     from sb3_cacc.training import make_train_env
@@ -224,10 +225,18 @@ def test_default_damarl_config_is_the_from_scratch_recipe():
     assert not cfg.warm_start.enabled
     model = build_model(cfg, make_train_env(cfg))
     assert (model.critic_action, model.n_steps, model.reward_scale, model.actor_reg) == ("executed", 6, 0.1, 0.01)
-    assert not model.compile_updates  # opt-in: learner.compile_updates=true
+    # auto: compiled for the config's 1M platoon steps where a C++ compiler is found, eager for a short run
+    assert model.compile_updates == "auto"
+    monkeypatch.setattr(acceleration, "has_cxx_compiler", lambda: True)
+    assert cfg.compiles_updates() and not load_train_config("damarl", overrides={"timesteps": "99999"}).compiles_updates()
+    monkeypatch.setattr(acceleration, "has_cxx_compiler", lambda: False)
+    assert not cfg.compiles_updates()
+    assert not load_train_config("td3").compiles_updates()  # auto is damarl/maddpg's; SB3's learners accept it
     cfg = load_train_config("damarl", overrides={"env.n_vehicles": "3", "n_platoons": "2",
-                                                 "learner.compile_updates": "true"})
-    assert build_model(cfg, make_train_env(cfg)).compile_updates
+                                                 "learner.compile_updates": "false"})
+    assert build_model(cfg, make_train_env(cfg)).compile_updates is False
+    with pytest.raises(ValueError, match="compile_updates must be true, false or auto"):
+        load_train_config("damarl", overrides={"learner.compile_updates": "sometimes"})
     with pytest.raises(ValueError, match="compile_updates"):
         load_train_config("td3", overrides={"learner.compile_updates": "true"})
 

@@ -267,12 +267,40 @@ _VIEWS = tuple(op.default for op in (getattr(_aten, name, None) for name in ("al
                                                                              "reshape")) if op is not None)
 
 
+AUTO_COMPILE_STEPS = 100_000
+"""``compile_updates="auto"`` compiles the update for a run of at least this many platoon steps (the
+end step of the ``learn`` call): compiling costs ~30-60 s once on one CPU core and saves ~0.6 ms a
+platoon step of the default config (eager 386, compiled 506 platoon steps/s on 2026-12-25), so it
+pays from ~50-100k platoon steps on."""
+
+COMPILE_SETTINGS = (True, False, "auto")
+"""The values of ``compile_updates``."""
+
+
+def has_cxx_compiler() -> bool:
+    """Whether torch.compile's CPU backend finds a C++ compiler (``$CXX``, else g++ / c++ / clang++)."""
+    return any(shutil.which(name) for name in (os.environ.get("CXX"), "g++", "c++", "clang++") if name)
+
+
+def compiles_updates(setting: bool | str, total_timesteps: int, device: th.device | str) -> bool:
+    """Whether a ``learn`` run up to ``total_timesteps`` platoon steps compiles its update.
+
+    ``True`` / ``False``: as set. ``"auto"``: on a CPU device with a C++ compiler, for runs of at
+    least :data:`AUTO_COMPILE_STEPS` (a short run, a test or a quick start, stays eager: the
+    compilation would cost more than it saves; CUDA is not measured here, so it stays eager)."""
+    if setting not in COMPILE_SETTINGS:
+        raise ValueError(f"compile_updates must be true, false or auto, got {setting!r}")
+    if setting != "auto":
+        return bool(setting)
+    return th.device(device).type == "cpu" and total_timesteps >= AUTO_COMPILE_STEPS and has_cxx_compiler()
+
+
 def require_cxx_compiler() -> None:
     """A C++ compiler for torch.compile's CPU backend (``$CXX``, else g++ / c++ / clang++), or a clear error."""
-    if not any(shutil.which(name) for name in (os.environ.get("CXX"), "g++", "c++", "clang++") if name):
+    if not has_cxx_compiler():
         raise ValueError("compile_updates=True needs a C++ compiler for torch.compile's inductor backend and none "
-                         "was found (set CXX or install g++); or train without it (compile_updates=False; in a config: "
-                         "learner.compile_updates=false)")
+                         "was found (set CXX or install g++); or train without it (compile_updates=False or 'auto'; "
+                         "in a config: learner.compile_updates=false)")
 
 
 def _is_relu_output(node: Any) -> bool:
@@ -451,7 +479,7 @@ class GuardSkippingUpdate:
         return out
 
 
-__all__ = ["CLIP_UFUNC", "FOREACH", "FUSED_ADAM", "SKIP_GUARDS", "GuardSkippingUpdate",
-           "ReLUBackwardFromOutput", "Same", "adam_step", "clip", "compile_update", "grouped_samples",
-           "normal_noise_draw", "polyak_update", "require_cxx_compiler", "skipping_guards", "target_groups",
-           "zero_grad"]
+__all__ = ["AUTO_COMPILE_STEPS", "CLIP_UFUNC", "COMPILE_SETTINGS", "FOREACH", "FUSED_ADAM", "SKIP_GUARDS",
+           "GuardSkippingUpdate", "ReLUBackwardFromOutput", "Same", "adam_step", "clip", "compile_update",
+           "compiles_updates", "grouped_samples", "has_cxx_compiler", "normal_noise_draw", "polyak_update",
+           "require_cxx_compiler", "skipping_guards", "target_groups", "zero_grad"]

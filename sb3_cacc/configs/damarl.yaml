@@ -54,7 +54,7 @@ learner:
   normalize_targets: false      # true: per-agent TD-target normalisation of the critic (docs/learner.md)
   actor_objective: own          # own: mean_i Q_i; normalized: mean_i Q_i / sigma_i (with normalize_targets)
   actor_learning_starts: 0      # platoon steps of critic-only updates before the actor learns (P17)
-  compile_updates: false        # true: the update through torch.compile (~1.5x on CPU, needs g++)
+  compile_updates: auto         # torch.compile the update for runs >= 100k platoon steps (~1.3x on CPU, needs g++)
   policy_kwargs: {}
   device: auto
 warm_start:                     # optional start from a classical controller (sb3_cacc.warm_start)

@@ -52,7 +52,7 @@ learner:
   reward_scale: 0.1             # multiplier on the learner's rewards (R-bar unchanged; the env's divisor: reward_divisor)
   actor_reg: 0.01               # L2 on the actor's pre-tanh output
   actor_learning_starts: 0      # platoon steps of critic-only updates before the actor learns (P17)
-  compile_updates: false        # true: the update through torch.compile (~1.5x on CPU, needs g++)
+  compile_updates: auto         # torch.compile the update for runs >= 100k platoon steps (~1.3x on CPU, needs g++)
   policy_kwargs: {}
   device: auto
 warm_start:                     # optional start from a classical controller (sb3_cacc.warm_start)

@@ -189,9 +189,12 @@ class MATD3(TD3):
         ``learning_starts`` on, as in TD3
     :param compile_updates: run the update's TD targets, critic loss and actor loss through
         ``torch.compile`` (inductor, with :func:`sb3_cacc.common.acceleration.compile_update`'s ReLU
-        pass; needs a C++ compiler). The same update up to float rounding, ~1.5x the gradient
+        pass; needs a C++ compiler). The same update up to float rounding, ~1.3-1.5x the gradient
         steps per second on one CPU core after ~30-60 s of compilation at the first ``train``
-        (docs/learner.md); off by default. A part of the :attr:`accelerated` update
+        (docs/learner.md). ``"auto"`` (the default): compiled when ``learn`` runs to at least
+        :data:`~sb3_cacc.common.acceleration.AUTO_COMPILE_STEPS` (100k) platoon steps on a CPU
+        with a C++ compiler, eager otherwise (:func:`~sb3_cacc.common.acceleration.compiles_updates`;
+        decided at each ``learn``, by the step that run ends at). A part of the :attr:`accelerated` update
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy,
@@ -250,7 +253,7 @@ class MATD3(TD3):
         normalize_targets: bool = False,
         actor_objective: str = "own",
         actor_learning_starts: int = 0,
-        compile_updates: bool = False,
+        compile_updates: bool | str = "auto",
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -288,8 +291,10 @@ class MATD3(TD3):
             raise ValueError(f"actor_learning_starts must be >= 0 platoon steps, got {actor_learning_starts}")
         self.actor_learning_starts = int(actor_learning_starts)
         self._target_moments: th.Tensor | None = None  # (2, N): running mean and mean square of the TD targets
-        self.compile_updates = bool(compile_updates)
-        if self.compile_updates:
+        if compile_updates not in acceleration.COMPILE_SETTINGS:
+            raise ValueError(f"compile_updates must be True, False or 'auto', got {compile_updates!r}")
+        self.compile_updates: bool | str = compile_updates if compile_updates == "auto" else bool(compile_updates)
+        if self.compile_updates is True:
             acceleration.require_cxx_compiler()
         self.teacher, self.teacher_q_weight, self.freeze_actor = None, None, False
         self.critic_learning_rate = critic_learning_rate
@@ -348,6 +353,8 @@ class MATD3(TD3):
             self._platoon_episodes: deque = deque(maxlen=self._stats_window_size)
         self._filter_counts = np.zeros(2)  # (agent steps with the OVM branch, agent steps)
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        # compile_updates="auto": compiled for a long run (SB3's _total_timesteps: the step this run ends at)
+        self._compile_now = acceleration.compiles_updates(self.compile_updates, self._total_timesteps, self.device)
         noise = self.action_noise
         if type(noise) is VectorizedActionNoise and type(noise.base_noise) is NormalActionNoise:
             self.action_noise = SlotGaussianNoise(noise.base_noise, noise.n_envs)
@@ -414,7 +421,7 @@ class MATD3(TD3):
     def _excluded_save_params(self) -> list[str]:
         return super()._excluded_save_params() + ["_platoon_episodes", "_filter_counts", "_env_platoon", "teacher",
                                                   "_executed", "_saturation", "_presence_column", "_compiled_updates",
-                                                  "_update_state"]
+                                                  "_update_state", "_compile_now"]
 
     def set_teacher(self, teacher: Any, q_weight: float | None) -> None:
         """Regularise the actor towards ``teacher`` (a bound :mod:`sb3_cacc.controllers` controller):
@@ -697,10 +704,15 @@ class MATD3(TD3):
                 self.target_policy_noise,
                 self.target_noise_clip, self.gamma, self.reward_scale, self.actor_reg)
 
+    def _compiling(self) -> bool:
+        """Whether the update compiles: ``compile_updates`` as the last ``learn`` resolved it (before
+        any ``learn``, e.g. a warm start's direct :meth:`train` calls, ``"auto"`` is eager)."""
+        return self.__dict__.get("_compile_now", self.compile_updates is True)
+
     def _compiles(self, name: str) -> bool:
-        """Whether ``_<name>`` runs compiled: with ``compile_updates`` on the :attr:`accelerated`
+        """Whether ``_<name>`` runs compiled: when :meth:`_compiling`, on the :attr:`accelerated`
         path, except the actor loss with a teacher (which calls numpy)."""
-        return self.compile_updates and self.accelerated and not (name == "actor_loss" and self.teacher is not None)
+        return self._compiling() and self.accelerated and not (name == "actor_loss" and self.teacher is not None)
 
     def _buffer_actions(self, samples: Any) -> th.Tensor:
         """The agents' actions as the critics take them from a batch: ``(B, N, A)`` proposals, or
@@ -781,7 +793,7 @@ class MATD3(TD3):
         if len(online_params) != len(target_params):
             raise ValueError("the target networks do not match the online networks")
         groups = acceleration.target_groups(self._n_updates, self.policy_delay, gradient_steps)
-        if self.compile_updates:  # compiled calls like earlier ones skip Dynamo's guard evaluation
+        if self._compiling():  # compiled calls like earlier ones skip Dynamo's guard evaluation
             self._update_state = self._compiled_update_state(online_params + target_params)
             with acceleration.skipping_guards():
                 self._train_groups(groups, batch_size, online_params, target_params, actor_params, critic_params)
@@ -917,7 +929,7 @@ class MADDPG(MATD3):
         normalize_targets: bool = False,
         actor_objective: str = "own",
         actor_learning_starts: int = 0,
-        compile_updates: bool = False,
+        compile_updates: bool | str = "auto",
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
