@@ -10,7 +10,9 @@ Layout (every write atomic except the two append-only CSV logs)::
       model.zip           the final model (or the model at the interruption), with sb3_cacc metadata
       best_model.zip      the model of the best periodic evaluation
       checkpoints/        model_<steps>_steps.zip (the last ``checkpoint_keep``), replay_buffer_<steps>_steps.pkl
-                          (the latest; filled rows only, gzip) and latest.json (the checkpoint --resume
+                          (filled rows only, gzip: the process's first checkpoint holds the whole
+                          buffer, each later one the rows added since; ``latest.json``'s
+                          ``replay_buffer_chain`` lists them) and latest.json (the checkpoint --resume
                           continues from)
       tb/                 TensorBoard logs: SB3's and the learner's scalars every log_freq platoon steps, eval/*
       eval_log.csv        periodic evaluations: timesteps (platoon steps), mean_reward, collisions, ...
@@ -204,24 +206,48 @@ class RunFolder:
         steps = platoon_steps(model)
         name = f"model_{steps}_steps.zip"
         save_model(model, self.checkpoints / name, cfg, env)
-        # the buffer of the previous checkpoint stays until latest.json names the new one
-        off_policy = getattr(model, "replay_buffer", None) is not None  # on-policy learners keep no buffer
-        latest = {"model": name, "replay_buffer": f"replay_buffer_{steps}_steps.pkl" if off_policy else None,
-                  "num_timesteps": steps,
-                  "sb3_num_timesteps": int(model.num_timesteps), "time": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-        if off_policy:
-            atomic_save_replay_buffer(model, self.checkpoints / str(latest["replay_buffer"]))
+        # the buffer files of the previous checkpoint stay until latest.json names the new ones
+        buffer = getattr(model, "replay_buffer", None)  # on-policy learners keep none
+        latest: dict[str, Any] = {"model": name, "replay_buffer": None, "num_timesteps": steps,
+                                  "sb3_num_timesteps": int(model.num_timesteps),
+                                  "time": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+        chain: list[str] = []
+        if buffer is not None:
+            buffer_name = latest["replay_buffer"] = f"replay_buffer_{steps}_steps.pkl"
+            parts = self._buffer_chain(buffer, buffer_name)
+            start = parts[-1][2] if parts else 0
+            parts.append((buffer_name, start, atomic_save_replay_buffer(model, self.checkpoints / buffer_name, start)))
+            chain = [name for name, _, _ in parts]
+            if len(chain) > 1:  # the buffer is these files in order: a full one, then the rows each checkpoint added
+                latest["replay_buffer_chain"] = chain
+            self._chain = (parts, id(buffer))
         for log in logs:
             log.flush()
         atomic_write_json(self.checkpoints / "latest.json", latest)
         for old in self.checkpoints.glob("replay_buffer_*_steps.pkl"):
-            if old.name != latest["replay_buffer"]:
+            if old.name not in chain:
                 old.unlink()
         if cfg.checkpoint_keep:
             models = sorted(self.checkpoints.glob("model_*_steps.zip"), key=_checkpoint_steps)
             for old in models[: -cfg.checkpoint_keep]:
                 if old.name != name:
                     old.unlink()
+
+
+    def _buffer_chain(self, buffer: Any, name: str) -> list[tuple[str, int, int]]:
+        """The buffer files ``(name, first row, end row)`` that the checkpoint file ``name`` extends:
+        the chain this process saved last (less ``name`` itself, when a checkpoint of the same step is
+        written again), while the buffer (the same object) is not full and has only grown since;
+        else none, a whole file (every process's first checkpoint, a full buffer that wraps)."""
+        chain = getattr(self, "_chain", None)
+        if chain is None or buffer.full:
+            return []
+        parts, owner = chain
+        parts = [part for part in parts if part[0] != name]
+        if owner != id(buffer) or not parts or parts[-1][2] > buffer.pos \
+                or not all((self.checkpoints / part[0]).is_file() for part in parts):
+            return []
+        return parts
 
 
 def _checkpoint_steps(path: Path) -> int:
@@ -301,19 +327,21 @@ def load_checkpoint(cfg: TrainConfig, run_dir: Path, env: Any, verbose: int = 0)
     cls: Any = algo_class(cfg.algo)  # every learner class has SB3's classmethod load
     model = cls.load(run_dir / "checkpoints" / info["model"], env=env, verbose=verbose, device=cfg.learner.device)
     name = info.get("replay_buffer")  # none for on-policy learners
-    if name and (run_dir / "checkpoints" / name).is_file():
-        path = run_dir / "checkpoints" / name
+    paths = [run_dir / "checkpoints" / n for n in info.get("replay_buffer_chain", [name] if name else [])]
+    if paths and all(p.is_file() for p in paths):
+        what = str(paths[0]) if len(paths) == 1 else f"{paths[0].parent}/{paths[0].name} … {paths[-1].name}"
         try:
-            load_replay_buffer(model, path)  # the compact format, or an older full pickle
+            load_replay_buffer(model, paths)  # the compact format (one file or a chain), or an older full pickle
         except Exception as exc:  # unpickling a damaged file can raise almost anything
-            raise RunFolderError(f"the replay buffer {path} is unreadable ({type(exc).__name__}: "
+            raise RunFolderError(f"the replay buffer {what} is unreadable ({type(exc).__name__}: "
                                  f"{' '.join(str(exc).split())[:120]}); delete it to resume with an empty buffer "
                                  f"(refilled by learning_starts random steps), or --force to start the run "
                                  "over") from None
     elif name and getattr(model, "replay_buffer", None) is not None:
         # A run folder copied without its buffer (e.g. an archived run): refill the buffer as a
         # fresh run does, learning_starts platoon steps of random actions, before training again.
-        warnings.warn(f"{run_dir}: the replay buffer {name} is missing; resuming with an empty buffer that "
+        missing = ", ".join(p.name for p in paths if not p.is_file())
+        warnings.warn(f"{run_dir}: the replay buffer {missing} is missing; resuming with an empty buffer that "
                       f"{cfg.learner.learning_starts} platoon steps of random actions refill first", stacklevel=2)
         model.learning_starts = model.num_timesteps + cfg.learner.learning_starts * slot_factor(model, env)
     return model

@@ -13,7 +13,7 @@ import os
 import pickle
 import tempfile
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -99,49 +99,68 @@ COMPACT_BUFFER_FORMAT = "sb3_cacc-compact-replay-buffer-1"
 """Marks a replay buffer saved by :func:`atomic_save_replay_buffer` (filled rows, gzip)."""
 
 
-def atomic_save_replay_buffer(model: Any, path: str | Path) -> None:
-    """Save ``model.replay_buffer`` to ``path`` atomically: only its filled rows, gzip-compressed.
+def atomic_save_replay_buffer(model: Any, path: str | Path, start: int = 0) -> int:
+    """Save ``model.replay_buffer`` to ``path`` atomically: only its filled rows, gzip-compressed;
+    returns the rows written up to (the buffer's ``pos``, or its size when full).
 
     SB3's ``save_replay_buffer`` pickles the whole preallocated buffer (173 MB for a 3-vehicle
     run of 3,000 steps); here every array whose first axis is the buffer's capacity is cut to
-    the rows written so far, and :func:`load_replay_buffer` pads it back.
+    the rows written so far, and :func:`load_replay_buffer` pads it back. With ``start > 0`` the
+    file is a *chunk*: rows ``start`` … ``pos`` only, for a buffer that is not full and whose rows
+    before ``start`` are in earlier files (a checkpoint chain, :func:`load_replay_buffer`); a
+    1M-row buffer then costs each checkpoint its new rows, not all of them again.
     """
     buffer = model.replay_buffer
     rows = buffer.buffer_size if buffer.full else buffer.pos
+    if start and (buffer.full or not 0 < start <= rows):
+        raise ValueError(f"a replay buffer chunk from row {start} needs a buffer that is not full and holds "
+                         f"more rows (pos {buffer.pos}, full {buffer.full})")
     state = dict(buffer.__dict__)
     cut = [k for k, v in state.items() if isinstance(v, np.ndarray) and v.ndim and len(v) == buffer.buffer_size]
     for key in cut:
-        state[key] = state[key][:rows]  # a view: pickle writes only these rows
-    payload = {"format": COMPACT_BUFFER_FORMAT, "class": type(buffer), "rows": rows, "cut": cut, "state": state}
+        state[key] = state[key][start:rows]  # a view: pickle writes only these rows
+    payload = {"format": COMPACT_BUFFER_FORMAT, "class": type(buffer), "rows": rows, "start": start, "cut": cut,
+               "state": state}
 
     def write(tmp: Path) -> None:
         with gzip.open(tmp, "wb", compresslevel=1) as f:  # level 1: most of the gain, a fraction of the time
             pickle.dump(payload, f, protocol=pickle.HIGHEST_PROTOCOL)
 
     atomic_write_with(path, write, suffix=".pkl")
+    return rows
 
 
-def load_replay_buffer(model: Any, path: str | Path) -> None:
-    """Load a replay buffer into ``model``: the compact format of :func:`atomic_save_replay_buffer`,
-    or an older full pickle of SB3's ``save_replay_buffer`` (our own files only: this unpickles)."""
-    path = Path(path)
-    with open(path, "rb") as f:
+def load_replay_buffer(model: Any, path: str | Path | Sequence[str | Path]) -> None:
+    """Load a replay buffer into ``model``: the compact format of :func:`atomic_save_replay_buffer`
+    (one file, or a chain: a file from row 0, then chunks, each starting where the one before
+    ended), or an older full pickle of SB3's ``save_replay_buffer`` (our own files only: this unpickles)."""
+    paths = [Path(p) for p in ([path] if isinstance(path, (str, Path)) else path)]
+    with open(paths[0], "rb") as f:
         compressed = f.read(2) == b"\x1f\x8b"
-    if not compressed:
-        model.load_replay_buffer(path)
+    if not compressed and len(paths) == 1:
+        model.load_replay_buffer(paths[0])
         return
-    with gzip.open(path, "rb") as f:
-        payload = pickle.load(f)
-    if not isinstance(payload, dict) or payload.get("format") != COMPACT_BUFFER_FORMAT:
-        raise ValueError(f"{path} is not a replay buffer saved by sb3_cacc")
-    state, rows = payload["state"], payload["rows"]
-    buffer = payload["class"].__new__(payload["class"])
-    for key in payload["cut"]:
-        part = state[key]
-        full = np.zeros((state["buffer_size"],) + part.shape[1:], dtype=part.dtype)
-        full[:rows] = part
-        state[key] = full
-    buffer.__dict__.update(state)
+    buffer: Any = None
+    rows, full_rows = 0, {}
+    for part_path in paths:
+        with gzip.open(part_path, "rb") as f:
+            payload = pickle.load(f)
+        if not isinstance(payload, dict) or payload.get("format") != COMPACT_BUFFER_FORMAT:
+            raise ValueError(f"{part_path} is not a replay buffer saved by sb3_cacc")
+        state, start = payload["state"], payload.get("start", 0)  # files before chunks existed start at 0
+        if start != rows or (buffer is not None and payload["class"] is not type(buffer)):
+            raise ValueError(f"{part_path} holds rows from {start}, but the files before it end at row {rows}: "
+                             "not one replay buffer's chain")
+        if buffer is None:
+            buffer = payload["class"].__new__(payload["class"])
+            full_rows = {key: np.zeros((state["buffer_size"],) + state[key].shape[1:], dtype=state[key].dtype)
+                         for key in payload["cut"]}
+        for key in payload["cut"]:
+            full_rows[key][start : payload["rows"]] = state[key]
+            state[key] = full_rows[key]
+        buffer.__dict__.update(state)  # the last file's counters (pos, full, ...) win
+        rows = payload["rows"]
+    assert buffer is not None
     buffer.device = model.device
     model.replay_buffer = buffer
 

@@ -228,7 +228,8 @@ def test_default_damarl_config_is_the_from_scratch_recipe(monkeypatch):
     # auto: compiled for the config's 1M platoon steps where a C++ compiler is found, eager for a short run
     assert model.compile_updates == "auto"
     monkeypatch.setattr(acceleration, "has_cxx_compiler", lambda: True)
-    assert cfg.compiles_updates() and not load_train_config("damarl", overrides={"timesteps": "99999"}).compiles_updates()
+    assert cfg.compiles_updates()
+    assert not load_train_config("damarl", overrides={"timesteps": "99999"}).compiles_updates()
     monkeypatch.setattr(acceleration, "has_cxx_compiler", lambda: False)
     assert not cfg.compiles_updates()
     assert not load_train_config("td3").compiles_updates()  # auto is damarl/maddpg's; SB3's learners accept it

@@ -79,7 +79,51 @@ def test_resuming_a_finished_run_changes_no_file(finished_run: Path, capsys) -> 
 def test_checkpoints_keep_the_last_k_models(finished_run: Path) -> None:
     models = sorted(p.name for p in (finished_run / "checkpoints").glob("model_*_steps.zip"))
     assert models == ["model_200_steps.zip", "model_300_steps.zip"]  # checkpoint_keep=2 of 100, 200, 300
-    assert [p.name for p in (finished_run / "checkpoints").glob("replay_buffer_*")] == ["replay_buffer_300_steps.pkl"]
+    # The buffer is one chain: the first checkpoint's rows, then each later checkpoint's new rows only.
+    chain = ["replay_buffer_100_steps.pkl", "replay_buffer_200_steps.pkl", "replay_buffer_300_steps.pkl"]
+    assert sorted(p.name for p in (finished_run / "checkpoints").glob("replay_buffer_*")) == chain
+    latest = json.loads((finished_run / "checkpoints" / "latest.json").read_text())
+    assert latest["replay_buffer_chain"] == chain and latest["replay_buffer"] == chain[-1]
+
+
+def test_a_checkpoint_chain_saves_new_rows_and_loads_the_whole_buffer(finished_run: Path, tmp_path: Path) -> None:
+    """Each checkpoint after a process's first writes the rows added since (a 1M-row buffer does
+    not cost every checkpoint all its rows again); the chain loads back equal to the buffer the run
+    ended with; files out of order are refused; a process's first checkpoint (a resume) and a
+    full buffer write one whole file again."""
+    from sb3_cacc.run_folder import load_checkpoint, read_run_config
+    from sb3_cacc.training import make_train_env
+    from sb3_cacc.utils import atomic_save_replay_buffer, load_replay_buffer
+
+    checkpoints = finished_run / "checkpoints"
+    latest = json.loads((checkpoints / "latest.json").read_text())
+    cfg = read_run_config(finished_run)
+    env = make_train_env(cfg)
+    model = load_checkpoint(cfg, finished_run, env)
+    whole = tmp_path / "whole.pkl"
+    atomic_save_replay_buffer(model, whole)  # one file from row 0: what the chain must equal
+    sizes = [(checkpoints / name).stat().st_size for name in latest["replay_buffer_chain"]]
+    assert max(sizes) < 0.5 * whole.stat().st_size, sizes  # each file: 100 of the 300 platoon steps' rows
+    again = load_checkpoint(cfg, finished_run, env)
+    load_replay_buffer(again, whole)
+    buffer = model.replay_buffer
+    assert buffer.pos == 300 // 2 and not buffer.full  # 300 platoon steps of 2 platoons: a row per VecEnv step
+    for key in ("observations", "next_observations", "actions", "rewards", "dones"):
+        np.testing.assert_array_equal(getattr(buffer, key), getattr(again.replay_buffer, key))
+    with pytest.raises(ValueError, match="not one replay buffer's chain"):
+        load_replay_buffer(again, [checkpoints / n for n in latest["replay_buffer_chain"][::-1]])
+
+    run = tmp_path / "run"
+    shutil.copytree(finished_run, run)
+    assert main(["train", "--resume", str(run), "--timesteps", "500"]) == 0
+    resumed = json.loads((run / "checkpoints" / "latest.json").read_text())
+    # the resumed process's first checkpoint (400) is whole again, 500 extends it; the old chain is gone
+    assert resumed["replay_buffer_chain"] == ["replay_buffer_400_steps.pkl", "replay_buffer_500_steps.pkl"]
+    assert sorted(p.name for p in (run / "checkpoints").glob("replay_buffer_*")) == resumed["replay_buffer_chain"]
+    with pytest.raises(ValueError, match="not full"):
+        buffer.full = True
+        atomic_save_replay_buffer(model, tmp_path / "chunk.pkl", start=10)
+    env.close()
 
 
 def test_resume_removes_a_killed_writes_temporaries(finished_run: Path, tmp_path: Path) -> None:
@@ -267,9 +311,10 @@ def test_resume_notes_count_the_steps_a_killed_run_lost(tmp_path: Path) -> None:
 def test_a_corrupt_replay_buffer_is_a_one_line_error(finished_run: Path, tmp_path: Path, capsys) -> None:
     run = tmp_path / "run"
     shutil.copytree(finished_run, run)
-    for kind, data in (("not gzip", b"garbage, not a pickle"), ("bad gzip", b"\x1f\x8b garbage")):
-        (buffer,) = (run / "checkpoints").glob("replay_buffer_*")
-        buffer.write_bytes(data)
+    chain = json.loads((run / "checkpoints" / "latest.json").read_text())["replay_buffer_chain"]
+    for kind, data, name in (("not gzip", b"garbage, not a pickle", chain[-1]),
+                             ("bad gzip", b"\x1f\x8b garbage", chain[0])):
+        (run / "checkpoints" / name).write_bytes(data)
         capsys.readouterr()
         assert main(["train", "--resume", str(run), "--timesteps", "400"]) == 2, kind
         err = capsys.readouterr().err
