@@ -126,6 +126,10 @@ def parse_args() -> argparse.Namespace:
                         "setting come from the last file that has them: trained runs' rows are shown apart, shipped "
                         "models' rows measured on these --episodes / --eval-seed join the tables (learners not in "
                         "--models) (default: none)")
+    p.add_argument("--early-budget", type=float, default=None, metavar="FRACTION",
+                   help="also test each trained run's model chosen on validation among its checkpoints up to "
+                        "FRACTION × 1M platoon steps (the same runs at a smaller budget, e.g. 0.2 beside --budget 1: "
+                        "the page then says where the longer training changes the picture; default: off)")
     p.add_argument("--no-train", action="store_true",
                    help="use finished run folders only: skip (and leave out) every run that is missing or unfinished; "
                         "the left-out cells are named at the end and on the page")
@@ -207,6 +211,8 @@ def parse_args() -> argparse.Namespace:
         p.error("--workers must be at least 1")
     if args.grace_period <= args.heartbeat_interval:
         p.error("--grace-period must exceed --heartbeat-interval")
+    if args.early_budget is not None and not 0 < args.early_budget < args.budget:
+        p.error(f"--early-budget must lie between 0 and --budget ({args.budget:g}), got {args.early_budget:g}")
     args.algo_specs = list(args.algos)  # as given (the page's command line)
     try:
         args.algos, args.algo_settings = parse_algo_specs(args.algo_specs, args.scenarios, args.sizes)
@@ -364,21 +370,48 @@ def run_one(algo: str, scenario: str, n: int, seed: int, args: argparse.Namespac
     train_cell(cell, args)
     info = json.loads((run_dir / "reproduce.json").read_text())
     model, validation = select_model(run_dir, args)
+    assert model is not None  # every finished run has a model.zip
     loaded = load_model(model)
     metrics = cached_evaluation(model_key(model), loaded.policy, scoring_env(loaded), args)  # score_runs.py's too
-    return {"method": LABELS[algo], "algo": algo, "scenario": scenario, "n": n, "seed": seed, "run": str(run_dir),
-            "model": str(model), "validation": validation, "curve": eval_curve(run_dir),
-            "train_seconds": info["train_seconds"], "timesteps": info["timesteps"], **_summary(metrics)}
+    row = {"method": LABELS[algo], "algo": algo, "scenario": scenario, "n": n, "seed": seed, "run": str(run_dir),
+           "model": str(model), "validation": validation, "curve": eval_curve(run_dir),
+           "train_seconds": info["train_seconds"], "timesteps": info["timesteps"], **_summary(metrics)}
+    if args.early_budget is not None:
+        row["early"] = early_row(run_dir, args)
+    return row
+
+
+def early_row(run_dir: Path, args: argparse.Namespace) -> dict[str, Any] | None:
+    """``--early-budget``: the run as a shorter run would have tested it — its model chosen on the
+    validation episodes among the checkpoints up to that many platoon steps, scored on the test
+    episodes — and its periodic evaluations after that step (collisions late in training);
+    ``None`` when it kept no checkpoint that early."""
+    steps = int(round(args.early_budget * PAPER_STEPS))
+    model, validation = select_model(run_dir, args, max_steps=steps)
+    if model is None:
+        return None
+    loaded = load_model(model)
+    metrics = _summary(cached_evaluation(model_key(model), loaded.policy, scoring_env(loaded), args))
+    later = [x for x in _eval_log(run_dir) if int(float(x["timesteps"])) > steps]
+    return {"budget": args.early_budget, "steps": steps, "model": str(model), "validation": validation,
+            **{k: metrics[k] for k in ("episodes", "collisions", "mean_reward", "speed_amplification")},
+            "later_eval_episodes": sum(int(float(x["episodes"])) for x in later),
+            "later_eval_collisions": sum(int(float(x["collisions"])) for x in later)}
+
+
+def _eval_log(run_dir: Path) -> list[dict[str, str]]:
+    """The rows of ``eval_log.csv`` (none without it)."""
+    log = run_dir / "eval_log.csv"
+    if not log.exists():
+        return []
+    with log.open() as f:
+        return list(csv.DictReader(f))
 
 
 def eval_curve(run_dir: Path) -> list[list[float]]:
     """The run's periodic evaluations as ``[platoon steps, R̄]`` pairs (``eval_log.csv``), kept in
     ``results.json`` so a later invocation can draw the curves without the run folder."""
-    log = run_dir / "eval_log.csv"
-    if not log.exists():
-        return []
-    with log.open() as f:
-        return [[int(x["timesteps"]), float(x["mean_reward"])] for x in csv.DictReader(f)]
+    return [[int(x["timesteps"]), float(x["mean_reward"])] for x in _eval_log(run_dir)]
 
 
 def model_key(path: Path) -> dict[str, Any]:
@@ -394,7 +427,7 @@ def load_for_scoring(path: Path) -> tuple[Any, dict[str, Any], dict[str, Any]]:
 
 def select_model(run_dir: Path, args: argparse.Namespace,
                  load: Callable[[Path], tuple[Any, dict[str, Any], dict[str, Any]]] = load_for_scoring,
-                 ) -> tuple[Path, dict[str, Any] | None]:
+                 max_steps: int | None = None) -> tuple[Path | None, dict[str, Any] | None]:
     """The run's model to test: with ``--select best``, its ``best_model.zip`` (the periodic
     evaluation's choice, as SB3's ``EvalCallback`` makes it; else ``model.zip``); with ``--select
     validation`` (default), the best of ``best_model.zip``, the kept checkpoints and ``model.zip``
@@ -402,13 +435,20 @@ def select_model(run_dir: Path, args: argparse.Namespace,
     Validation seeds are disjoint from the held-out test seeds, so the test stays unseen; the
     periodic evaluation's 10 episodes proved too few to choose by in slowdown (docs/experiments.md, E5).
     ``load`` turns a candidate's path into ``(model, scoring env, cache key)`` (``scripts/score_runs.py``
-    scores variants of each candidate through it)."""
+    scores variants of each candidate through it). ``max_steps``: among the checkpoints of at most that
+    many platoon steps only (``--early-budget``; not ``best_model.zip`` or ``model.zip``, which may be
+    later); ``(None, None)`` when there is none."""
     best = run_dir / "best_model.zip"
     default = best if best.exists() else run_dir / "model.zip"
-    if args.select == "best":
+    checkpoints = sorted((run_dir / "checkpoints").glob("model_*_steps.zip"))
+    if max_steps is not None:
+        candidates = [p for p in checkpoints if 0 <= checkpoint_step(p) <= max_steps]
+        if not candidates:
+            return None, None
+    elif args.select == "best":
         return default, None
-    candidates = [p for p in [best, *sorted((run_dir / "checkpoints").glob("model_*_steps.zip")), run_dir / "model.zip"]
-                  if p.exists()]
+    else:
+        candidates = [p for p in [best, *checkpoints, run_dir / "model.zip"] if p.exists()]
     scores = []
     for path in candidates:
         loaded, env, key = load(path)
@@ -417,6 +457,12 @@ def select_model(run_dir: Path, args: argparse.Namespace,
     _, path, m = min(scores, key=lambda x: x[0])
     return path, {"candidates": [str(p) for _, p, _ in scores], "collisions": m["collisions"],
                   "mean_reward": m["mean_reward"], "episodes": args.val_episodes, "seed": args.val_seed}
+
+
+def checkpoint_step(path: Path) -> int:
+    """The platoon steps in a checkpoint's name (``model_<steps>_steps.zip``); -1 for another model file."""
+    parts = path.name.split("_")
+    return int(parts[1]) if len(parts) == 3 and parts[0] == "model" and parts[1].isdigit() else -1
 
 
 def _last_file_rows(args: argparse.Namespace,
@@ -750,6 +796,45 @@ def gaps_table(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
     return "\n".join(lines)
 
 
+def _mean_std(values: list[float], fmt: str = "{:.2f}") -> str:
+    """``mean ± std`` over seeds (``mean`` alone for one)."""
+    if len(values) == 1:
+        return fmt.format(values[0])
+    return f"{fmt.format(float(np.mean(values)))} ± {fmt.format(float(np.std(values)))}"
+
+
+def early_table(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
+    """``--early-budget``: each learner and setting, the same runs tested at the early budget (the model
+    chosen among their checkpoints up to it) and at the full one; mean ± std over seeds."""
+    runs = [r for r in rows if r.get("run") and not r.get("previous") and r.get("early")]
+    if not runs:
+        return ""
+    early = runs[0]["early"]["steps"]
+    head = (f"| learner | setting | seeds | R̄ at {early:,} | R̄ at {args.budget:g} × 1M | change per seed | "
+            f"test collisions ({early:,} → full) | speed amplification ({early:,} → full) | periodic evaluations "
+            f"after {early:,}: episodes with a collision | chosen checkpoint (platoon steps) |\n"
+            "|---|---|---|---|---|---|---|---|---|---|")
+    lines = []
+    for method in dict.fromkeys(r["method"] for r in runs):
+        for scenario, n in _settings(args):
+            sel = [r for r in runs if r["method"] == method and r["scenario"] == scenario and r["n"] == n]
+            if not sel:
+                continue
+            e = [r["early"] for r in sel]
+            steps = [checkpoint_step(Path(r["model"])) for r in sel]
+            chosen = ", ".join(f"{s:,}" if s >= 0 else Path(r["model"]).stem for s, r in zip(steps, sel))
+            lines.append(
+                f"| {method} | {scenario} N = {n} | {len(sel)} | {_mean_std([x['mean_reward'] for x in e])} | "
+                f"{_mean_std([r['mean_reward'] for r in sel])} | "
+                f"{_mean_std([r['mean_reward'] - x['mean_reward'] for r, x in zip(sel, e)], '{:+.2f}')} | "
+                f"{sum(x['collisions'] for x in e)} → {sum(r['collisions'] for r in sel)} | "
+                f"{_mean_std([x['speed_amplification'] for x in e])} → "
+                f"{_mean_std([r['speed_amplification'] for r in sel])} | "
+                f"{sum(x['later_eval_collisions'] for x in e)} of {sum(x['later_eval_episodes'] for x in e)} | "
+                f"{chosen} |")
+    return head + "\n" + "\n".join(lines)
+
+
 def previous_table(previous: list[dict[str, Any]], args: argparse.Namespace) -> str:
     """The earlier page's learner rows (their own episodes, mean ± std over their seeds), for continuity."""
     if not previous:
@@ -993,6 +1078,7 @@ def main() -> None:
             rows += controllers(scenario, n, args)
     table1, table2 = tables(rows, args)
     bars, gaps, old = bar_table(rows, args), gaps_table(rows, args), previous_table(previous, args)
+    early = early_table(rows, args)
     for name, text in (("table1.md", table1), ("table2.md", table2), ("bar.md", bars), ("gaps.md", gaps)):
         (args.out / name).write_text(text + "\n")
     figures = []
@@ -1043,7 +1129,7 @@ def main() -> None:
                                                        "size_transfer": transfer_rows}, indent=1))
     hours = sum(r.get("train_seconds", 0.0) for r in rows + previous) / 3600
     (args.out / "README.md").write_text(results_page(args, table1, table2, figures, rows + previous, hours, transfer,
-                                                     bars, gaps, old, missing))
+                                                     bars, gaps, old, missing, early))
     if args.readme:
         update_readme(args.readme, args, table2, gaps)
     print("\n" + bars + "\n\n" + table2 + "\n\n" + gaps)
@@ -1096,6 +1182,7 @@ def command_line(args: argparse.Namespace) -> str:
                        if args.controller_gains != SCRIPTS / "controller_gains.yaml" else []),
                      *(["--models " + " ".join(args.models)] if args.models else []),
                      *(["--previous " + " ".join(map(str, args.previous))] if args.previous else []),
+                     *([f"--early-budget {args.early_budget:g}"] if args.early_budget is not None else []),
                      *(["--no-train"] if args.no_train else []),
                      *([f"--runs {args.runs}"] if args.runs != Path("runs/reproduce") else []),
                      *([f"--select {args.select}"] if args.select != "validation" else []),
@@ -1111,9 +1198,10 @@ def command_line(args: argparse.Namespace) -> str:
 
 def results_page(args: argparse.Namespace, table1: str, table2: str, figures: list[str], rows: list[dict[str, Any]],
                  hours: float, transfer: str = "", bars: str = "", gaps: str = "", old: str = "",
-                 missing: list[str] | None = None) -> str:
+                 missing: list[str] | None = None, early: str = "") -> str:
     """The generated part of the results page: command, protocol, tables, times, figures; ``missing``:
-    the cells of the grid left out for want of a finished run (``--no-train``)."""
+    the cells of the grid left out for want of a finished run (``--no-train``); ``early``: the
+    :func:`early_table` of ``--early-budget``."""
     times = "\n".join(f"| {r['method']}{' (previous page)' if r.get('previous') else ''} | {r['scenario']} | "
                       f"{r['n']} | {r['seed']} | {r['timesteps']:,} | {r['train_seconds'] / 60:.1f} |"
                       for r in rows if r.get("run"))
@@ -1130,6 +1218,18 @@ above, on all {args.episodes} test episodes; these rows are kept for continuity,
 
 {old}
 """ if old else ""
+    early_section = f"""
+## The full budget against {args.early_budget:g} × 1M of the same runs (`--early-budget`)
+
+Each trained run tested twice on the {args.episodes} test episodes: its model chosen on the validation
+episodes among its checkpoints up to {args.early_budget:g} × 1M platoon steps (what a run of that budget
+would have tested, up to the replay buffer's size and the evaluation schedule), and the model chosen from
+the whole run (the rows above). Mean ± std over seeds; "change per seed" is full − early of each run.
+The periodic evaluations after the early budget (their episodes summed over seeds) tell collisions late
+in training.
+
+{early}
+""" if early else ""
     left_out = (f"\n**Left out: {len(missing)} cells of the grid had no finished run** (status in brackets), so "
                 f"their rows are missing below: {', '.join(missing)}.\n" if missing else "")
     return f"""# Results (generated by scripts/reproduce_paper.py)
@@ -1164,7 +1264,7 @@ speed amplification (median over episodes of the last vehicle's RMS speed error 
 is string-stable) in brackets.
 
 {gaps}
-
+{early_section}
 ## Table II: R̄ per setting
 
 {table2}

@@ -79,7 +79,7 @@ def score(run: Path, args: argparse.Namespace) -> dict:
             and not any((run / "checkpoints").glob("model_*_steps.zip")):
         raise SystemExit(f"error: {run} holds no model.zip, best_model.zip or checkpoint: is it a run folder?")
     model, validation = page.select_model(run, args, load=functools.partial(load, args=args))
-    assert validation is not None  # args.select is "validation"
+    assert model is not None and validation is not None  # args.select is "validation"
     loaded, env, key = load(model, args)
     test = page.cached_evaluation(key, loaded.policy, env, args)
     bar = bar_row(env["scenario"], env["n_vehicles"], args)

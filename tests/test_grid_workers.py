@@ -128,11 +128,19 @@ def test_print_commands_give_each_cell_and_no_train_builds_the_page_from_the_fin
     page = tmp_path / "page"
     out, err = run_script(reproduce, monkeypatch, capsys, *flags, "--no-train", "--episodes", "2", "--val-episodes",
                           "1", "--paper-episodes", "2", "--out", str(page), "--eval-cache", str(tmp_path / "cache"),
-                          "--controller-gains", str(tmp_path / "none.yaml"))
+                          "--controller-gains", str(tmp_path / "none.yaml"), "--early-budget", "0.0002")
     assert f"1 of 2 cells have no finished run and are left out of the page (it says so): {keys([1])[0]} (no run)" \
         in err
     rows = json.loads((page / "results.json").read_text())["rows"]
     assert [(r["algo"], r["seed"]) for r in rows if r.get("run")] == [("maddpg", 0)]
+    # --early-budget: the same run tested as a 200-step run would have been (checkpoints 100 and 200 only)
+    early = rows[0]["early"]
+    assert early["steps"] == 200 and Path(early["model"]).name in ("model_100_steps.zip", "model_200_steps.zip")
+    assert early["validation"]["candidates"] == [str(run / "checkpoints" / f"model_{k}_steps.zip") for k in (100, 200)]
+    assert early["later_eval_episodes"] == 1  # the evaluation at 300 (eval_episodes=1)
+    text = (page / "README.md").read_text()
+    assert "## The full budget against 0.0002 × 1M of the same runs" in text and "--early-budget 0.0002" in text
+    assert "| MADDPG | catchup N = 3 | 1 |" in text
     assert f"Left out: 1 cells of the grid had no finished run** (status in brackets), so their rows are " \
            f"missing below: {keys([1])[0]} (no run)" in (page / "README.md").read_text()
 
