@@ -196,6 +196,36 @@ def test_a_dead_local_workers_cell_is_queued_again_and_no_cell_runs_twice(tmp_pa
     assert ran == ["d"] and report.finished and report.done == ["a", "b", "c", "d"]
 
 
+def test_an_interrupted_cell_is_queued_again_without_a_traceback(tmp_path: Path) -> None:
+    """Ctrl-C / SIGTERM in a cell (training raises KeyboardInterrupt): the cell is queued again and
+    the interrupt propagates, and Optuna's log holds no traceback for it (an error's stays)."""
+    import logging
+
+    handle = open_storage(str(tmp_path / "grid.journal"))
+    cells = {"a": {}, "b": {}}
+    records: list[logging.LogRecord] = []
+    collect = logging.Handler()
+    collect.emit = records.append  # type: ignore[method-assign]
+    optuna_logger = logging.getLogger("optuna")
+    optuna_logger.addHandler(collect)
+    lines: list[str] = []
+
+    def run_cell(key: str) -> None:
+        raise RuntimeError("diverged") if key == "a" else KeyboardInterrupt("SIGTERM")
+
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run_grid_worker(handle, "g", cells, run_cell, lambda key: False, poll_interval=0.01, log=lines.append)
+    finally:
+        optuna_logger.removeHandler(collect)
+    tracebacks = [r for r in records if r.exc_info]
+    assert [type(r.exc_info[1]).__name__ for r in tracebacks if r.exc_info] == ["RuntimeError"]
+    assert "cell b: interrupted; queued again" in lines
+    study = optuna.load_study(study_name="g", storage=handle.storage)
+    assert [(t.user_attrs[CELL_ATTR], t.state) for t in study.get_trials()][-1] == ("b", TrialState.WAITING)
+    assert not [f for h in optuna_logger.handlers for f in h.filters if type(f).__name__ == "_NoInterruptTraceback"]
+
+
 # -- workers on one study ------------------------------------------------------------------------------------
 @pytest.mark.slow  # two worker processes
 def test_two_local_workers_on_a_journal_train_each_cell_once(reproduce, monkeypatch, capfd, tmp_path: Path) -> None:

@@ -33,8 +33,10 @@ folder (:func:`sb3_cacc.run_folder.continuation`).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
+import logging
 import sys
 import time
 import warnings
@@ -53,6 +55,27 @@ GRID_ATTR = "grid"
 """User attribute of the study: ``{"cells": [keys], "fingerprint": ...}`` of the grid it runs."""
 Cells = Mapping[str, Mapping[str, Any]]
 """The grid: each cell's key (e.g. its run folder's name) to its fields (JSON values, kept as user attributes)."""
+
+
+class _NoInterruptTraceback(logging.Filter):
+    """Drops Optuna's "Trial N failed ... because of the following error" record (with its
+    traceback) when the error is a Ctrl-C or SIGTERM: the worker says "interrupted; queued again"."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not (record.exc_info and isinstance(record.exc_info[1], KeyboardInterrupt))
+
+
+@contextlib.contextmanager
+def _quiet_interrupts() -> Any:
+    """:class:`_NoInterruptTraceback` on the handlers of Optuna's logger, for a block."""
+    handlers, quiet = logging.getLogger("optuna").handlers, _NoInterruptTraceback()
+    for handler in handlers:
+        handler.addFilter(quiet)
+    try:
+        yield
+    finally:
+        for handler in handlers:
+            handler.removeFilter(quiet)
 
 
 class GridError(RuntimeError):
@@ -217,7 +240,7 @@ def run_grid_worker(handle: StorageHandle, name: str, cells: Cells, run_cell: Ca
             waiting_said = False
             claim.key, claim.outcome = None, ""
             try:
-                with warnings.catch_warnings():
+                with warnings.catch_warnings(), _quiet_interrupts():
                     warnings.simplefilter("ignore", ExperimentalWarning)
                     study.optimize(claim, n_trials=1, catch=(Exception,), gc_after_trial=True)
             except KeyboardInterrupt:
