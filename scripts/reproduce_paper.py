@@ -36,7 +36,8 @@ prints it as one re-runnable ``sb3_cacc train ... --out RUN --resume-if-exists``
 (a SLURM job array, GNU parallel); ``--worker --storage PATH|URL`` trains the cells it claims from
 one Optuna study shared with any number of workers (a journal file on one machine, PostgreSQL for
 many; a killed worker's cell is resumed by another; :mod:`sb3_cacc.tuning.grid`), ``--workers K``
-starts K of them on this machine. Either way the same flags with ``--no-train`` then evaluate the
+starts K of them on this machine; ``--status`` says how far the grid is (each cell's state and platoon
+steps). Either way the same flags with ``--no-train`` then evaluate the
 finished cells and build the page (a cell without a finished run is left out, and named).
 """
 
@@ -48,6 +49,7 @@ import functools
 import hashlib
 import json
 import os
+import platform
 import shlex
 import shutil
 import signal
@@ -69,9 +71,9 @@ from sb3_cacc.loading import load_model
 from sb3_cacc.plotting import _figure, _save, plot_episode
 from sb3_cacc.registry import LEARNERS
 from sb3_cacc.run_config import load_train_config, read_yaml
-from sb3_cacc.run_folder import continuation
+from sb3_cacc.run_folder import checkpoint_steps, continuation
 from sb3_cacc.training import train
-from sb3_cacc.utils import set_torch_threads
+from sb3_cacc.utils import process_exists, set_torch_threads
 
 PAPER_STEPS = 1_000_000
 LABELS = {**{name: spec.label for name, spec in LEARNERS.items()},  # every --algo (sb3_cacc.registry)
@@ -184,6 +186,9 @@ def parse_args() -> argparse.Namespace:
                    help="print the grid, one `sb3_cacc train ... --out RUN --resume-if-exists` command per cell (the "
                         "same config as this script trains; re-runnable), for a SLURM job array or GNU parallel; "
                         "train nothing")
+    g.add_argument("--status", action="store_true",
+                   help="print how far the grid is, from its run folders: each cell's state and platoon steps "
+                        "(the last checkpoint's), then the totals; train nothing")
     g.add_argument("--worker", action="store_true",
                    help="train cells claimed from a study in --storage shared with any number of other workers "
                         "(one machine or many), until no cell is left; evaluate nothing")
@@ -203,7 +208,8 @@ def parse_args() -> argparse.Namespace:
     g.add_argument("--poll-interval", type=float, default=10.0, metavar="SEC",
                    help="seconds between looks while other workers' cells run (default 10)")
     args = p.parse_args()
-    modes = [f for f, on in (("--print-commands", args.print_commands), ("--worker", args.worker),
+    modes = [f for f, on in (("--print-commands", args.print_commands), ("--status", args.status),
+                             ("--worker", args.worker),
                              ("--workers", args.workers is not None), ("--no-train", args.no_train)) if on]
     if len(modes) > 1 and modes != ["--worker", "--workers"]:
         p.error(f"{' and '.join(modes)} do not go together")
@@ -358,6 +364,34 @@ def print_commands(args: argparse.Namespace) -> None:
     done = sum(run_status(cell_dir(c, args)) == "finished" for c in cells)
     print(f"# {len(cells)} cells, {done} finished already (their commands do nothing); afterwards the same "
           "flags with --no-train build the page", file=sys.stderr)
+
+
+def grid_status(args: argparse.Namespace) -> None:
+    """``--status``: each cell's state (finished, training: a live process of this host, interrupted,
+    killed: "running" with its process gone, failed, not started) and platoon steps (a finished run's,
+    else its last checkpoint's: where a resume starts), then the totals."""
+    cells = grid(args)
+    timesteps = max(int(round(args.budget * PAPER_STEPS)), 1)
+    counts: dict[str, int] = {}
+    done_steps = 0
+    for cell in cells:
+        run_dir = cell_dir(cell, args)
+        status = run_status(run_dir) or "not started"
+        try:
+            meta = json.loads((run_dir / "metadata.json").read_text())
+        except (OSError, ValueError):
+            meta = {}
+        if status == "running":
+            pid = meta.get("pid")
+            alive = meta.get("host") == platform.node() and isinstance(pid, int) and process_exists(pid)
+            status = "training" if alive else ("killed" if meta.get("host") == platform.node() else "running elsewhere")
+        steps = meta.get("num_timesteps", 0) if status == "finished" else (checkpoint_steps(run_dir) or 0)
+        done_steps += min(steps, timesteps)
+        counts[status] = counts.get(status, 0) + 1
+        print(f"{cell_key(cell)}: {status}, {steps:,} of {timesteps:,} platoon steps")
+    total = len(cells) * timesteps
+    print(f"# {len(cells)} cells: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
+          + f"; {done_steps:,} of {total:,} platoon steps ({100 * done_steps / total:.1f} %)")
 
 
 def run_one(algo: str, scenario: str, n: int, seed: int, args: argparse.Namespace) -> dict[str, Any] | None:
@@ -1051,6 +1085,9 @@ def main() -> None:
     set_torch_threads(args.threads)
     if args.print_commands:
         print_commands(args)
+        return
+    if args.status:
+        grid_status(args)
         return
     if args.workers is not None:
         raise SystemExit(start_workers(args.workers))

@@ -15,6 +15,7 @@ import importlib.util
 import json
 import re
 import shlex
+import shutil
 import signal
 import socket
 import subprocess
@@ -123,6 +124,18 @@ def test_print_commands_give_each_cell_and_no_train_builds_the_page_from_the_fin
     assert "nothing to do" in capsys.readouterr().err
     run = tmp_path / "runs" / keys([0])[0]
     assert (run / "command.txt").read_text().count("\n") == 1
+    out, _ = run_script(reproduce, monkeypatch, capsys, *flags, "--status")
+    assert out.splitlines() == [f"{keys([0])[0]}: finished, 300 of 300 platoon steps",
+                                f"{keys([1])[0]}: not started, 0 of 300 platoon steps",
+                                "# 2 cells: finished 1, not started 1; 300 of 600 platoon steps (50.0 %)"]
+    other = tmp_path / "runs" / keys([1])[0]  # a worker killed after its checkpoint at 200 (status still running)
+    (other / "checkpoints").mkdir(parents=True)
+    (other / "metadata.json").write_text(json.dumps({"status": "running", **dead_worker()}))
+    (other / "checkpoints" / "latest.json").write_text(json.dumps({"num_timesteps": 200}))
+    out, _ = run_script(reproduce, monkeypatch, capsys, *flags, "--status")
+    assert out.splitlines()[1:] == [f"{keys([1])[0]}: killed, 200 of 300 platoon steps",
+                                    "# 2 cells: finished 1, killed 1; 500 of 600 platoon steps (83.3 %)"]
+    shutil.rmtree(other)
     assert json.loads((run / "metadata.json").read_text())["status"] == "finished"
 
     page = tmp_path / "page"
