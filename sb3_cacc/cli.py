@@ -327,7 +327,11 @@ def cmd_train(args: argparse.Namespace, argv: Sequence[str]) -> int:
             print(f"{PROG}: {out}: {note}", file=sys.stderr)
     progress = sys.stderr.isatty() if args.progress is None else args.progress
     command = shlex.join([PROG, *argv])
-    compiling = "; compile_updates: the first update compiles (~1 min)" if cfg.compiles_updates() else ""
+    compiling = ""
+    if cfg.compiles_updates():
+        why = " (auto: a run of >= 100k platoon steps; learner.compile_updates=false for the eager update)" \
+            if cfg.learner.compile_updates == "auto" else ""
+        compiling = f"; the update runs through torch.compile{why}: its first step compiles (~1 min)"
     extension = (" with the predictive gain action (our extension, not the paper's method)"
                  if cfg.env.predictive_gain_action else "")
     print(f"{'resuming' if resume else 'training'} {cfg.algo}{extension} for {cfg.timesteps} platoon steps "

@@ -462,3 +462,21 @@ def test_done_line_explains_steps_past_the_request(tmp_path: Path, capsys) -> No
     err = capsys.readouterr().err
     assert ("done: 102 platoon steps (--timesteps 101 rounded up: training moves in steps of all 2 platoons at "
             "once = 2 platoon steps)") in err
+
+
+def test_train_says_when_the_update_compiles(monkeypatch, tmp_path, capsys):
+    """compile_updates auto (the default): a run of >= 100k platoon steps says it compiles, a shorter one
+    says nothing of it (train() itself is stubbed: only the start line is checked)."""
+    import sb3_cacc.training
+    from sb3_cacc.common import acceleration
+
+    def stop(*args, **kwargs):
+        raise ValueError("stopped by the test")
+
+    monkeypatch.setattr(sb3_cacc.training, "train", stop)
+    monkeypatch.setattr(acceleration, "has_cxx_compiler", lambda: True)
+    for steps, compiles in ((100_000, True), (99_999, False)):
+        assert main(["train", "--timesteps", str(steps), "--out", str(tmp_path / str(steps)), "--no-plot"]) == 2
+        err = capsys.readouterr().err
+        assert f"training damarl for {steps} platoon steps" in err and "stopped by the test" in err
+        assert ("torch.compile (auto: a run of >= 100k platoon steps" in err) is compiles, err
