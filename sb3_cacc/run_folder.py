@@ -170,6 +170,9 @@ class RunFolder:
         self.path = path
         self.checkpoints = path / "checkpoints"
         self.started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+        # the replay-buffer files this process's last checkpoint wrote, (name, first row, end row),
+        # and the id of the buffer they hold (:meth:`_buffer_chain`)
+        self._chain: tuple[list[tuple[str, int, int]], int] | None = None
 
     def start(self, cfg: TrainConfig, command: str | None, resume: bool) -> None:
         self.path.mkdir(parents=True, exist_ok=True)
@@ -217,7 +220,7 @@ class RunFolder:
             parts = self._buffer_chain(buffer, buffer_name)
             start = parts[-1][2] if parts else 0
             parts.append((buffer_name, start, atomic_save_replay_buffer(model, self.checkpoints / buffer_name, start)))
-            chain = [name for name, _, _ in parts]
+            chain = [part[0] for part in parts]
             if len(chain) > 1:  # the buffer is these files in order: a full one, then the rows each checkpoint added
                 latest["replay_buffer_chain"] = chain
             self._chain = (parts, id(buffer))
@@ -233,16 +236,14 @@ class RunFolder:
                 if old.name != name:
                     old.unlink()
 
-
     def _buffer_chain(self, buffer: Any, name: str) -> list[tuple[str, int, int]]:
         """The buffer files ``(name, first row, end row)`` that the checkpoint file ``name`` extends:
         the chain this process saved last (less ``name`` itself, when a checkpoint of the same step is
         written again), while the buffer (the same object) is not full and has only grown since;
         else none, a whole file (every process's first checkpoint, a full buffer that wraps)."""
-        chain = getattr(self, "_chain", None)
-        if chain is None or buffer.full:
+        if self._chain is None or buffer.full:
             return []
-        parts, owner = chain
+        parts, owner = self._chain
         parts = [part for part in parts if part[0] != name]
         if owner != id(buffer) or not parts or parts[-1][2] > buffer.pos \
                 or not all((self.checkpoints / part[0]).is_file() for part in parts):

@@ -41,7 +41,7 @@ import sys
 import time
 import warnings
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Iterator, Mapping
 
 import optuna
 from optuna.exceptions import ExperimentalWarning
@@ -66,7 +66,7 @@ class _NoInterruptTraceback(logging.Filter):
 
 
 @contextlib.contextmanager
-def _quiet_interrupts() -> Any:
+def _quiet_interrupts() -> Iterator[None]:
     """:class:`_NoInterruptTraceback` on the handlers of Optuna's logger, for a block."""
     handlers, quiet = logging.getLogger("optuna").handlers, _NoInterruptTraceback()
     for handler in handlers:
