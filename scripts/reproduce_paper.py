@@ -335,6 +335,10 @@ def train_cell(cell: Cell, args: argparse.Namespace) -> float | None:
     train(cfg, out_dir=run_dir, resume=action == "resume", force=action == "restart",
           command="scripts/reproduce_paper.py")
     seconds = time.perf_counter() - start
+    # A resumed run trained before this process too: eval_log.csv's wall_time is the run's own clock,
+    # which goes on across resumes (the steps lost to a kill, trained again, count once).
+    log = _eval_log(run_dir)
+    seconds = max(seconds, float(log[-1]["wall_time"]) if log else 0.0)
     record.write_text(json.dumps({"train_seconds": seconds, "timesteps": cfg.timesteps}))
     return seconds
 

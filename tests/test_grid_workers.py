@@ -315,5 +315,8 @@ def test_a_killed_workers_cell_is_resumed_by_another(postgres, tmp_path: Path) -
     run = tmp_path / "runs" / key
     assert json.loads((run / "metadata.json").read_text())["num_timesteps"] == 800
     assert (run / "command.txt").read_text().count("\n") == 2  # started by the victim, resumed by the rescuer
+    # the cell's training time is the run's own clock, across the kill (eval_log.csv's wall_time goes on)
+    wall = float((run / "eval_log.csv").read_text().strip().splitlines()[-1].split(",")[8])
+    assert json.loads((run / "reproduce.json").read_text())["train_seconds"] >= wall > 0
     (other,) = set(keys([0, 1])) - {key}
     assert (tmp_path / "runs" / other / "command.txt").read_text().count("\n") == 1
