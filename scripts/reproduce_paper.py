@@ -412,8 +412,9 @@ def run_one(algo: str, scenario: str, n: int, seed: int, args: argparse.Namespac
     loaded = load_model(model)
     metrics = cached_evaluation(model_key(model), loaded.policy, scoring_env(loaded), args)  # score_runs.py's too
     row = {"method": LABELS[algo], "algo": algo, "scenario": scenario, "n": n, "seed": seed, "run": str(run_dir),
-           "model": str(model), "validation": validation, "curve": eval_curve(run_dir),
-           "train_seconds": info["train_seconds"], "timesteps": info["timesteps"], **_summary(metrics)}
+           "model": str(model), "model_steps": trained_steps(loaded), "validation": validation,
+           "curve": eval_curve(run_dir), "train_seconds": info["train_seconds"], "timesteps": info["timesteps"],
+           **_summary(metrics)}
     if args.early_budget is not None:
         row["early"] = early_row(run_dir, args)
     return row
@@ -431,10 +432,19 @@ def early_row(run_dir: Path, args: argparse.Namespace) -> dict[str, Any] | None:
     loaded = load_model(model)
     metrics = _summary(cached_evaluation(model_key(model), loaded.policy, scoring_env(loaded), args))
     later = [x for x in _eval_log(run_dir) if int(float(x["timesteps"])) > steps]
-    return {"budget": args.early_budget, "steps": steps, "model": str(model), "validation": validation,
+    return {"budget": args.early_budget, "steps": steps, "model": str(model), "model_steps": trained_steps(loaded),
+            "validation": validation,
             **{k: metrics[k] for k in ("episodes", "collisions", "mean_reward", "speed_amplification")},
             "later_eval_episodes": sum(int(float(x["episodes"])) for x in later),
             "later_eval_collisions": sum(int(float(x["collisions"])) for x in later)}
+
+
+def trained_steps(loaded: Any) -> int | None:
+    """The platoon steps a loaded model had trained for when saved (``best_model.zip``'s step is in no
+    name), from its ``sb3_cacc.json``; ``None`` for a file that does not say."""
+    meta = loaded.metadata
+    steps = meta.get("num_timesteps")
+    return int(steps) if isinstance(steps, int) and meta.get("timesteps_unit") == "platoon steps" else None
 
 
 def _eval_log(run_dir: Path) -> list[dict[str, str]]:
@@ -838,7 +848,7 @@ def _mean_std(values: list[float], fmt: str = "{:.2f}") -> str:
     """``mean ± std`` over seeds (``mean`` alone for one)."""
     if len(values) == 1:
         return fmt.format(values[0])
-    return f"{fmt.format(float(np.mean(values)))} ± {fmt.format(float(np.std(values)))}"
+    return f"{fmt.format(float(np.mean(values)))} ± {fmt.replace('+', '').format(float(np.std(values)))}"
 
 
 def early_table(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
@@ -850,7 +860,7 @@ def early_table(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
     early = runs[0]["early"]["steps"]
     head = (f"| learner | setting | seeds | R̄ at {early:,} | R̄ at {args.budget:g} × 1M | change per seed | "
             f"test collisions ({early:,} → full) | speed amplification ({early:,} → full) | periodic evaluations "
-            f"after {early:,}: episodes with a collision | chosen checkpoint (platoon steps) |\n"
+            f"after {early:,}: episodes with a collision | chosen model's platoon steps, per seed |\n"
             "|---|---|---|---|---|---|---|---|---|---|")
     lines = []
     for method in dict.fromkeys(r["method"] for r in runs):
@@ -859,8 +869,8 @@ def early_table(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
             if not sel:
                 continue
             e = [r["early"] for r in sel]
-            steps = [checkpoint_step(Path(r["model"])) for r in sel]
-            chosen = ", ".join(f"{s:,}" if s >= 0 else Path(r["model"]).stem for s, r in zip(steps, sel))
+            chosen = ", ".join(f"{r['model_steps']:,}" if r.get("model_steps") is not None else Path(r["model"]).stem
+                               for r in sel)
             lines.append(
                 f"| {method} | {scenario} N = {n} | {len(sel)} | {_mean_std([x['mean_reward'] for x in e])} | "
                 f"{_mean_std([r['mean_reward'] for r in sel])} | "

@@ -151,6 +151,7 @@ def test_print_commands_give_each_cell_and_no_train_builds_the_page_from_the_fin
     assert early["steps"] == 200 and Path(early["model"]).name in ("model_100_steps.zip", "model_200_steps.zip")
     assert early["validation"]["candidates"] == [str(run / "checkpoints" / f"model_{k}_steps.zip") for k in (100, 200)]
     assert early["later_eval_episodes"] == 1  # the evaluation at 300 (eval_episodes=1)
+    assert early["model_steps"] in (100, 200) and rows[0]["model_steps"] in (100, 200, 300)  # from sb3_cacc.json
     text = (page / "README.md").read_text()
     assert "## The full budget against 0.0002 × 1M of the same runs" in text and "--early-budget 0.0002" in text
     assert "| MADDPG | catchup N = 3 | 1 |" in text
