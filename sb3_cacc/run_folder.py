@@ -231,7 +231,7 @@ class RunFolder:
             if old.name not in chain:
                 old.unlink()
         if cfg.checkpoint_keep:
-            models = sorted(self.checkpoints.glob("model_*_steps.zip"), key=_checkpoint_steps)
+            models = sorted(self.checkpoints.glob("model_*_steps.zip"), key=checkpoint_file_steps)
             for old in models[: -cfg.checkpoint_keep]:
                 if old.name != name:
                     old.unlink()
@@ -251,7 +251,7 @@ class RunFolder:
         return parts
 
 
-def _checkpoint_steps(path: Path) -> int:
+def checkpoint_file_steps(path: Path) -> int:
     """The platoon steps in a checkpoint's name (``model_<steps>_steps.zip``)."""
     try:
         return int(path.name.split("_")[1])
@@ -350,4 +350,4 @@ def load_checkpoint(cfg: TrainConfig, run_dir: Path, env: Any, verbose: int = 0)
 
 __all__ = ["RunFolder", "RunFolderError", "RUN_ENTRIES", "read_run_config", "prepare_run_dir", "continuation",
            "finished_steps", "load_checkpoint", "first_difference", "versions", "resume_notes", "checkpoint_steps",
-           "last_logged_step"]
+           "last_logged_step", "checkpoint_file_steps"]

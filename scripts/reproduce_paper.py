@@ -71,7 +71,7 @@ from sb3_cacc.loading import load_model
 from sb3_cacc.plotting import _figure, _save, plot_episode
 from sb3_cacc.registry import LEARNERS
 from sb3_cacc.run_config import load_train_config, read_yaml
-from sb3_cacc.run_folder import checkpoint_steps, continuation
+from sb3_cacc.run_folder import checkpoint_file_steps, checkpoint_steps, continuation
 from sb3_cacc.training import train
 from sb3_cacc.utils import process_exists, set_torch_threads
 
@@ -490,7 +490,7 @@ def select_model(run_dir: Path, args: argparse.Namespace,
     default = best if best.exists() else run_dir / "model.zip"
     checkpoints = sorted((run_dir / "checkpoints").glob("model_*_steps.zip"))
     if max_steps is not None:
-        candidates = [p for p in checkpoints if 0 <= checkpoint_step(p) <= max_steps]
+        candidates = [p for p in checkpoints if 0 <= checkpoint_file_steps(p) <= max_steps]
         if not candidates:
             return None, None
     elif args.select == "best":
@@ -505,12 +505,6 @@ def select_model(run_dir: Path, args: argparse.Namespace,
     _, path, m = min(scores, key=lambda x: x[0])
     return path, {"candidates": [str(p) for _, p, _ in scores], "collisions": m["collisions"],
                   "mean_reward": m["mean_reward"], "episodes": args.val_episodes, "seed": args.val_seed}
-
-
-def checkpoint_step(path: Path) -> int:
-    """The platoon steps in a checkpoint's name (``model_<steps>_steps.zip``); -1 for another model file."""
-    parts = path.name.split("_")
-    return int(parts[1]) if len(parts) == 3 and parts[0] == "model" and parts[1].isdigit() else -1
 
 
 def _last_file_rows(args: argparse.Namespace,
@@ -844,11 +838,14 @@ def gaps_table(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
     return "\n".join(lines)
 
 
-def _mean_std(values: list[float], fmt: str = "{:.2f}") -> str:
-    """``mean ± std`` over seeds (``mean`` alone for one)."""
-    if len(values) == 1:
-        return fmt.format(values[0])
-    return f"{fmt.format(float(np.mean(values)))} ± {fmt.replace('+', '').format(float(np.std(values)))}"
+def _mean_std(values: list[float | None], fmt: str = "{:.2f}") -> str:
+    """``mean ± std`` over seeds (``mean`` alone for one; ``–`` for none: a missing metric is left out)."""
+    present = [v for v in values if v is not None]
+    if not present:
+        return "–"
+    if len(present) == 1:
+        return fmt.format(present[0])
+    return f"{fmt.format(float(np.mean(present)))} ± {fmt.replace('+', '').format(float(np.std(present)))}"
 
 
 def early_table(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
