@@ -77,10 +77,16 @@ def ab_model(config: str | None, warmup: int = 512, compile_updates: bool = Fals
     return make_recipe(warmup, n_vehicles=8, steps=1600, overrides={"learner.compile_updates": compile_updates})
 
 
+def median_ratio(rates: list[float], base: list[float]) -> float:
+    """The median of the per-round ratios ``rates[i] / base[i]`` (timed seconds apart, so a busy
+    moment of the machine cancels out)."""
+    return statistics.median(r / b for r, b in zip(rates, base))
+
+
 def ab_summary(rates: dict[str, list[float]]) -> str:
     """Each one's median rate and the median per-round ratio of the second to the first."""
     first, second = rates.values()
-    ratio = statistics.median(y / x for x, y in zip(first, second))
+    ratio = median_ratio(second, first)
     return (", ".join(f"{k} {statistics.median(v):.1f} platoon steps/s" for k, v in rates.items())
             + f"; median per-round ratio {ratio:.3f}")
 
@@ -172,9 +178,9 @@ def main() -> None:
         info = timed_learn(info_model, info_steps)
     td3_rate, matd3_rate = statistics.median(td3_rates), statistics.median(matd3_rates)
     # Ratios per round (the learners timed a few seconds apart), then their median.
-    ratio = statistics.median(m / t for m, t in zip(matd3_rates, td3_rates))
+    ratio = median_ratio(matd3_rates, td3_rates)
     recipe = statistics.median(recipe_rates) if recipe_rates else None
-    recipe_ratio = statistics.median(r / t for r, t in zip(recipe_rates, td3_rates)) if recipe_rates else None
+    recipe_ratio = median_ratio(recipe_rates, td3_rates) if recipe_rates else None
     n = args.n_vehicles
 
     print(f"# {platform.processor() or platform.machine()}, torch {th.__version__}, {args.threads} thread(s), "
@@ -185,7 +191,7 @@ def main() -> None:
     print(f"| MATD3 AttentionPolicy, N={n}, τ=0.5 s, filter, P={args.n_platoons} | {batch * n} agent transitions "
           f"= {batch} platoon transitions | {matd3_rate:.1f} platoon steps/s | **{ratio:.2f}** |")
     if compiled_rates:
-        c_ratio = statistics.median(m / t for m, t in zip(compiled_rates, td3_rates))
+        c_ratio = median_ratio(compiled_rates, td3_rates)
         print(f"| MATD3, same, compile_updates=True | {batch * n} agent transitions = {batch} platoon transitions | "
               f"{statistics.median(compiled_rates):.1f} platoon steps/s | **{c_ratio:.2f}** |")
     if recipe is not None:
@@ -193,7 +199,7 @@ def main() -> None:
         print(f"| the default `damarl` config (compile_updates auto: {mode} for its 1M platoon steps) | "
               f"128 platoon transitions | {recipe:.1f} platoon steps/s | **{recipe_ratio:.2f}** |")
     if eager_recipe_rates:
-        er_ratio = statistics.median(r / t for r, t in zip(eager_recipe_rates, td3_rates))
+        er_ratio = median_ratio(eager_recipe_rates, td3_rates)
         print(f"| the default `damarl` config, compile_updates=false | 128 platoon transitions | "
               f"{statistics.median(eager_recipe_rates):.1f} platoon steps/s | {er_ratio:.2f} |")
     if info is not None:
