@@ -324,21 +324,16 @@ def train_cell(cell: Cell, args: argparse.Namespace) -> float | None:
     record = run_dir / "reproduce.json"
     if run_status(run_dir) == "finished":
         if not record.exists():  # trained by `sb3_cacc train` itself (--print-commands): its own clock
-            log = list(csv.DictReader((run_dir / "eval_log.csv").open())) if (run_dir / "eval_log.csv").exists() \
-                else []
             timesteps = json.loads((run_dir / "metadata.json").read_text())["num_timesteps"]
-            record.write_text(json.dumps({"train_seconds": float(log[-1]["wall_time"]) if log else 0.0,
-                                          "timesteps": timesteps}))
+            record.write_text(json.dumps({"train_seconds": run_clock(run_dir), "timesteps": timesteps}))
         return None
     action = continuation(run_dir, cfg)  # what `sb3_cacc train --resume-if-exists` does too
     start = time.perf_counter()
     train(cfg, out_dir=run_dir, resume=action == "resume", force=action == "restart",
           command="scripts/reproduce_paper.py")
     seconds = time.perf_counter() - start
-    # A resumed run trained before this process too: eval_log.csv's wall_time is the run's own clock,
-    # which goes on across resumes (the steps lost to a kill, trained again, count once).
-    log = _eval_log(run_dir)
-    seconds = max(seconds, float(log[-1]["wall_time"]) if log else 0.0)
+    # A resumed run trained before this process too: its own clock goes on across resumes.
+    seconds = max(seconds, run_clock(run_dir))
     record.write_text(json.dumps({"train_seconds": seconds, "timesteps": cfg.timesteps}))
     return seconds
 
@@ -380,11 +375,11 @@ def grid_status(args: argparse.Namespace) -> None:
     done_steps = 0
     for cell in cells:
         run_dir = cell_dir(cell, args)
-        status = run_status(run_dir) or "not started"
         try:
             meta = json.loads((run_dir / "metadata.json").read_text())
         except (OSError, ValueError):
             meta = {}
+        status = meta.get("status") or "not started"
         if status == "running":
             pid = meta.get("pid")
             alive = meta.get("host") == platform.node() and isinstance(pid, int) and process_exists(pid)
@@ -409,8 +404,7 @@ def run_one(algo: str, scenario: str, n: int, seed: int, args: argparse.Namespac
     info = json.loads((run_dir / "reproduce.json").read_text())
     model, validation = select_model(run_dir, args)
     assert model is not None  # every finished run has a model.zip
-    loaded = load_model(model)
-    metrics = cached_evaluation(model_key(model), loaded.policy, scoring_env(loaded), args)  # score_runs.py's too
+    loaded, metrics = tested(model, args)
     row = {"method": LABELS[algo], "algo": algo, "scenario": scenario, "n": n, "seed": seed, "run": str(run_dir),
            "model": str(model), "model_steps": trained_steps(loaded), "validation": validation,
            "curve": eval_curve(run_dir), "train_seconds": info["train_seconds"], "timesteps": info["timesteps"],
@@ -429,8 +423,7 @@ def early_row(run_dir: Path, args: argparse.Namespace) -> dict[str, Any] | None:
     model, validation = select_model(run_dir, args, max_steps=steps)
     if model is None:
         return None
-    loaded = load_model(model)
-    metrics = _summary(cached_evaluation(model_key(model), loaded.policy, scoring_env(loaded), args))
+    loaded, metrics = tested(model, args)
     later = [x for x in _eval_log(run_dir) if int(float(x["timesteps"])) > steps]
     return {"budget": args.early_budget, "steps": steps, "model": str(model), "model_steps": trained_steps(loaded),
             "validation": validation,
@@ -439,12 +432,26 @@ def early_row(run_dir: Path, args: argparse.Namespace) -> dict[str, Any] | None:
             "later_eval_collisions": sum(int(float(x["collisions"])) for x in later)}
 
 
+def tested(model: Path, args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
+    """A model file loaded, and its metrics on the test episodes (through the evaluation cache, which
+    ``scripts/score_runs.py`` shares)."""
+    loaded = load_model(model)
+    return loaded, cached_evaluation(model_key(model), loaded.policy, scoring_env(loaded), args)
+
+
 def trained_steps(loaded: Any) -> int | None:
     """The platoon steps a loaded model had trained for when saved (``best_model.zip``'s step is in no
     name), from its ``sb3_cacc.json``; ``None`` for a file that does not say."""
     meta = loaded.metadata
     steps = meta.get("num_timesteps")
     return int(steps) if isinstance(steps, int) and meta.get("timesteps_unit") == "platoon steps" else None
+
+
+def run_clock(run_dir: Path) -> float:
+    """The run's own training clock: ``eval_log.csv``'s last ``wall_time``, which goes on across
+    resumes (the steps lost to a kill, trained again, count once); 0 without an evaluation."""
+    log = _eval_log(run_dir)
+    return float(log[-1]["wall_time"]) if log else 0.0
 
 
 def _eval_log(run_dir: Path) -> list[dict[str, str]]:
