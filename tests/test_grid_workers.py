@@ -234,6 +234,8 @@ def test_an_interrupted_cell_is_queued_again_without_a_traceback(tmp_path: Path)
         optuna_logger.removeHandler(collect)
     tracebacks = [r for r in records if r.exc_info]
     assert [type(r.exc_info[1]).__name__ for r in tracebacks if r.exc_info] == ["RuntimeError"]
+    failed = [r.getMessage() for r in records if "failed with value" in r.getMessage()]
+    assert failed == ["Trial 0 failed with value None."]  # the error's second line stays, the interrupt's goes
     assert "cell b: interrupted; queued again" in lines
     study = optuna.load_study(study_name="g", storage=handle.storage)
     assert [(t.user_attrs[CELL_ATTR], t.state) for t in study.get_trials()][-1] == ("b", TrialState.WAITING)

@@ -37,6 +37,7 @@ import contextlib
 import hashlib
 import json
 import logging
+import re
 import sys
 import time
 import warnings
@@ -58,11 +59,24 @@ Cells = Mapping[str, Mapping[str, Any]]
 
 
 class _NoInterruptTraceback(logging.Filter):
-    """Drops Optuna's "Trial N failed ... because of the following error" record (with its
-    traceback) when the error is a Ctrl-C or SIGTERM: the worker says "interrupted; queued again"."""
+    """Drops Optuna's two records of a trial failed by a Ctrl-C or SIGTERM: "Trial N failed with
+    parameters ... because of the following error" (with its traceback) and the "Trial N failed with
+    value None." after it. The worker says "interrupted; queued again" instead. Keyed on the trial
+    number, so that one filter on several handlers drops both records on each."""
+
+    _TRIAL = re.compile(r"Trial (\d+) failed with ")
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.interrupted: set[str] = set()
 
     def filter(self, record: logging.LogRecord) -> bool:
-        return not (record.exc_info and isinstance(record.exc_info[1], KeyboardInterrupt))
+        match = self._TRIAL.match(record.getMessage())
+        if record.exc_info and isinstance(record.exc_info[1], KeyboardInterrupt):
+            if match:
+                self.interrupted.add(match.group(1))
+            return False
+        return not (match and match.group(1) in self.interrupted and "failed with value" in record.getMessage())
 
 
 @contextlib.contextmanager
