@@ -193,7 +193,8 @@ def parse_args() -> argparse.Namespace:
                    help="train cells claimed from a study in --storage shared with any number of other workers "
                         "(one machine or many), until no cell is left; evaluate nothing")
     g.add_argument("--workers", type=int, default=None, metavar="K",
-                   help="start K --worker processes on this machine and wait for them")
+                   help="start K --worker processes on this machine and wait for them (one per core: each "
+                        "trains on one thread)")
     g.add_argument("--storage", default=None, metavar="PATH|URL",
                    help="the workers' study: a journal file (one machine) or a PostgreSQL URL (many; password in "
                         "~/.pgpass or $PGPASSWORD) (default: RUNS/grid.journal)")
