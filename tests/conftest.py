@@ -85,6 +85,20 @@ def one_torch_thread():
     torch.set_num_threads(threads)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def sb3_log_folder(tmp_path_factory: pytest.TempPathFactory):
+    """One folder for SB3's default loggers (``SB3_LOGDIR``, also for the CLI's subprocesses): each
+    ``learn`` of a model without a logger of its own otherwise makes a new empty
+    ``/tmp/SB3-<date>`` folder, thousands in one run of the suite."""
+    old = os.environ.get("SB3_LOGDIR")
+    os.environ["SB3_LOGDIR"] = str(tmp_path_factory.mktemp("sb3-log"))
+    yield
+    if old is None:
+        os.environ.pop("SB3_LOGDIR", None)
+    else:
+        os.environ["SB3_LOGDIR"] = old
+
+
 @pytest.fixture(scope="module")
 def postgres():
     """A throw-away PostgreSQL server for one test module (``pg_server.py``): skipped without the
