@@ -496,7 +496,7 @@ def select_model(run_dir: Path, args: argparse.Namespace,
     later); ``(None, None)`` when there is none."""
     best = run_dir / "best_model.zip"
     default = best if best.exists() else run_dir / "model.zip"
-    checkpoints = sorted((run_dir / "checkpoints").glob("model_*_steps.zip"))
+    checkpoints = sorted((run_dir / "checkpoints").glob("model_*_steps.zip"), key=checkpoint_file_steps)  # by step
     if max_steps is not None:
         candidates = [p for p in checkpoints if 0 <= checkpoint_file_steps(p) <= max_steps]
         if not candidates:
