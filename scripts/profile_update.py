@@ -52,11 +52,12 @@ def main() -> None:
     rates = [timed_learn(model, round_steps) for _ in range(3)]  # compiles (first call), then warm
     print(f"unprofiled: {', '.join(f'{r:.1f}' for r in rates)} platoon steps/s "
           f"({1e3 / rates[-1]:.2f} ms per platoon step in the last round)")
-    steps = -(-args.steps // model.n_envs) * model.n_envs
+    before = model.num_timesteps
     with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
         start = time.perf_counter()
-        model.learn(steps, reset_num_timesteps=False)
+        model.learn(args.steps, reset_num_timesteps=False)
         seconds = time.perf_counter() - start
+    steps = model.num_timesteps - before  # platoon steps; learn() stops at a whole VecEnv step
     rows = [(e.self_cpu_time_total, e.key, e.count, e.input_shapes)
             for e in prof.key_averages(group_by_input_shape=True) if e.key in MATMULS]
     rows.sort(key=lambda r: r[0], reverse=True)
