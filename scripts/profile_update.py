@@ -1,8 +1,8 @@
 """Where a MATD3 gradient step's time goes: the matmuls against everything else.
 
 Builds the model of the A/B scripts (batch 32 platoon rows, one gradient step per platoon step,
-as ``bench_train.py``'s equal-batch row; or the default damarl config), lets it learn a few
-untimed rounds, then runs ``--steps`` platoon steps under ``torch.profiler`` and prints the
+as ``bench_train.py``'s equal-batch row; or the default damarl config), times three rounds of
+``learn`` (the first compiles), then runs ``--steps`` platoon steps under ``torch.profiler`` and prints the
 matmuls (``addmm`` / ``mm`` / ``bmm``, forward and backward) by input shape, with their share of
 the step and their arithmetic rate. The matmul time per step is a floor no overhead cut removes::
 
