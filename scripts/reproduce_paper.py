@@ -188,7 +188,7 @@ def parse_args() -> argparse.Namespace:
                         "train nothing")
     g.add_argument("--status", action="store_true",
                    help="print how far the grid is, from its run folders: each cell's state and platoon steps "
-                        "(the last checkpoint's), then the totals; train nothing")
+                        "(the last checkpoint's), then the totals and an estimate of the time left; train nothing")
     g.add_argument("--worker", action="store_true",
                    help="train cells claimed from a study in --storage shared with any number of other workers "
                         "(one machine or many), until no cell is left; evaluate nothing")
@@ -374,6 +374,7 @@ def grid_status(args: argparse.Namespace) -> None:
     timesteps = max(int(round(args.budget * PAPER_STEPS)), 1)
     counts: dict[str, int] = {}
     done_steps = 0
+    progress: list[tuple[Cell, int, float]] = []  # (cell, platoon steps done, its run clock in seconds)
     for cell in cells:
         run_dir = cell_dir(cell, args)
         try:
@@ -388,10 +389,44 @@ def grid_status(args: argparse.Namespace) -> None:
         steps = meta.get("num_timesteps", 0) if status == "finished" else (checkpoint_steps(run_dir) or 0)
         done_steps += min(steps, timesteps)
         counts[status] = counts.get(status, 0) + 1
+        progress.append((cell, min(steps, timesteps), run_clock(run_dir) if steps else 0.0))
         print(f"{cell_key(cell)}: {status}, {steps:,} of {timesteps:,} platoon steps")
     total = len(cells) * timesteps
     print(f"# {len(cells)} cells: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
           + f"; {done_steps:,} of {total:,} platoon steps ({100 * done_steps / total:.1f} %)")
+    left = time_left(progress, timesteps, counts.get("training", 0))
+    if left:
+        print(f"# {left}")
+
+
+def time_left(progress: list[tuple[Cell, int, float]], timesteps: int, workers: int) -> str | None:
+    """``--status``'s estimate of the work left: each unfinished cell's platoon steps at the seconds per
+    platoon step its learner and size have taken so far (their run clocks over their steps; another
+    size's of the same learner, else the grid's, where none has run), in worker-hours, and in hours of
+    wall-clock on ``workers`` workers (the cells training now). ``None`` before any cell has a clock."""
+    def rate(rows: list[tuple[Cell, int, float]]) -> float | None:
+        steps, seconds = sum(r[1] for r in rows if r[2] > 0), sum(r[2] for r in rows if r[2] > 0)
+        return seconds / steps if steps and seconds else None
+
+    overall = rate(progress)
+    if overall is None:
+        return None
+    seconds, borrowed = 0.0, 0
+    for (algo, _, n, _), steps, _ in progress:
+        if steps >= timesteps:
+            continue
+        own = rate([r for r in progress if r[0][0] == algo and r[0][2] == n])
+        if own is None:
+            borrowed += 1
+        per_step = own or rate([r for r in progress if r[0][0] == algo]) or overall
+        seconds += (timesteps - steps) * per_step
+    hours = seconds / 3600
+    text = f"left: ~{hours:.1f} worker-hours at the speed each learner and size has trained at so far"
+    if borrowed:
+        text += f" ({borrowed} cell{'s' if borrowed > 1 else ''} priced at another size's or learner's)"
+    if workers:
+        text += f"; ~{hours / workers:.1f} h on the {workers} worker{'s' if workers > 1 else ''} training now"
+    return text
 
 
 def run_one(algo: str, scenario: str, n: int, seed: int, args: argparse.Namespace) -> dict[str, Any] | None:

@@ -125,16 +125,19 @@ def test_print_commands_give_each_cell_and_no_train_builds_the_page_from_the_fin
     run = tmp_path / "runs" / keys([0])[0]
     assert (run / "command.txt").read_text().count("\n") == 1
     out, _ = run_script(reproduce, monkeypatch, capsys, *flags, "--status")
-    assert out.splitlines() == [f"{keys([0])[0]}: finished, 300 of 300 platoon steps",
-                                f"{keys([1])[0]}: not started, 0 of 300 platoon steps",
-                                "# 2 cells: finished 1, not started 1; 300 of 600 platoon steps (50.0 %)"]
+    assert out.splitlines()[:3] == [f"{keys([0])[0]}: finished, 300 of 300 platoon steps",
+                                    f"{keys([1])[0]}: not started, 0 of 300 platoon steps",
+                                    "# 2 cells: finished 1, not started 1; 300 of 600 platoon steps (50.0 %)"]
+    # the not-started cell priced at the finished one's speed (same learner and size); no worker training now
+    assert re.fullmatch(r"# left: ~\d+\.\d worker-hours at the speed each learner and size has trained at so far",
+                        out.splitlines()[3])
     other = tmp_path / "runs" / keys([1])[0]  # a worker killed after its checkpoint at 200 (status still running)
     (other / "checkpoints").mkdir(parents=True)
     (other / "metadata.json").write_text(json.dumps({"status": "running", **dead_worker()}))
     (other / "checkpoints" / "latest.json").write_text(json.dumps({"num_timesteps": 200}))
     out, _ = run_script(reproduce, monkeypatch, capsys, *flags, "--status")
-    assert out.splitlines()[1:] == [f"{keys([1])[0]}: killed, 200 of 300 platoon steps",
-                                    "# 2 cells: finished 1, killed 1; 500 of 600 platoon steps (83.3 %)"]
+    assert out.splitlines()[1:3] == [f"{keys([1])[0]}: killed, 200 of 300 platoon steps",
+                                     "# 2 cells: finished 1, killed 1; 500 of 600 platoon steps (83.3 %)"]
     shutil.rmtree(other)
     assert json.loads((run / "metadata.json").read_text())["status"] == "finished"
 
@@ -323,3 +326,18 @@ def test_a_killed_workers_cell_is_resumed_by_another(postgres, tmp_path: Path) -
     assert json.loads((run / "reproduce.json").read_text())["train_seconds"] >= wall > 0
     (other,) = set(keys([0, 1])) - {key}
     assert (tmp_path / "runs" / other / "command.txt").read_text().count("\n") == 1
+
+
+def test_status_prices_the_work_left_at_each_learners_speed(reproduce) -> None:
+    """``--status``'s estimate: an unfinished cell's steps at its learner and size's seconds per
+    platoon step so far, else the learner's at another size, else the grid's."""
+    hour = 3600.0
+    progress = [(("x", "catchup", 5, 0), 1_000_000, hour),  # finished: 3.6 ms per platoon step
+                (("x", "catchup", 5, 1), 400_000, 0.4 * hour),  # 600k left at that speed: 0.6 h
+                (("x", "catchup", 8, 0), 0, 0.0),  # no clock at N = 8: the learner's speed, 1 h
+                (("y", "catchup", 5, 0), 0, 0.0)]  # another learner without a clock: the grid's, 1 h
+    assert reproduce.time_left(progress, 1_000_000, workers=2) == (
+        "left: ~2.6 worker-hours at the speed each learner and size has trained at so far (2 cells priced at "
+        "another size's or learner's); ~1.3 h on the 2 workers training now")
+    assert reproduce.time_left([(c, 0, 0.0) for c, _, _ in progress], 1_000_000, workers=0) is None  # no clock yet
+
