@@ -71,12 +71,13 @@ class _NoInterruptTraceback(logging.Filter):
         self.interrupted: set[str] = set()
 
     def filter(self, record: logging.LogRecord) -> bool:
-        match = self._TRIAL.match(record.getMessage())
+        message = record.getMessage()
+        match = self._TRIAL.match(message)
         if record.exc_info and isinstance(record.exc_info[1], KeyboardInterrupt):
             if match:
                 self.interrupted.add(match.group(1))
             return False
-        return not (match and match.group(1) in self.interrupted and "failed with value" in record.getMessage())
+        return not (match and match.group(1) in self.interrupted and "failed with value" in message)
 
 
 @contextlib.contextmanager
